@@ -1,0 +1,57 @@
+"""Direction controllers behind one small interface.
+
+A controller decides the robots' arrows. Every iteration the simulator first estimates ρ and u on
+the grid (``sim.ws.rho (B, G, G)``, ``sim.ws.u (B, G, G, 2)``), then calls ``controller.update(sim,
+first)``, which must write ``sim.ws.robot_eta (B, n)`` (angular rates, integrated as θ += dt·η) and
+may overwrite ``sim.ws.robot_theta (B, n)`` (arrows used from this iteration on). Robot positions
+always follow the coverage controller (eq:position controller).
+
+Add your own with :func:`register`::
+
+    from taichi_evac.controllers import Controller, register
+
+    @register("spin")
+    class Spin(Controller):
+        def update(self, sim, first):
+            sim.ws.robot_eta[:] = 0.5      # every arrow turns at 0.5 rad/s
+
+and run it with ``Scenario(controller="spin")`` or ``taichi-evac run --controller spin``. A
+controller written in NumPy works on the CPU (the workspace arrays are NumPy arrays there); for
+speed write its body as Taichi kernels over the workspace arrays, like :mod:`.paper`.
+"""
+from __future__ import annotations
+
+from typing import Callable, Dict, Type
+
+from .base import Controller
+
+_REGISTRY: Dict[str, Type[Controller]] = {}
+
+
+def register(name: str) -> Callable[[Type[Controller]], Type[Controller]]:
+    """Class decorator: make a controller available under `name`."""
+
+    def deco(cls: Type[Controller]) -> Type[Controller]:
+        if not (isinstance(cls, type) and issubclass(cls, Controller)):
+            raise TypeError("register: a controller is a subclass of taichi_evac.controllers.Controller")
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return deco
+
+
+def available() -> tuple:
+    return tuple(_REGISTRY)
+
+
+def get(name: str) -> Type[Controller]:
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"controller: unknown value {name!r}; allowed: {', '.join(_REGISTRY)}") from None
+
+
+from . import baselines, paper  # noqa: E402,F401  (register the built-in controllers)
+
+__all__ = ["Controller", "register", "available", "get"]

@@ -1,0 +1,24 @@
+"""Baselines, not in the paper (SPEC §9)."""
+from __future__ import annotations
+
+from ..kernels.control import naive_theta_kernel
+from . import register
+from .base import Controller
+
+
+@register("naive")
+class Naive(Controller):
+    """Each arrow points at the nearest safe location: θ_i = atan2(μ - r_i)."""
+
+    def update(self, sim, first):
+        naive_theta_kernel(sim.ws.robot_pos, sim.ws.safe, sim.ws.robot_theta, sim.ws.robot_eta)
+
+
+@register("none")
+class NoGuidance(Controller):
+    """No navigation force (F ≡ 0); the robots still move by the coverage controller."""
+
+    navigation = False
+
+    def update(self, sim, first):
+        pass  # robot_eta stays 0

@@ -1,0 +1,233 @@
+"""The paper's direction controller on the grid (eq:ud, eq:update law, eq:Fd, eq:controllability,
+eq:direction controller; SPEC §8), and the naive baseline's arrows (SPEC §9)."""
+import math
+
+import taichi as ti
+
+from .fields import conv_gradU_at, grid_diff, grid_diff_scalar
+from .robots import kbar
+
+vec2 = ti.math.vec2
+
+
+@ti.func
+def desired_velocity(grad_rt, k_rho, grad_floor):
+    """u_d = -k_ρ ∇ρ̃ with k_ρ = k'/max(|∇ρ̃|, floor) (eq:ud, unit-speed density feedback)."""
+    return -(k_rho / ti.max(grad_rt.norm(), grad_floor)) * grad_rt
+
+
+@ti.kernel
+def desired_velocity_kernel(
+    rho: ti.types.ndarray(ndim=3),  # (B, G, G)
+    u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
+    grad_rho_star: ti.types.ndarray(ndim=3),  # (G, G, 2)
+    k_rho: float,
+    grad_floor: float,
+    dt: float,
+    first: int,
+    # outputs
+    grad_rt: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇ρ̃
+    ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) u_d; holds u_d(t - dt) on entry
+    dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d [S-3]
+    ut: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ũ = u - u_d
+):
+    G = rho.shape[1]
+    dx = 1.0 / G
+    for b, i, k in ti.ndrange(rho.shape[0], G, G):
+        # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative is linear, ∇ρ* is precomputed
+        g = vec2(grid_diff_scalar(rho, b, i, k, 0, G, dx) - grad_rho_star[i, k, 0],
+                 grid_diff_scalar(rho, b, i, k, 1, G, dx) - grad_rho_star[i, k, 1])
+        d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
+        for c in ti.static(range(2)):
+            grad_rt[b, i, k, c] = g[c]
+            dt_ud[b, i, k, c] = 0.0 if first != 0 else (d[c] - ud[b, i, k, c]) / dt  # [S-3]
+            ud[b, i, k, c] = d[c]
+            ut[b, i, k, c] = u[b, i, k, c] - d[c]
+
+
+@ti.kernel
+def update_weights_kernel(
+    ut: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
+    phi: ti.types.ndarray(ndim=3),  # (M, G, G) RBF basis on the grid
+    Gamma: float,
+    k_w: float,
+    dt: float,
+    # outputs
+    w_hat: ti.types.ndarray(ndim=3),  # (B, 2, M), updated in place
+):
+    G = ut.shape[1]
+    dx2 = 1.0 / (G * G)
+    for b, c, m in ti.ndrange(ut.shape[0], 2, phi.shape[0]):
+        s = 0.0
+        for i, k in ti.ndrange(G, G):
+            s += phi[m, i, k] * ut[b, i, k, c]
+        w = w_hat[b, c, m]
+        w_hat[b, c, m] = w + dt * Gamma * (s * dx2 - k_w * w)  # eq:update law, explicit Euler
+
+
+@ti.kernel
+def desired_force_kernel(
+    rho: ti.types.ndarray(ndim=3),  # (B, G, G)
+    u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
+    ut: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ũ
+    grad_rt: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇ρ̃
+    dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d
+    w_hat: ti.types.ndarray(ndim=3),  # (B, 2, M)
+    phi: ti.types.ndarray(ndim=3),  # (M, G, G)
+    gradU_tab: ti.types.ndarray(ndim=3),  # (2G-1, 2G-1, 2)
+    conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ, precomputed, or unused if conv_inline
+    conv_inline: int,
+    robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
+    k_u: float,
+    K_amp: float, K_width: float, K_radius: float,
+    dt: float,
+    first: int,
+    # outputs
+    Fd: ti.types.ndarray(ndim=4),  # (B, G, G, 2) F_d; holds F_d(t - dt) on entry
+    Ft: ti.types.ndarray(ndim=4),  # (B, G, G, 2) F̃ = F - F_d
+    a_int: ti.types.ndarray(ndim=3),  # (B, G, G) integrand of A
+    b_int: ti.types.ndarray(ndim=3),  # (B, G, G) integrand of B
+):
+    G = rho.shape[1]
+    dx = 1.0 / G
+    M = phi.shape[0]
+    n_rob = robot_pos.shape[1]
+    for b, i, k in ti.ndrange(rho.shape[0], G, G):
+        uu = vec2(u[b, i, k, 0], u[b, i, k, 1])
+        # (u·∇)u, component-wise with the grid derivatives [S-2]
+        adv = vec2(0.0, 0.0)
+        for c in ti.static(range(2)):
+            adv[c] = uu[0] * grid_diff(u, b, i, k, c, 0, G, dx) + uu[1] * grid_diff(u, b, i, k, c, 1, G, dx)
+        cv = vec2(0.0, 0.0)
+        if conv_inline != 0:
+            cv = conv_gradU_at(rho, gradU_tab, b, i, k, G, dx)
+        else:
+            cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])
+        g_est = vec2(0.0, 0.0)  # φᵀŵ (eq:ANN)
+        for m in range(M):
+            g_est += phi[m, i, k] * vec2(w_hat[b, 0, m], w_hat[b, 1, m])
+        utv = vec2(ut[b, i, k, 0], ut[b, i, k, 1])
+        grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
+        # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
+        fd = (-k_u * utv - rho[b, i, k] * grt + adv + cv - g_est
+              + vec2(dt_ud[b, i, k, 0], dt_ud[b, i, k, 1]))
+        dt_fd = vec2(0.0, 0.0)
+        if first == 0:
+            dt_fd = (fd - vec2(Fd[b, i, k, 0], Fd[b, i, k, 1])) / dt  # [S-3]
+        # F on the grid and Σ_k F_ξ^k ṙ_k = Σ_k (∇K̄(x - r_k)·ṙ_k) e_k, ∇K̄ = -(2ξ/w) K̄
+        x = vec2((i + 0.5) * dx, (k + 0.5) * dx)
+        F = vec2(0.0, 0.0)
+        S = vec2(0.0, 0.0)
+        for r in range(n_rob):
+            xi = x - vec2(robot_pos[b, r, 0], robot_pos[b, r, 1])
+            kb = kbar(xi, K_amp, K_width, K_radius)
+            if kb != 0.0:
+                th = robot_theta[b, r]
+                e = vec2(ti.cos(th), ti.sin(th))
+                F += kb * e
+                gk = (-2.0 / K_width) * kb * xi
+                S += gk.dot(vec2(robot_vel[b, r, 0], robot_vel[b, r, 1])) * e
+        ft = F - fd
+        for c in ti.static(range(2)):
+            Fd[b, i, k, c] = fd[c]
+            Ft[b, i, k, c] = ft[c]
+        a_int[b, i, k] = ft.dot(utv - dt_fd - S)  # integrand of A (eq:direction controller)
+        b_int[b, i, k] = ft.dot(ft)  # integrand of B = ‖F̃‖²
+
+
+@ti.kernel
+def direction_rates_kernel(
+    Ft: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
+    a_int: ti.types.ndarray(ndim=3),  # (B, G, G)
+    b_int: ti.types.ndarray(ndim=3),  # (B, G, G)
+    robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
+    K_amp: float, K_width: float, K_radius: float,
+    k_eta: float,
+    active_tol: float,
+    eta_max: float,
+    # outputs
+    robot_D: ti.types.ndarray(ndim=2),  # (B, n) D_i = ∫_{Ω_i} F̃·F_θ^i
+    robot_active: ti.types.ndarray(ndim=2),  # (B, n) int32
+    robot_eta: ti.types.ndarray(ndim=2),  # (B, n) clipped η
+    eta_max_raw: ti.types.ndarray(ndim=1),  # (B,) running max |η| before the clip
+):
+    G = Ft.shape[1]
+    dx = 1.0 / G
+    dx2 = dx * dx
+    n_rob = robot_pos.shape[1]
+    for b in range(Ft.shape[0]):
+        A = 0.0
+        Bv = 0.0
+        for i, k in ti.ndrange(G, G):
+            A += a_int[b, i, k]
+            Bv += b_int[b, i, k]
+        A *= dx2
+        Bv *= dx2
+        n_act = 0
+        for r in range(n_rob):
+            rx, ry = robot_pos[b, r, 0], robot_pos[b, r, 1]
+            th = robot_theta[b, r]
+            e_th = vec2(-ti.sin(th), ti.cos(th))
+            # only cells near the robot can lie in the support Ω_i: skipping exact zeros keeps
+            # the sum bit-identical to the full-grid sum
+            i0 = ti.max(0, ti.cast(ti.floor((rx - K_radius) * G - 0.5), ti.i32) - 1)
+            i1 = ti.min(G - 1, ti.cast(ti.ceil((rx + K_radius) * G - 0.5), ti.i32) + 1)
+            k0 = ti.max(0, ti.cast(ti.floor((ry - K_radius) * G - 0.5), ti.i32) - 1)
+            k1 = ti.min(G - 1, ti.cast(ti.ceil((ry + K_radius) * G - 0.5), ti.i32) + 1)
+            D = 0.0
+            nf2 = 0.0
+            nk2 = 0.0
+            for i in range(i0, i1 + 1):
+                for k in range(k0, k1 + 1):
+                    xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
+                    if xi.dot(xi) < K_radius * K_radius:  # x_a in Ω_i
+                        kb = kbar(xi, K_amp, K_width, K_radius)
+                        ft = vec2(Ft[b, i, k, 0], Ft[b, i, k, 1])
+                        D += kb * ft.dot(e_th)
+                        nf2 += ft.dot(ft)
+                        nk2 += kb * kb
+            D *= dx2
+            robot_D[b, r] = D
+            # [S-20] controllable when |D_i| > tol ‖F̃‖_{L²(Ω_i)} ‖F_θ^i‖_{L²} (eq:controllability)
+            act = 0
+            if ti.abs(D) > active_tol * ti.sqrt(nf2 * dx2) * ti.sqrt(nk2 * dx2) and D != 0.0:
+                act = 1
+            robot_active[b, r] = act
+            n_act += act
+        m = eta_max_raw[b]
+        for r in range(n_rob):
+            eta = 0.0
+            if robot_active[b, r] != 0:
+                beta = 1.0 / n_act
+                raw = -(beta * A + k_eta * Bv) / robot_D[b, r]  # eq:direction controller
+                if ti.abs(raw) > m or raw != raw:
+                    m = ti.abs(raw)
+                eta = ti.math.clamp(raw, -eta_max, eta_max)  # [S-21] not in the paper
+            robot_eta[b, r] = eta
+        eta_max_raw[b] = m
+
+
+@ti.kernel
+def naive_theta_kernel(
+    robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    safe: ti.types.ndarray(ndim=2),  # (S, 2)
+    # outputs
+    robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
+    robot_eta: ti.types.ndarray(ndim=2),  # (B, n), zeroed
+):
+    two_pi = 2.0 * math.pi
+    for b, r in ti.ndrange(robot_pos.shape[0], robot_pos.shape[1]):
+        p = vec2(robot_pos[b, r, 0], robot_pos[b, r, 1])
+        best = vec2(safe[0, 0], safe[0, 1]) - p
+        for s in range(1, safe.shape[0]):
+            d = vec2(safe[s, 0], safe[s, 1]) - p
+            if d.dot(d) < best.dot(best):
+                best = d
+        th = ti.atan2(best[1], best[0])  # SPEC §9: point at the nearest safe location
+        if th < 0.0:
+            th += two_pi
+        robot_theta[b, r] = th
+        robot_eta[b, r] = 0.0

@@ -1,0 +1,108 @@
+"""Humans: pair social forces, G1, and the total acceleration (eq:human model; SPEC §2)."""
+import taichi as ti
+
+from .obstacles import g2_force
+from .robots import navigation_force
+
+vec2 = ti.math.vec2
+
+
+@ti.func
+def social_force(xi, C_r, sigma_r, C_a, sigma_a, one_exp: ti.template()):
+    """-∇U(ξ) for U(ξ) = C_r e^{-|ξ|/σ_r} - C_a e^{-|ξ|/σ_a} (eq:human social force); 0 at ξ = 0.
+
+    With σ_a = 2 σ_r (the paper's values) e^{-r/σ_r} = (e^{-r/σ_a})², so one exp per pair serves.
+    """
+    r2 = xi.dot(xi)
+    f = vec2(0.0, 0.0)
+    if r2 > 0.0:
+        r = ti.sqrt(r2)
+        ea = ti.exp(-r / sigma_a)
+        er = 0.0
+        if ti.static(one_exp):
+            er = ea * ea
+        else:
+            er = ti.exp(-r / sigma_r)
+        # -U'(r)/r: U'(r) = -(C_r/σ_r) e^{-r/σ_r} + (C_a/σ_a) e^{-r/σ_a}
+        f = ((C_r / sigma_r) * er - (C_a / sigma_a) * ea) / r * xi
+    return f
+
+
+@ti.func
+def g1_force(t, amplitude, omega):
+    """G1(x,t) = -a sin(ω t) [1, 1] (Simulation study, No obstacle)."""
+    g = -amplitude * ti.sin(omega * t)
+    return vec2(g, g)
+
+
+def _make_accel_kernel(one_exp: bool):
+    @ti.kernel
+    def human_accel_kernel(
+        human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+        human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
+        robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
+        robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
+        obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
+        n_obs: int,
+        t: float,
+        C_r: float, sigma_r: float, C_a: float, sigma_a: float,
+        friction: float,
+        g1_amp: float, g1_omega: float,
+        half: float, g2_strength: float, g2_range: float, g2_floor: float,
+        nav_on: int, K_amp: float, K_width: float, K_radius: float,
+        # outputs
+        human_acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    ):
+        N = human_pos.shape[1]
+        inv_n = 1.0 / N
+        for b, j in ti.ndrange(human_pos.shape[0], N):
+            x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
+            pair = vec2(0.0, 0.0)
+            for k in range(N):  # all pairs; f(x, x) = 0 covers k = j
+                pair += social_force(x - vec2(human_pos[b, k, 0], human_pos[b, k, 1]),
+                                     C_r, sigma_r, C_a, sigma_a, one_exp)
+            a = inv_n * pair + g1_force(t, g1_amp, g1_omega)  # eq:human model
+            for l in range(n_obs):
+                a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half,
+                              g2_strength, g2_range, g2_floor)
+            if nav_on != 0:
+                a += navigation_force(x, robot_pos, robot_theta, b, robot_pos.shape[1], K_amp,
+                                      K_width, K_radius)
+            a -= friction * vec2(human_vel[b, j, 0], human_vel[b, j, 1])  # [S-4] not in the paper
+            human_acc[b, j, 0] = a[0]
+            human_acc[b, j, 1] = a[1]
+
+    return human_accel_kernel
+
+
+_accel_kernels = {True: _make_accel_kernel(True), False: _make_accel_kernel(False)}
+
+
+def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
+    hp, op, rp = scenario.human, scenario.obstacle, scenario.robot
+    one_exp = abs(hp.sigma_a - 2.0 * hp.sigma_r) <= 1e-15 * hp.sigma_a
+    _accel_kernels[one_exp](
+        ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, ws.n_obstacles, t,
+        hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a, hp.friction, hp.g1_amplitude, hp.g1_omega,
+        op.side / 2, op.g2_strength, op.g2_range, op.g2_floor,
+        int(nav_on), rp.K_amplitude, rp.K_width, rp.K_radius,
+        ws.human_acc)
+
+
+@ti.kernel
+def pair_accel_kernel(
+    human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    C_r: float, sigma_r: float, C_a: float, sigma_a: float,
+    # outputs
+    out: ti.types.ndarray(ndim=3),  # (B, N, 2)
+):
+    """The pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), for tests and benchmarks."""
+    N = human_pos.shape[1]
+    for b, j in ti.ndrange(human_pos.shape[0], N):
+        x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
+        pair = vec2(0.0, 0.0)
+        for k in range(N):
+            pair += social_force(x - vec2(human_pos[b, k, 0], human_pos[b, k, 1]),
+                                 C_r, sigma_r, C_a, sigma_a, False)
+        out[b, j, 0] = pair[0] / N
+        out[b, j, 1] = pair[1] / N

@@ -1,0 +1,77 @@
+"""Obstacles: moving squares, the repulsive force G2 and the safeguard (SPEC §3)."""
+import taichi as ti
+
+vec2 = ti.math.vec2
+
+
+@ti.func
+def nearest_point_on_square(p, c, half):
+    """[S-6] Nearest point of the square of centre c and half side `half` to p."""
+    return ti.math.clamp(p, c - half, c + half)
+
+
+@ti.func
+def g2_force(p, c, half, strength, rng, floor):
+    """[S-7] G2 = strength (x - s)/d³ for d <= range, d floored; s nearest point (G2 in Simulation
+    study, Static obstacle)."""
+    s = nearest_point_on_square(p, c, half)
+    d_vec = p - s
+    d = d_vec.norm()
+    f = vec2(0.0, 0.0)
+    if d <= rng:
+        df = ti.max(d, floor)
+        f = strength * d_vec / (df * df * df)
+    return f
+
+
+@ti.func
+def push_out_of_square(p, v, c, half):
+    """[S-8] not in the paper: a point strictly inside the square is put on the nearest face and its
+    inward normal velocity reversed. Returns (p, v, 1 if it was inside else 0)."""
+    hit = 0
+    if ti.abs(p[0] - c[0]) < half and ti.abs(p[1] - c[1]) < half:
+        hit = 1
+        left = p[0] - (c[0] - half)
+        right = (c[0] + half) - p[0]
+        bottom = p[1] - (c[1] - half)
+        top = (c[1] + half) - p[1]
+        m = ti.min(ti.min(left, right), ti.min(bottom, top))
+        if m == left:
+            p[0] = c[0] - half
+            if v[0] > 0:
+                v[0] = -v[0]
+        elif m == right:
+            p[0] = c[0] + half
+            if v[0] < 0:
+                v[0] = -v[0]
+        elif m == bottom:
+            p[1] = c[1] - half
+            if v[1] > 0:
+                v[1] = -v[1]
+        else:
+            p[1] = c[1] + half
+            if v[1] < 0:
+                v[1] = -v[1]
+    return p, v, hit
+
+
+@ti.kernel
+def obstacle_centers_kernel(
+    obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2)
+    obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2)
+    t: float,
+    amplitude: float,
+    omega: float,
+    # outputs
+    obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2)
+):
+    s = amplitude * ti.sin(omega * t)
+    for b, l in ti.ndrange(obs_center0.shape[0], obs_center0.shape[1]):
+        for c in ti.static(range(2)):
+            # dynamic: c(t) = c(0) ± 0.1 sin(0.2 t) e_axis (Simulation study, Dynamic obstacle)
+            obs_center[b, l, c] = obs_center0[b, l, c] + s * obs_dir[b, l, c]
+
+
+def obstacle_centers(scenario, ws, t: float, out) -> None:
+    op = scenario.obstacle
+    obstacle_centers_kernel(ws.obs_center0, ws.obs_dir, t, op.amplitude, op.omega, out)

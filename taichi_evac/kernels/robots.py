@@ -1,0 +1,104 @@
+"""Robots: the navigation kernel K̄ and the coverage (position) controller (SPEC §5-6)."""
+import taichi as ti
+
+from .obstacles import nearest_point_on_square
+
+vec2 = ti.math.vec2
+
+
+@ti.func
+def kbar(xi, amp, width, radius):
+    """K̄(ξ) = amp exp(-|ξ|²/width) for |ξ| < radius, else 0 (Simulation study; eq:human-robot force)."""
+    r2 = xi.dot(xi)
+    k = 0.0
+    if r2 < radius * radius:
+        k = amp * ti.exp(-r2 / width)
+    return k
+
+
+@ti.func
+def navigation_force(p, robot_pos: ti.template(), robot_theta: ti.template(), b, n_rob, amp, width,
+                     radius):
+    """F(x,t) = Σ_i K̄(x - r_i) [cos θ_i, sin θ_i]  (eq:navigation force, eq:human-robot force)."""
+    f = vec2(0.0, 0.0)
+    for i in range(n_rob):
+        k = kbar(p - vec2(robot_pos[b, i, 0], robot_pos[b, i, 1]), amp, width, radius)
+        if k != 0.0:
+            th = robot_theta[b, i]
+            f += k * vec2(ti.cos(th), ti.sin(th))
+    return f
+
+
+@ti.func
+def coverage_repulsion(d_vec, gain, floor):
+    """One term of f_i = -∇(k / |r_i - s|) = k (r_i - s)/|r_i - s|³, distance floored [S-12]
+    (eq:position controller)."""
+    d = ti.max(d_vec.norm(), floor)
+    return gain * d_vec / (d * d * d)
+
+
+@ti.kernel
+def robot_accel_kernel(
+    robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
+    n_obs: int,
+    half: float,
+    k_r: float,
+    k_o: float,
+    nu: float,
+    mass: float,
+    floor: float,
+    # outputs
+    robot_acc: ti.types.ndarray(ndim=3),  # (B, n, 2)
+):
+    n_rob = robot_pos.shape[1]
+    for b, i in ti.ndrange(robot_pos.shape[0], n_rob):
+        r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
+        f = vec2(0.0, 0.0)
+        for k in range(n_rob):
+            if k != i:
+                f += coverage_repulsion(r - vec2(robot_pos[b, k, 0], robot_pos[b, k, 1]), k_r, floor)
+        for l in range(n_obs):
+            s = nearest_point_on_square(r, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half)
+            f += coverage_repulsion(r - s, k_o, floor)
+        # the four walls, seen at their nearest points [S-12]
+        f += coverage_repulsion(r - vec2(0.0, r[1]), k_o, floor)
+        f += coverage_repulsion(r - vec2(1.0, r[1]), k_o, floor)
+        f += coverage_repulsion(r - vec2(r[0], 0.0), k_o, floor)
+        f += coverage_repulsion(r - vec2(r[0], 1.0), k_o, floor)
+        v = vec2(robot_vel[b, i, 0], robot_vel[b, i, 1])
+        tau = (f - nu * v) / mass  # eq:position controller
+        robot_acc[b, i, 0] = tau[0]
+        robot_acc[b, i, 1] = tau[1]
+
+
+def robot_accel(scenario, ws) -> None:
+    rp = scenario.robot
+    robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles,
+                       scenario.obstacle.side / 2, rp.k_r, rp.k_o, rp.nu, rp.mass, rp.distance_floor,
+                       ws.robot_acc)
+
+
+@ti.kernel
+def grid_navigation_force_kernel(
+    robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
+    amp: float,
+    width: float,
+    radius: float,
+    # outputs
+    grid_F: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
+):
+    G = grid_F.shape[1]
+    for b, i, k in ti.ndrange(grid_F.shape[0], G, G):
+        x = vec2((i + 0.5) / G, (k + 0.5) / G)
+        f = navigation_force(x, robot_pos, robot_theta, b, robot_pos.shape[1], amp, width, radius)
+        grid_F[b, i, k, 0] = f[0]
+        grid_F[b, i, k, 1] = f[1]
+
+
+def grid_navigation_force(scenario, ws, out) -> None:
+    rp = scenario.robot
+    grid_navigation_force_kernel(ws.robot_pos, ws.robot_theta, rp.K_amplitude, rp.K_width,
+                                 rp.K_radius, out)

@@ -1,0 +1,86 @@
+"""The one place Taichi is initialised.
+
+Nothing in the package calls ``ti.init`` at import. :func:`ensure` is called by the simulator before
+any kernel runs; it is safe to call many times and re-initialises only when the requested
+(arch, precision, threads) differ from what is running. Kernels are written against the default
+float type, so the precision of a whole process is chosen here: ``f32`` or ``f64``.
+
+Worker processes must be *spawned*, never forked after ``ti.init`` (a forked Taichi runtime
+deadlocks): see :mod:`taichi_evac.study.executors`.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+ARCHES = ("cpu", "cuda", "gpu", "vulkan", "metal")
+PRECISIONS = ("f32", "f64")
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    arch: str = "cpu"
+    precision: str = "f64"
+    threads: Optional[int] = None  # CPU threads; None = all cores
+
+
+_current: Optional[RuntimeConfig] = None
+
+
+def numpy_dtype(precision: str) -> type:
+    return np.float32 if precision == "f32" else np.float64
+
+
+def ensure(arch: str = "cpu", precision: str = "f64", threads: Optional[int] = None) -> RuntimeConfig:
+    """Initialise Taichi for (arch, precision, threads) unless it already runs so."""
+    global _current
+    if arch not in ARCHES:
+        raise ValueError(f"arch: unknown value {arch!r}; allowed: {', '.join(ARCHES)}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: unknown value {precision!r}; allowed: f32, f64")
+    if threads is not None and int(threads) <= 0:
+        raise ValueError(f"threads: must be a positive integer, got {threads!r}")
+    want = RuntimeConfig(arch, precision, None if threads is None else int(threads))
+    if _current == want:
+        return want
+    # Taichi prints a banner at import and a line at init on stdout; keep stdout for results
+    # (`taichi-evac run --json` prints exactly one JSON object there).
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
+    import taichi as ti
+
+    if _current is not None:
+        ti.reset()
+    kwargs = dict(
+        arch=getattr(ti, arch),
+        default_fp=ti.f32 if precision == "f32" else ti.f64,
+        default_ip=ti.i32,
+        offline_cache=True,
+        log_level=ti.WARN,
+    )
+    cache = os.environ.get("TAICHI_EVAC_CACHE")
+    if cache:
+        kwargs["offline_cache_file_path"] = cache
+    if arch == "cpu" and want.threads is not None:
+        kwargs["cpu_max_num_threads"] = want.threads
+    with contextlib.redirect_stdout(sys.stderr):
+        ti.init(**kwargs)
+    _current = want
+    return want
+
+
+def current() -> Optional[RuntimeConfig]:
+    """The running configuration, or None before the first :func:`ensure`."""
+    return _current
+
+
+def describe() -> dict:
+    """Arch, precision and threads as plain values (for provenance records)."""
+    c = _current
+    if c is None:
+        return {"arch": None, "precision": None, "threads": None}
+    return {"arch": c.arch, "precision": c.precision, "threads": c.threads or os.cpu_count()}

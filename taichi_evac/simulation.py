@@ -1,0 +1,319 @@
+"""The step order of SPEC §8 over a batch of runs, the step-wise :class:`Simulator` and
+:func:`simulate`.
+
+One iteration, from t = it·dt to t + dt, for every run of the batch at once:
+
+1. estimate ρ and u on the grid from the humans (eq:KDE, [S-15]); record ‖ρ̃‖ (SPEC §10);
+2. the controller sets the arrows (writes η, may set θ);
+3. humans' and robots' accelerations at time t (eq:human model, eq:position controller);
+4. semi-implicit Euler, walls, safeguard against the obstacles at t + dt ([S-8], [S-9], [S-13]).
+
+Arrays are allocated once per Simulator (batch shape); kernels compile once per process and
+precision, never per run.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+
+from . import controllers, runtime, tables
+from .kernels import fields as kfields
+from .kernels import humans as khumans
+from .kernels import integrate as kintegrate
+from .kernels import obstacles as kobstacles
+from .kernels import robots as krobots
+from .params import Scenario
+from .state import State, initial_state
+
+
+class Workspace:
+    """Every array a batch needs, allocated once. On the CPU these are NumPy arrays that the kernels
+    read and write in place (no copies); on a GPU they are ``ti.ndarray`` s."""
+
+    def __init__(self, scenario: Scenario, batch: int):
+        self.scenario = scenario
+        self.batch = batch
+        self.dtype = runtime.numpy_dtype(scenario.precision)
+        self.device = scenario.arch != "cpu"
+        self.n_obstacles = scenario.n_obstacles
+        B, N, n, G = batch, scenario.humans, scenario.robots, scenario.grid
+        L = max(1, scenario.n_obstacles)
+        M = scenario.gains.rbf_lattice ** 2
+        for name, shape in [
+            ("human_pos", (B, N, 2)), ("human_vel", (B, N, 2)), ("human_acc", (B, N, 2)),
+            ("robot_pos", (B, n, 2)), ("robot_vel", (B, n, 2)), ("robot_acc", (B, n, 2)),
+            ("robot_theta", (B, n)), ("robot_eta", (B, n)),
+            ("obs_center0", (B, L, 2)), ("obs_dir", (B, L, 2)),
+            ("obs_center", (B, L, 2)), ("obs_next", (B, L, 2)),
+            ("w_hat", (B, 2, M)), ("eta_max_raw", (B,)),
+            ("kde_wx", (B, N, G)), ("kde_wy", (B, N, G)),
+            ("rho", (B, G, G)), ("u", (B, G, G, 2)),
+            ("l2", (B, scenario.steps + 1)),
+        ]:
+            self.alloc(name, shape)
+        self.alloc("human_events", (B, N), int_=True)
+        self.alloc("robot_events", (B, n), int_=True)
+        self.rho_star_np = tables.target_density(scenario)
+        grad_rs = np.stack(np.gradient(self.rho_star_np, 1.0 / G), axis=-1)
+        self.put("rho_star", self.rho_star_np)
+        self.put("grad_rho_star", grad_rs)
+        self.put("phi", tables.rbf_basis(scenario))
+        self.put("gradU_tab", tables.gradU_table(scenario))
+        self.put("safe", np.asarray(scenario.safe_locations, dtype=float))
+
+    def alloc(self, name: str, shape: tuple, int_: bool = False):
+        dt = np.int32 if int_ else self.dtype
+        if self.device:
+            import taichi as ti
+
+            arr = ti.ndarray(dtype=ti.i32 if int_ else (ti.f32 if dt == np.float32 else ti.f64),
+                             shape=shape)
+            arr.fill(0)
+        else:
+            arr = np.zeros(shape, dt)
+        setattr(self, name, arr)
+        return arr
+
+    def put(self, name: str, values: np.ndarray) -> None:
+        """Set array `name` (allocating it on first use) from host values."""
+        values = np.ascontiguousarray(values, dtype=self.dtype if values.dtype.kind == "f" else values.dtype)
+        arr = getattr(self, name, None)
+        if arr is None or tuple(arr.shape) != values.shape:
+            arr = self.alloc(name, values.shape, int_=values.dtype.kind == "i")
+        if self.device:
+            arr.from_numpy(values)
+        else:
+            np.copyto(arr, values)
+
+    def get(self, name: str) -> np.ndarray:
+        """A host copy of array `name`."""
+        arr = getattr(self, name)
+        return arr.to_numpy() if self.device else arr.copy()
+
+
+@dataclass
+class SimResult:
+    """What a batch yields (SPEC §10). Leading axis B = runs of the batch."""
+
+    scenario: Scenario
+    seed: int
+    run_indices: np.ndarray  # (B,)
+    evacuation_rate: np.ndarray  # (B,) fraction within evac_radius of a safe location at T
+    l2_error: np.ndarray  # (B, K+1) ‖ρ̃‖_{L²} at t = 0, dt, ..., K dt
+    times: np.ndarray  # (K+1,)
+    safeguard_events: np.ndarray  # (B,) int, humans and robots put back out of squares
+    eta_max_raw: np.ndarray  # (B,) max |η| before the clip (0 for controllers without η)
+    nonfinite: np.ndarray  # (B,) bool: NaN/inf seen in the state or the error curve
+    seconds: float  # wall time of the batch (compilation included on a cold process)
+    snapshots: dict = field(default_factory=dict)  # see Simulator.snapshot; leading axis S
+    rho_star: Optional[np.ndarray] = None  # (G, G)
+
+    @property
+    def n_obstacles(self) -> int:
+        return self.scenario.n_obstacles
+
+    @property
+    def obstacle_side(self) -> float:
+        return self.scenario.obstacle.side
+
+    @property
+    def l2_error_final(self) -> np.ndarray:
+        return self.l2_error[:, -1]
+
+
+class Simulator:
+    """A batch of independent runs that share one Scenario, stepped on demand.
+
+    >>> sim = Simulator(Scenario(humans=50, robots=4, T=1.0), runs=2, seed=0)   # doctest: +SKIP
+    >>> sim.step(5); sim.t, sim.state.human_pos.shape                           # doctest: +SKIP
+    (0.5, (2, 50, 2))
+    """
+
+    def __init__(self, scenario: Scenario, runs: int = 1, seed: int = 0,
+                 run_indices: Optional[Sequence[int]] = None, threads: Optional[int] = None):
+        if not isinstance(scenario, Scenario):
+            raise TypeError("scenario: expected a taichi_evac.Scenario")
+        idx = tuple(range(int(runs))) if run_indices is None else tuple(int(k) for k in run_indices)
+        if len(idx) == 0 or (run_indices is None and int(runs) <= 0):
+            raise ValueError(f"runs: must be a positive integer (>= 1), got {runs!r}")
+        ctrl_cls = controllers.get(scenario.controller)
+        runtime.ensure(scenario.arch, scenario.precision, threads)
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.run_indices = np.asarray(idx)
+        self.ws = Workspace(scenario, len(idx))
+        self.controller = ctrl_cls(scenario)
+        self.controller.setup(self)
+        self._needs_u = self.controller.needs_velocity
+        self.reset()
+
+    # -- state --------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to t = 0 with the seeded initial state."""
+        s, ws = self.scenario, self.ws
+        st = initial_state(s, self.seed, self.run_indices, dtype=ws.dtype)
+        for name in ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta",
+                     "obs_center0", "obs_dir", "w_hat"):
+            ws.put(name, getattr(st, name))
+        for name in ("robot_eta", "eta_max_raw", "l2"):
+            ws.put(name, np.zeros(tuple(getattr(ws, name).shape), ws.dtype))
+        for name in ("human_events", "robot_events"):
+            ws.put(name, np.zeros(tuple(getattr(ws, name).shape), np.int32))
+        self.iteration = 0
+        self._estimated_at = -1
+        self.controller.reset(self)
+
+    @property
+    def t(self) -> float:
+        return self.iteration * self.scenario.dt
+
+    @property
+    def state(self) -> State:
+        """The current state as host arrays (views of the workspace on the CPU)."""
+        ws = self.ws
+        g = (lambda n: getattr(ws, n)) if not ws.device else ws.get
+        return State(human_pos=g("human_pos"), human_vel=g("human_vel"), robot_pos=g("robot_pos"),
+                     robot_vel=g("robot_vel"), robot_theta=g("robot_theta"),
+                     obs_center0=g("obs_center0"), obs_dir=g("obs_dir"), w_hat=g("w_hat"),
+                     n_obstacles=ws.n_obstacles, seeds=(self.seed, tuple(self.run_indices)))
+
+    def obstacle_centers(self) -> np.ndarray:
+        """(B, L, 2) obstacle centres at the current time."""
+        kobstacles.obstacle_centers(self.scenario, self.ws, self.t, self.ws.obs_center)
+        return self.ws.get("obs_center")
+
+    # -- the step -----------------------------------------------------------------------------
+    def _estimate(self) -> None:
+        if self._estimated_at == self.iteration:
+            return
+        s, ws = self.scenario, self.ws
+        kfields.estimate(s, ws)
+        if s.estimator.velocity == "linear" and self._needs_u:
+            self._linear_velocity()
+        kfields.l2_error_kernel(ws.rho, ws.rho_star, self.iteration, ws.l2)
+        self._estimated_at = self.iteration
+
+    def _linear_velocity(self) -> None:
+        """The paper's "linear interpolation" velocity field (SPEC §7; SciPy, CPU only)."""
+        from .reference.model import linear_velocity
+
+        ws = self.ws
+        for b in range(ws.batch):
+            ws.u[b] = linear_velocity(ws.human_pos[b].astype(float), ws.human_vel[b].astype(float),
+                                      self.scenario.grid)
+
+    def step(self, k: int = 1) -> None:
+        """Advance every run by k iterations (never past T)."""
+        s, ws = self.scenario, self.ws
+        for _ in range(int(k)):
+            if self.iteration >= s.steps:
+                raise RuntimeError(f"the simulation has reached T = {s.T}")
+            t = self.t
+            self._estimate()  # 1. ρ, u, ‖ρ̃‖ at t
+            self.controller.update(self, self.iteration == 0)  # 2. arrows
+            kobstacles.obstacle_centers(s, ws, t, ws.obs_center)  # 3. forces at t
+            kobstacles.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
+            khumans.human_accel(s, ws, t, self.controller.navigation)
+            krobots.robot_accel(s, ws)
+            kintegrate.integrate(s, ws)  # 4. move
+            self.iteration += 1
+
+    def fields(self) -> dict:
+        """ρ (B, G, G) and u (B, G, G, 2) at the current time."""
+        self._estimate()
+        return {"rho": self.ws.get("rho"), "u": self.ws.get("u")}
+
+    def snapshot(self) -> dict:
+        """Everything the report and the animations draw, at the current time (host copies)."""
+        self._estimate()
+        ws = self.ws
+        if self.scenario.estimator.velocity == "linear" and not self._needs_u:
+            self._linear_velocity()
+        krobots.grid_navigation_force(self.scenario, ws, self._nav_buffer())
+        snap = {
+            "t": self.t,
+            "human_pos": ws.get("human_pos"), "human_vel": ws.get("human_vel"),
+            "robot_pos": ws.get("robot_pos"), "robot_theta": ws.get("robot_theta"),
+            "rho": ws.get("rho"), "u": ws.get("u"),
+            "obs_center": self.obstacle_centers(),
+            "nav_force": ws.get("nav_grid") if self.controller.navigation
+            else np.zeros_like(ws.get("nav_grid")),
+        }
+        return snap
+
+    def _nav_buffer(self):
+        if not hasattr(self.ws, "nav_grid"):
+            G = self.scenario.grid
+            self.ws.alloc("nav_grid", (self.ws.batch, G, G, 2))
+        return self.ws.nav_grid
+
+    # -- outcome ------------------------------------------------------------------------------
+    def evacuation_rate(self) -> np.ndarray:
+        """(B,) fraction of humans within evac_radius of some safe location (SPEC §10)."""
+        pos = self.ws.get("human_pos").astype(np.float64)
+        safe = np.asarray(self.scenario.safe_locations, dtype=np.float64)
+        d2 = ((pos[:, :, None, :] - safe[None, None, :, :]) ** 2).sum(-1)
+        return (d2 < self.scenario.evac_radius ** 2).any(-1).mean(-1)
+
+    def nonfinite(self) -> np.ndarray:
+        ws = self.ws
+        bad = np.zeros(ws.batch, bool)
+        for name in ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta", "w_hat"):
+            a = ws.get(name)
+            bad |= ~np.isfinite(a.reshape(ws.batch, -1)).all(-1)
+        l2 = ws.get("l2")[:, : self.iteration + 1]
+        bad |= ~np.isfinite(l2).all(-1)
+        return bad
+
+    def result(self, seconds: float = float("nan"), snapshots: Optional[dict] = None) -> SimResult:
+        s, ws = self.scenario, self.ws
+        self._estimate()
+        ev = ws.get("human_events").sum(-1) + ws.get("robot_events").sum(-1)
+        return SimResult(
+            scenario=s, seed=self.seed, run_indices=self.run_indices.copy(),
+            evacuation_rate=self.evacuation_rate(),
+            l2_error=ws.get("l2")[:, : self.iteration + 1].astype(np.float64),
+            times=np.arange(self.iteration + 1) * s.dt,
+            safeguard_events=ev.astype(np.int64),
+            eta_max_raw=ws.get("eta_max_raw").astype(np.float64),
+            nonfinite=self.nonfinite(), seconds=seconds, snapshots=snapshots or {},
+            rho_star=ws.rho_star_np.copy())
+
+    def run(self, snapshot_times: Sequence[float] = ()) -> SimResult:
+        """Run to T from the current state, taking snapshots at the requested times."""
+        s = self.scenario
+        t0 = time.perf_counter()
+        want = sorted({int(round(float(t) / s.dt)) for t in snapshot_times})
+        for it in want:
+            if not (0 <= it <= s.steps):
+                raise ValueError(f"snapshot_times: {it * s.dt} lies outside [0, T = {s.T}]")
+        snaps = []
+        for it in want:
+            if it < self.iteration:
+                continue
+            self.step(it - self.iteration)
+            snaps.append(self.snapshot())
+        if self.iteration < s.steps:
+            self.step(s.steps - self.iteration)
+        res = self.result(time.perf_counter() - t0, _stack_snapshots(snaps))
+        return res
+
+
+def _stack_snapshots(snaps: list) -> dict:
+    if not snaps:
+        return {}
+    return {k: np.asarray([sn[k] for sn in snaps]) for k in snaps[0]}
+
+
+def simulate(scenario: Scenario, runs: int = 1, seed: int = 0, snapshot_times: Sequence[float] = (),
+             threads: Optional[int] = None, run_indices: Optional[Sequence[int]] = None) -> SimResult:
+    """Simulate a batch of `runs` independent evacuations of `scenario` to T.
+
+    Run k uses the seed derived from (seed, k) alone, so its result does not depend on the batch
+    it shares. ``run_indices`` selects the run indices explicitly (for chunks of seeds).
+    """
+    sim = Simulator(scenario, runs=runs, seed=seed, run_indices=run_indices, threads=threads)
+    return sim.run(snapshot_times)

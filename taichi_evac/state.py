@@ -1,0 +1,161 @@
+"""The batched state arrays, and the seeded initial state (SPEC §2, §3, §5).
+
+Shapes (B runs, N humans, n robots, L obstacle slots, G grid cells a side, M RBF neurons):
+
+    human_pos    (B, N, 2)   positions x_j
+    human_vel    (B, N, 2)   velocities v_j
+    robot_pos    (B, n, 2)   positions r_i
+    robot_vel    (B, n, 2)   velocities ṙ_i
+    robot_theta  (B, n)      arrow directions θ_i in [0, 2π)
+    obs_center0  (B, L, 2)   obstacle centres at t = 0
+    obs_dir      (B, L, 2)   ± unit axis of motion (zeros when static); c(t) = c0 + A sin(ωt) dir
+    w_hat        (B, 2, M)   adaptive weights ŵ, x-component then y-component (eq:ANN)
+
+L is max(1, number of obstacles): Taichi ndarrays may not have a zero-length axis, so the setup
+"none" carries one unused slot and the kernels take the real count as an argument.
+
+Grid arrays are indexed [b, i, k] with cell centre x_a = ((i+½)/G, (k+½)/G): the first grid index
+is x. Randomness: run k of a batch with base seed S draws from
+``SeedSequence(S, spawn_key=(k,))`` alone, so a run does not depend on its batch.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Sequence
+
+import numpy as np
+
+from .params import ObstacleParams, Scenario
+
+
+@dataclass
+class State:
+    human_pos: np.ndarray
+    human_vel: np.ndarray
+    robot_pos: np.ndarray
+    robot_vel: np.ndarray
+    robot_theta: np.ndarray
+    obs_center0: np.ndarray
+    obs_dir: np.ndarray
+    w_hat: np.ndarray
+    n_obstacles: int
+    seeds: tuple  # (base seed, run indices)
+
+    @property
+    def batch(self) -> int:
+        return self.human_pos.shape[0]
+
+    def copy(self) -> "State":
+        kw = {f.name: getattr(self, f.name) for f in fields(self)}
+        return State(**{k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in kw.items()})
+
+    def run(self, b: int) -> "State":
+        """Run b alone, as a batch of one."""
+        kw = {f.name: getattr(self, f.name) for f in fields(self)}
+        out = {k: (v[b:b + 1].copy() if isinstance(v, np.ndarray) else v) for k, v in kw.items()}
+        out["seeds"] = (self.seeds[0], (self.seeds[1][b],))
+        return State(**out)
+
+
+def run_seed_sequence(seed: int, run: int) -> np.random.SeedSequence:
+    """The SeedSequence of run `run` of base seed `seed`: a function of (seed, run) alone."""
+    return np.random.SeedSequence(int(seed), spawn_key=(int(run),))
+
+
+def robot_start(n: int, origin: float, spacing: float) -> np.ndarray:
+    """[S-11] A regular array in the lower-left corner: ceil(√n) columns, row by row."""
+    cols = int(math.ceil(math.sqrt(n)))
+    idx = np.arange(n)
+    return np.stack([origin + spacing * (idx % cols), origin + spacing * (idx // cols)], axis=1)
+
+
+def _swept_box(c: np.ndarray, d: np.ndarray, op: ObstacleParams, moving: bool):
+    """Axis-aligned box covered by a square over the whole run (half extents hx, hy)."""
+    half = op.side / 2
+    hx = half + (op.amplitude * abs(d[0]) if moving else 0.0)
+    hy = half + (op.amplitude * abs(d[1]) if moving else 0.0)
+    return c[0] - hx, c[0] + hx, c[1] - hy, c[1] + hy
+
+
+def sample_obstacles(rng: np.random.Generator, op: ObstacleParams, max_tries: int = 100_000):
+    """[S-5] Centres uniform, squares apart by `gap`, clear of the robots' start box, inside Ω for
+    the whole run. The layout is drawn for the moving case (swept boxes), so one seed gives the same
+    squares for "static" and "dynamic"; static runs ignore the motion axis."""
+    centers = np.zeros((op.count, 2))
+    dirs = np.zeros((op.count, 2))
+    boxes = []
+    tries = 0
+    for l in range(op.count):
+        while True:
+            tries += 1
+            if tries > max_tries:
+                raise RuntimeError("could not place the obstacles; lower obstacle.count or gap")
+            axis = int(rng.integers(2))
+            sign = 1.0 if rng.random() < 0.5 else -1.0
+            d = np.zeros(2)
+            d[axis] = sign
+            c = rng.random(2)
+            x0, x1, y0, y1 = _swept_box(c, d, op, moving=True)
+            if x0 < 0 or y0 < 0 or x1 > 1 or y1 > 1:
+                continue
+            if x0 < op.robot_box and y0 < op.robot_box:
+                continue
+            if any(x0 < bx1 + op.gap and bx0 < x1 + op.gap and y0 < by1 + op.gap and by0 < y1 + op.gap
+                   for bx0, bx1, by0, by1 in boxes):
+                continue
+            boxes.append((x0, x1, y0, y1))
+            centers[l], dirs[l] = c, d
+            break
+    return centers, dirs
+
+
+def inside_any_square(p: np.ndarray, centers: np.ndarray, side: float) -> np.ndarray:
+    """Mask of points p (P, 2) strictly inside any square (L, 2)."""
+    if len(centers) == 0:
+        return np.zeros(len(p), bool)
+    d = np.abs(p[:, None, :] - centers[None, :, :])
+    return np.any(np.all(d < side / 2, axis=-1), axis=-1)
+
+
+def initial_run(s: Scenario, seed: int, run: int) -> dict:
+    """Initial arrays of one run (float64)."""
+    ss = run_seed_sequence(seed, run)
+    s_obs, s_hum, s_rob = ss.spawn(3)
+    L = s.n_obstacles
+    if L:
+        centers, dirs = sample_obstacles(np.random.default_rng(s_obs), s.obstacle)
+        if s.setup == "static":
+            dirs = np.zeros_like(dirs)
+    else:
+        centers, dirs = np.zeros((1, 2)), np.zeros((1, 2))
+    rng = np.random.default_rng(s_hum)
+    pos = rng.random((s.humans, 2))
+    if L:
+        bad = inside_any_square(pos, centers, s.obstacle.side)
+        while bad.any():  # redraw humans that start inside an obstacle
+            pos[bad] = rng.random((int(bad.sum()), 2))
+            bad = inside_any_square(pos, centers, s.obstacle.side)
+    theta = np.random.default_rng(s_rob).random(s.robots) * 2 * np.pi
+    rp = s.robot
+    return dict(
+        human_pos=pos,
+        human_vel=np.zeros((s.humans, 2)),
+        robot_pos=robot_start(s.robots, rp.start_origin, rp.start_spacing),
+        robot_vel=np.zeros((s.robots, 2)),
+        robot_theta=theta,
+        obs_center0=centers,
+        obs_dir=dirs,
+        w_hat=np.zeros((2, s.gains.rbf_lattice ** 2)),
+    )
+
+
+def initial_state(s: Scenario, seed: int, runs: int | Sequence[int] = 1,
+                  dtype=np.float64) -> State:
+    """The batch of initial states for runs ``range(runs)`` (or the given run indices)."""
+    idx = tuple(range(runs)) if isinstance(runs, (int, np.integer)) else tuple(int(r) for r in runs)
+    if len(idx) == 0:
+        raise ValueError("runs: must be a positive integer (>= 1)")
+    per = [initial_run(s, seed, k) for k in idx]
+    arrs = {k: np.ascontiguousarray(np.stack([p[k] for p in per]), dtype=dtype) for k in per[0]}
+    return State(**arrs, n_obstacles=s.n_obstacles, seeds=(int(seed), idx))
