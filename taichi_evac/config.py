@@ -88,7 +88,7 @@ def _safe_locations(value: Any) -> tuple:
     return tuple(out)
 
 
-def _table(name: str, value: Any, base):
+def _table(name: str, value: Any, base, flat: bool = False):
     cls = TABLES[name]
     if not isinstance(value, Mapping):
         raise ConfigError(f"{name}: expected a table of {', '.join(f.name for f in fields(cls))}")
@@ -98,10 +98,11 @@ def _table(name: str, value: Any, base):
         if k not in allowed:
             raise ConfigError(f"{name}.{k}: unknown key; allowed: {', '.join(allowed)}")
         default = getattr(base, k)
+        label = k if flat else f"{name}.{k}"  # flat aliases are named as the user wrote them
         if name == "estimator" and k == "velocity":
-            kw[k] = _choice("velocity", v, VELOCITY_ESTIMATORS)
+            kw[k] = _choice(label, v, VELOCITY_ESTIMATORS)
         else:
-            kw[k] = _check_number(f"{name}.{k}", v, default)
+            kw[k] = _check_number(label, v, default)
     return replace(base, **kw)
 
 
@@ -123,9 +124,7 @@ def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None) -> Sc
             tables[name] = _table(name, d[name], tables[name])
     for alias, (tname, fname) in FLAT_ALIASES.items():
         if alias in d:
-            tables[tname] = _table(tname, {fname: d[alias]}, tables[tname])
-            if alias == "friction":
-                pass
+            tables[tname] = _table(tname, {fname: d[alias]}, tables[tname], flat=True)
     for key in _TOP:
         if key not in d:
             continue

@@ -198,7 +198,7 @@ class Simulator:
 
     def _linear_velocity(self) -> None:
         """The paper's "linear interpolation" velocity field (SPEC §7; SciPy, CPU only)."""
-        from .reference.model import linear_velocity
+        from .reference import linear_velocity
 
         ws = self.ws
         for b in range(ws.batch):

@@ -1,0 +1,133 @@
+"""Command line: ``taichi-evac run | sweep | report | bench``.
+
+Bad arguments exit with status 2 and one line on stderr, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Optional, Sequence
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, status 2
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="simulate a batch of runs of one scenario and summarise it")
+    p.add_argument("--humans", type=int, default=None, help="N (default 250)")
+    p.add_argument("--robots", type=int, default=None, help="n (default 16)")
+    p.add_argument("--setup", default=None, help="none | static | dynamic (default none)")
+    p.add_argument("--controller", default=None,
+                   help="paper | paper-nonadaptive | naive | none (or a registered one)")
+    p.add_argument("--runs", type=int, default=1, help="B, runs in the batch (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="base seed S; run k uses (S, k)")
+    p.add_argument("--friction", type=float, default=None, help="human friction γ (default 0)")
+    p.add_argument("--T", type=float, default=None, help="horizon (default 80)")
+    p.add_argument("--dt", type=float, default=None, help="time step (default 0.1)")
+    p.add_argument("--grid", type=int, default=None, help="G cells a side (default 30)")
+    p.add_argument("--velocity", default=None, help="kernel | linear")
+    p.add_argument("--precision", default=None, help="f32 | f64 (default f64)")
+    p.add_argument("--arch", default=None, help="cpu | cuda | ...")
+    p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    p.add_argument("--config", default=None, help="a scenario TOML file; options override it")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_run)
+    try:  # trajectory and animation output (issue 6), when that module is present
+        from .io.cli import add_run_options
+    except ImportError:
+        pass
+    else:
+        add_run_options(p)
+
+
+def _scenario_from_args(args):
+    from .config import load_toml, scenario_from_dict
+
+    d = load_toml(args.config) if args.config else {}
+    for key in ("humans", "robots", "setup", "controller", "friction", "T", "dt", "grid",
+                "velocity", "precision", "arch"):
+        v = getattr(args, key)
+        if v is not None:
+            d[key] = v
+    return scenario_from_dict(d)
+
+
+def cmd_run(args) -> int:
+    from .config import scenario_to_dict
+    from .simulation import Simulator
+
+    s = _scenario_from_args(args)
+    if args.runs <= 0:
+        raise ValueError(f"runs: must be a positive integer (>= 1), got {args.runs}")
+    hook = getattr(args, "io_hook", None)
+    if hook is not None:
+        hook.validate(args, s)
+    t0 = time.perf_counter()
+    sim = Simulator(s, runs=args.runs, seed=args.seed, threads=args.threads)
+    if hook is not None:
+        res = hook.run(args, sim)
+    else:
+        res = sim.run()
+    seconds = time.perf_counter() - t0
+    rate, l2 = res.evacuation_rate, res.l2_error[:, -1]
+    if args.json:
+        out = {
+            "evacuation_rate": [float(x) for x in rate],
+            "l2_error_final": [float(x) for x in l2],
+            "safeguard_events": [int(x) for x in res.safeguard_events],
+            "eta_max_raw": [float(x) for x in res.eta_max_raw],
+            "nonfinite": [bool(x) for x in res.nonfinite],
+            "seed": args.seed,
+            "runs": args.runs,
+            "seconds": seconds,
+            "scenario": scenario_to_dict(s),
+        }
+        sys.stdout.write(json.dumps(out) + "\n")
+    else:
+        se = rate.std(ddof=1) / len(rate) ** 0.5 if len(rate) > 1 else float("nan")
+        print(f"{s.controller} controller, N={s.humans}, n={s.robots}, setup={s.setup}, "
+              f"γ={s.friction}, T={s.T}, {args.runs} run(s), seed {args.seed}")
+        print(f"evacuation rate: mean {rate.mean():.3f} ± {se:.3f} (s.e.), "
+              f"min {rate.min():.3f}, max {rate.max():.3f}")
+        print(f"final L2 error:  mean {l2.mean():.4f}, min {l2.min():.4f}, max {l2.max():.4f}")
+        if res.nonfinite.any():
+            print(f"warning: {int(res.nonfinite.sum())} run(s) saw NaN/inf")
+        print(f"seconds: {seconds:.2f} ({seconds / (args.runs * s.steps) * 1e3:.3f} ms per "
+              f"run-iteration, compilation included)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="taichi-evac", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_run(sub)
+    for mod, fn in (("taichi_evac.study.cli", "add_commands"), ("taichi_evac.bench", "add_commands")):
+        try:
+            module = __import__(mod, fromlist=[fn])
+        except ImportError:
+            continue
+        getattr(module, fn)(sub)
+    return p
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    from .config import ConfigError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, ValueError, TypeError, OSError, RuntimeError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        sys.stderr.write(f"taichi-evac {args.command}: error: {msg}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("taichi-evac: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,200 @@
+"""Every Taichi kernel against the NumPy reference (taichi_evac.reference), several seeds, f64 and
+f32, and the whole step against the reference step for a few iterations."""
+import numpy as np
+import pytest
+
+from conftest import SEEDS, close, dtype_of
+from taichi_evac import Scenario, Simulator
+from taichi_evac import reference as ref
+from taichi_evac.kernels import control as kc
+from taichi_evac.kernels import fields as kf
+from taichi_evac.kernels import humans as kh
+from taichi_evac.kernels import integrate as ki
+from taichi_evac.kernels import robots as kr
+from taichi_evac.state import initial_state
+
+
+def _sim(precision, B=3, **kw):
+    s = Scenario(precision=precision, **{"humans": 40, "robots": 5, **kw})
+    return Simulator(s, runs=B, seed=7)
+
+
+def _random_state(sim, seed):
+    """Random positions/velocities/arrows in the workspace, returned as float64 copies."""
+    rng = np.random.default_rng(seed)
+    ws, dt = sim.ws, sim.ws.dtype
+    ws.human_pos[:] = rng.random(ws.human_pos.shape).astype(dt)
+    ws.human_vel[:] = (0.1 * rng.standard_normal(ws.human_vel.shape)).astype(dt)
+    ws.robot_pos[:] = rng.random(ws.robot_pos.shape).astype(dt)
+    ws.robot_vel[:] = (0.05 * rng.standard_normal(ws.robot_vel.shape)).astype(dt)
+    ws.robot_theta[:] = (2 * np.pi * rng.random(ws.robot_theta.shape)).astype(dt)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_pair_forces(precision, seed):
+    sim = _sim(precision)
+    _random_state(sim, seed)
+    ws, hp = sim.ws, sim.scenario.human
+    out = np.zeros_like(ws.human_pos)
+    kh.pair_accel_kernel(ws.human_pos, hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a, out)
+    for b in range(ws.batch):
+        want = ref.pair_accel(ws.human_pos[b].astype(float), hp)
+        close(out[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed} run {b}")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("setup", ["none", "dynamic"])
+def test_human_accel(precision, seed, setup):
+    """Pair forces (one-exp path) + G1 + G2 + navigation force + friction."""
+    sim = _sim(precision, setup=setup, human=Scenario().human.__class__(friction=0.3))
+    _random_state(sim, seed)
+    s, ws = sim.scenario, sim.ws
+    t = 3.7
+    sim.obstacle_centers()
+    from taichi_evac.kernels import obstacles as ko
+    ko.obstacle_centers(s, ws, t, ws.obs_center)
+    kh.human_accel(s, ws, t, nav_on=True)
+    for b in range(ws.batch):
+        x, v = ws.human_pos[b].astype(float), ws.human_vel[b].astype(float)
+        st = {k: getattr(ws, k)[b].astype(float) for k in ("obs_center0", "obs_dir")}
+        centers = ref.squares_at(st, t, s)
+        want = ref.pair_accel(x, s.human) + ref.g1(t, s.human)
+        if setup != "none":
+            want = want + ref.g2(x, centers, s.obstacle)
+        want = want + ref.navigation_force(x, ws.robot_pos[b].astype(float),
+                                           ws.robot_theta[b].astype(float), s.robot)
+        want = want - s.human.friction * v
+        close(ws.human_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_robot_accel(precision, seed):
+    sim = _sim(precision, setup="static", robots=9)
+    _random_state(sim, seed)
+    s, ws = sim.scenario, sim.ws
+    sim.obstacle_centers()
+    kr.robot_accel(s, ws)
+    for b in range(ws.batch):
+        c = ws.obs_center[b].astype(float)
+        want = ref.robot_accel(ws.robot_pos[b].astype(float), ws.robot_vel[b].astype(float), c,
+                               s.robot, s.obstacle.side)
+        close(ws.robot_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_kde_and_velocity_field(precision, seed):
+    sim = _sim(precision, humans=120)
+    _random_state(sim, seed)
+    s, ws = sim.scenario, sim.ws
+    kf.estimate(s, ws)
+    for b in range(ws.batch):
+        rho, u = ref.kde(ws.human_pos[b].astype(float), ws.human_vel[b].astype(float), s.grid,
+                         s.estimator.bandwidth, s.estimator.velocity_eps)
+        close(ws.rho[b], rho, precision, scale=rho.max(), what=f"rho seed {seed}")
+        close(ws.u[b], u, precision, scale=np.abs(u).max(), what=f"u seed {seed}")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_grid_gradient_and_convolution(precision, seed):
+    sim = _sim(precision)
+    rng = np.random.default_rng(seed)
+    ws, s = sim.ws, sim.scenario
+    ws.rho[:] = rng.random(ws.rho.shape).astype(ws.dtype) * 5
+    grad = np.zeros(ws.rho.shape + (2,), ws.dtype)
+    conv = np.zeros_like(grad)
+    kf.gradient_kernel(ws.rho, grad)
+    kf.conv_gradU_kernel(ws.rho, ws.gradU_tab, conv)
+    for b in range(ws.batch):
+        r = ws.rho[b].astype(float)
+        g = ref.grid_gradient(r, 1.0 / s.grid)
+        close(grad[b], g, precision, scale=np.abs(g).max(), what="gradient")
+        c = ref.conv_gradU(r, s.human, s.grid)
+        close(conv[b], c, precision, scale=np.abs(c).max(), what="conv")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("controller", ["paper", "paper-nonadaptive"])
+def test_direction_controller(precision, seed, controller):
+    """u_d, ŵ, F_d, D_i, active set and η over two iterations (the second has ∂t terms)."""
+    sim = _sim(precision, humans=150, robots=12, controller=controller)
+    s, ws = sim.scenario, sim.ws
+    ctrl = [dict(w=np.zeros((2, 25)), ud=None, Fd=None) for _ in range(ws.batch)]
+    for it in range(2):
+        _random_state(sim, 100 * seed + it)
+        kf.estimate(s, ws)
+        sim.controller.update(sim, first=(it == 0))
+        for b in range(ws.batch):
+            c = ctrl[b]
+            out = ref.paper_direction(ws.rho[b].astype(float), ws.u[b].astype(float),
+                                      ws.rho_star_np, ws.robot_pos[b].astype(float),
+                                      ws.robot_theta[b].astype(float), ws.robot_vel[b].astype(float),
+                                      c["w"], c["ud"], c["Fd"], s, adaptive=(controller == "paper"))
+            c.update(w=out["w_hat"], ud=out["ud"], Fd=out["Fd"])
+            what = f"seed {seed} it {it} run {b}"
+            close(ws.ud[b], out["ud"], precision, scale=np.abs(out["ud"]).max(), what="ud " + what)
+            close(ws.w_hat[b], out["w_hat"], precision, scale=max(np.abs(out["w_hat"]).max(), 1e-3),
+                  what="w " + what)
+            close(ws.Fd[b], out["Fd"], precision, scale=np.abs(out["Fd"]).max(), what="Fd " + what)
+            close(ws.robot_D[b], out["D"], precision, scale=np.abs(out["D"]).max(), what="D " + what)
+            # the active test and η are ill-conditioned where |D_i| is tiny: compare robots
+            # that are clearly active in both
+            clear = out["active"] & (np.abs(out["D"]) > 1e-3 * np.abs(out["D"]).max())
+            assert np.array_equal(ws.robot_active[b].astype(bool)[clear], out["active"][clear]), what
+            close(ws.robot_eta[b][clear], out["eta"][clear], precision,
+                  scale=s.gains.eta_max * (1 if precision == "f64" else 10), what="eta " + what)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_naive_arrows(precision, seed):
+    sim = _sim(precision, controller="naive",
+               safe_locations=((0.8, 0.5), (0.2, 0.9)))
+    _random_state(sim, seed)
+    sim.controller.update(sim, first=True)
+    for b in range(sim.ws.batch):
+        want = ref.naive_theta(sim.ws.robot_pos[b].astype(float), sim.scenario.safe_locations)
+        d = np.angle(np.exp(1j * (sim.ws.robot_theta[b] - want)))  # compare on the circle
+        close(d, np.zeros_like(d), precision, scale=10, what=f"seed {seed}")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_integrate_walls(precision, seed):
+    sim = _sim(precision)
+    _random_state(sim, seed)
+    ws, s = sim.ws, sim.scenario
+    rng = np.random.default_rng(seed + 50)
+    ws.human_acc[:] = (3 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
+    x0, v0 = ws.human_pos.astype(float), ws.human_vel.astype(float)
+    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    ki.integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 0,
+                               s.obstacle.side / 2, s.dt, events)
+    for b in range(ws.batch):
+        v = v0[b] + s.dt * ws.human_acc[b].astype(float)
+        x = x0[b] + s.dt * v
+        x, v = ref.reflect_walls(x, v)
+        close(ws.human_pos[b], x, precision, what="pos")
+        close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what="vel")
+
+
+@pytest.mark.parametrize("controller", ["paper", "naive", "none"])
+@pytest.mark.parametrize("setup", ["none", "dynamic"])
+def test_whole_step_matches_reference(precision, controller, setup):
+    """A few whole iterations of the batched simulator against the reference step, run by run."""
+    s = Scenario(humans=60, robots=6, setup=setup, controller=controller, precision=precision,
+                 human=Scenario().human.__class__(friction=0.2))
+    steps = 4 if precision == "f64" else 2
+    sim = Simulator(s, runs=2, seed=3)
+    sim.step(steps)
+    dt = dtype_of(precision)
+    init = initial_state(s, 3, 2)
+    for b in range(2):
+        st = {k: getattr(init, k)[b].astype(dt) for k in ref.STATE_KEYS}
+        cs: dict = {}
+        for it in range(steps):
+            st = ref.step(st, it, s, cs)
+            st.pop("diag")
+        for k in ("human_pos", "human_vel", "robot_pos", "robot_vel"):
+            got = getattr(sim.state, k)[b]
+            close(got, st[k], precision, scale=max(np.abs(st[k]).max(), 1e-3),
+                  what=f"{k} run {b}")
+        d = np.angle(np.exp(1j * (sim.state.robot_theta[b] - st["robot_theta"])))
+        close(d, np.zeros_like(d), precision, scale=10, what="theta")
