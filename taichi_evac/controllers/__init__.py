@@ -52,6 +52,6 @@ def get(name: str) -> Type[Controller]:
         raise ValueError(f"controller: unknown value {name!r}; allowed: {', '.join(_REGISTRY)}") from None
 
 
-from . import baselines, paper  # noqa: E402,F401  (register the built-in controllers)
+from . import paper, baselines  # noqa: E402,F401  (register the built-in controllers)
 
 __all__ = ["Controller", "register", "available", "get"]

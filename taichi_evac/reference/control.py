@@ -1,0 +1,111 @@
+"""Plain NumPy reference of the direction controllers (SPEC §8, §9).
+
+"paper" / "paper-nonadaptive": eq:ud, eq:ANN, eq:update law, eq:Fd, eq:controllability,
+eq:direction controller, in the order of [S-18]. "naive": arrows at the nearest safe location
+(not in the paper). Integrals are Σ_a f(x_a) Δx² [S-1].
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..params import Scenario
+from .fields import (conv_gradU, convective, grid_gradient, grid_points, integrate,
+                     rbf_basis)
+from .model import kbar, kbar_grad
+
+
+def paper_direction(rho, u, rho_star, robot_pos, robot_theta, robot_vel, w_hat,
+                    ud_prev, Fd_prev, scenario: Scenario, adaptive: bool = True) -> dict:
+    """One iteration of the paper's direction controller (SPEC §8).
+
+    Inputs at time t: rho (G, G), u (G, G, 2), rho_star (G, G), robot_pos (n, 2),
+    robot_theta (n,), robot_vel (n, 2), w_hat (2, M) = ŵ(t), ud_prev / Fd_prev (G, G, 2) the
+    values of the previous iteration or None at the first one [S-3].
+    Returns eta (n,) clipped [S-21], eta_raw (n,), w_hat (2, M) = ŵ(t+dt), ud, Fd (G, G, 2),
+    A, B (scalars), D (n,), active (n,) bool, rho_tilde (G, G), u_tilde (G, G, 2).
+    With adaptive=False, ŵ ≡ 0 (Theorem 2, "paper-nonadaptive").
+    """
+    rho = np.asarray(rho)
+    ft = rho.dtype
+    u = np.asarray(u, dtype=ft)
+    rho_star = np.asarray(rho_star, dtype=ft)
+    r = np.asarray(robot_pos, dtype=ft)
+    th = np.asarray(robot_theta, dtype=ft)
+    rv = np.asarray(robot_vel, dtype=ft)
+    g, rp, hp = scenario.gains, scenario.robot, scenario.human
+    G = rho.shape[0]
+    dx = 1.0 / G
+    dt = scenario.dt
+    dA = dx * dx  # [S-1]
+
+    # ρ̃ = ρ - ρ*, u_d = -k_ρ ∇ρ̃ with k_ρ = k_rho / max(|∇ρ̃|, floor) pointwise
+    rho_tilde = rho - rho_star
+    grad_rt = grid_gradient(rho_tilde, dx)  # [S-2]
+    gnorm = np.sqrt(np.sum(grad_rt * grad_rt, axis=-1))
+    k_rho = g.k_rho / np.maximum(gnorm, g.grad_floor)
+    ud = -k_rho[..., None] * grad_rt  # eq:ud
+    u_tilde = u - ud
+
+    # ŵ(t+dt) = ŵ + dt Γ (∫ φ ũ dx - k_w ŵ), explicit Euler; row c = force component c
+    phi = rbf_basis(G, g.rbf_lattice, g.rbf_width, ft)  # (M, G, G) [S-19]
+    w = np.asarray(w_hat, dtype=ft)
+    if adaptive:
+        phi_u = np.einsum("mik,ikc->cm", phi, u_tilde) * dA  # ∫ φ ũ dx, (2, M)
+        w_new = w + dt * g.Gamma * (phi_u - g.k_w * w)  # eq:update law
+    else:
+        w_new = np.zeros_like(w)  # Theorem 2: ŵ ≡ 0
+    phiT_w = np.einsum("cm,mik->ikc", w_new, phi)  # φᵀŵ (G, G, 2), eq:ANN
+
+    dud_dt = np.zeros_like(ud) if ud_prev is None else (ud - np.asarray(ud_prev, ft)) / dt  # [S-3]
+    Fd = (-g.k_u * u_tilde - rho[..., None] * grad_rt + convective(u, dx)
+          + conv_gradU(rho, hp, G) - phiT_w + dud_dt)  # eq:Fd
+    dFd_dt = np.zeros_like(Fd) if Fd_prev is None else (Fd - np.asarray(Fd_prev, ft)) / dt  # [S-3]
+
+    # per-robot fields on the grid
+    X = grid_points(G, ft)  # (G, G, 2)
+    xi = X[None, :, :, :] - r[:, None, None, :]  # (n, G, G, 2) x_a - r_i
+    Kb = kbar(xi, rp)  # (n, G, G)
+    cos, sin = np.cos(th), np.sin(th)
+    e = np.stack([cos, sin], axis=-1)  # (n, 2)
+    F = np.einsum("nik,nc->ikc", Kb, e)  # eq:navigation force at the cell centres
+    F_theta = Kb[..., None] * np.stack([-sin, cos], axis=-1)[:, None, None, :]  # F_θ^i (n,G,G,2)
+    gK = kbar_grad(xi, rp)  # (n, G, G, 2)
+    gK_rdot = np.einsum("nikc,nc->nik", gK, rv)  # ∇K̄(x - r_k)·ṙ_k
+    Fxi_rdot = np.einsum("nik,nc->ikc", gK_rdot, e)  # Σ_k F_ξ^k ṙ_k (eq:navigation force dynamics)
+
+    F_tilde = F - Fd
+    A = integrate(np.sum(F_tilde * (u_tilde - dFd_dt - Fxi_rdot), axis=-1), G)  # eq:direction controller
+    B = integrate(np.sum(F_tilde * F_tilde, axis=-1), G)  # eq:direction controller (k_η term)
+    in_omega = np.sum(xi * xi, axis=-1) < rp.K_radius ** 2  # Ω_i (n, G, G)
+    D = np.sum(np.where(in_omega, np.sum(F_tilde[None] * F_theta, axis=-1), 0), axis=(1, 2)) * dA
+    # [S-20] eq:controllability: |D_i| > tol ‖F̃‖_{L²(Ω_i)} ‖F_θ^i‖_{L²}
+    nF_i = np.sqrt(np.sum(np.where(in_omega, np.sum(F_tilde * F_tilde, axis=-1)[None], 0),
+                          axis=(1, 2)) * dA)
+    nFth = np.sqrt(np.sum(F_theta * F_theta, axis=(1, 2, 3)) * dA)
+    active = np.abs(D) > g.active_tol * nF_i * nFth  # [S-20]
+    n_active = int(np.count_nonzero(active))
+    beta = np.where(active, 1.0 / max(n_active, 1), 0).astype(ft)  # β_i = 1/n'
+    safe_D = np.where(active, D, 1)
+    eta_raw = np.where(active, -(beta * A + g.k_eta * B) / safe_D, 0).astype(ft)  # eq:direction controller
+    eta = np.clip(eta_raw, -g.eta_max, g.eta_max).astype(ft)  # [S-21] not in the paper: clip
+    return dict(eta=eta, eta_raw=eta_raw, w_hat=w_new, ud=ud, Fd=Fd, A=A, B=B, D=D,
+                active=active, rho_tilde=rho_tilde, u_tilde=u_tilde)
+
+
+def naive_theta(robot_pos, safe_locations) -> np.ndarray:
+    """Not in the paper (SPEC §9 "naive"): θ_i = atan2(μ - r_i) toward the nearest safe
+    location μ, wrapped to [0, 2π).  (n, 2) -> (n,)."""
+    r = np.asarray(robot_pos)
+    mus = np.asarray(safe_locations, dtype=r.dtype).reshape(-1, 2)
+    d = mus[None, :, :] - r[:, None, :]  # (n, S, 2)
+    nearest = np.argmin(np.sum(d * d, axis=-1), axis=1)
+    v = d[np.arange(len(r)), nearest]
+    return wrap_angle(np.arctan2(v[:, 1], v[:, 0]))
+
+
+def wrap_angle(theta):
+    """θ into [0, 2π)."""
+    th = np.asarray(theta)
+    two_pi = 2 * np.pi
+    out = np.mod(th, two_pi)
+    return np.where(out >= two_pi, out - two_pi, out).astype(th.dtype, copy=False)  # mod can round up to 2π

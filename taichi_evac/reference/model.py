@@ -1,0 +1,190 @@
+"""Plain NumPy reference of the microscopic model: humans, obstacles, robots (SPEC §2-§6).
+
+One run at a time, no batch axis. Shapes: N humans, n robots, L obstacles, P query points.
+Every function computes in the floating dtype of its array inputs (float64 or float32); scalar
+parameters are Python floats, which NumPy treats as "weak" and so never promote float32.
+
+This is a literal reading of SPEC.md and the paper (Zheng et al., arXiv 2302.14752), written
+independently of the Taichi kernels so the two can be compared.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..params import HumanParams, ObstacleParams, RobotParams
+
+
+# ----------------------------------------------------------------------------- humans
+def grad_U(xi: np.ndarray, hp: HumanParams) -> np.ndarray:
+    """∇U(ξ) for ξ (..., 2), U(ξ) = C_r e^{-|ξ|/σ_r} - C_a e^{-|ξ|/σ_a}  (eq:human social force).
+
+    ∇U(ξ) = U'(|ξ|) ξ/|ξ| with U'(r) = -(C_r/σ_r) e^{-r/σ_r} + (C_a/σ_a) e^{-r/σ_a}; ∇U(0) = 0
+    (U is not differentiable at 0; a coincident pair exerts no force) [S-17].
+    """
+    xi = np.asarray(xi)
+    r = np.sqrt(np.sum(xi * xi, axis=-1))
+    dU = (-(hp.C_r / hp.sigma_r) * np.exp(-r / hp.sigma_r)
+          + (hp.C_a / hp.sigma_a) * np.exp(-r / hp.sigma_a))  # eq:human social force, U'(r)
+    pos = r > 0
+    coef = np.where(pos, dU / np.where(pos, r, 1), 0).astype(xi.dtype, copy=False)
+    return coef[..., None] * xi
+
+
+def pair_accel(human_pos: np.ndarray, hp: HumanParams) -> np.ndarray:
+    """-(1/N) Σ_{k≠j} ∇U(x_j - x_k), all pairs (eq:human model, SPEC §2).  (N, 2) -> (N, 2)."""
+    x = np.asarray(human_pos)
+    N = x.shape[0]
+    if N == 0:
+        return np.zeros_like(x)
+    diff = x[:, None, :] - x[None, :, :]  # (N, N, 2) ξ = x_j - x_k; diagonal 0 -> ∇U(0) = 0
+    return -(1.0 / N) * grad_U(diff, hp).sum(axis=1)  # eq:human model
+
+
+def g1(t: float, hp: HumanParams, dtype=np.float64) -> np.ndarray:
+    """G1(x, t) = -a sin(ω t) [1, 1], spatially uniform (SPEC §2; the paper's G_1).  -> (2,)."""
+    v = -hp.g1_amplitude * math.sin(hp.g1_omega * float(t))
+    return np.array([v, v], dtype=dtype)
+
+
+# ----------------------------------------------------------------------------- obstacles
+def obstacle_centers(center0: np.ndarray, direction: np.ndarray, t: float,
+                     op: ObstacleParams) -> np.ndarray:
+    """c(t) = c0 + A sin(ω t) dir (SPEC §3; dir = 0 for static squares).  (L, 2) -> (L, 2)."""
+    c0 = np.asarray(center0)
+    s = op.amplitude * math.sin(op.omega * float(t))
+    return c0 + s * np.asarray(direction, dtype=c0.dtype)
+
+
+def nearest_points(points: np.ndarray, centers: np.ndarray, side: float) -> np.ndarray:
+    """Nearest point s_l of each (solid) square to each point [S-6].  (P,2),(L,2) -> (P,L,2).
+
+    A point inside a square is its own nearest point (distance 0)."""
+    p = np.asarray(points)
+    c = np.asarray(centers, dtype=p.dtype)
+    half = side / 2
+    return np.clip(p[:, None, :], (c - half)[None, :, :], (c + half)[None, :, :])
+
+
+def g2(human_pos: np.ndarray, centers: np.ndarray, op: ObstacleParams) -> np.ndarray:
+    """G2(x_j) = Σ_l k (x_j - s_l)/d³ over squares with d = |x_j - s_l| <= range, d floored at
+    `g2_floor` [S-7] (the paper's G_2 = -∇ Σ k/|x_j - s_l|).  (N, 2), (L, 2) -> (N, 2)."""
+    x = np.asarray(human_pos)
+    if len(centers) == 0:
+        return np.zeros_like(x)
+    s = nearest_points(x, centers, op.side)  # [S-6]
+    xi = x[:, None, :] - s  # (N, L, 2)
+    d = np.sqrt(np.sum(xi * xi, axis=-1))
+    df = np.maximum(d, op.g2_floor)  # [S-7] floor
+    coef = np.where(d <= op.g2_range, op.g2_strength / df ** 3, 0).astype(x.dtype, copy=False)
+    return np.sum(coef[..., None] * xi, axis=1)  # [S-7]
+
+
+def inside_squares(points: np.ndarray, centers: np.ndarray, side: float) -> np.ndarray:
+    """(P, L) mask: point strictly inside square l."""
+    p = np.asarray(points)
+    c = np.asarray(centers, dtype=p.dtype)
+    return np.all(np.abs(p[:, None, :] - c[None, :, :]) < side / 2, axis=-1)
+
+
+def safeguard(pos: np.ndarray, vel: np.ndarray, centers: np.ndarray, side: float):
+    """[S-8] not in the paper: an agent strictly inside a square is put on the square's nearest
+    face, and its velocity component along that face's outward normal is reversed if it points
+    inward.  Returns (pos, vel, events) with new arrays; events = number of agents moved."""
+    pos = np.array(pos, copy=True)
+    vel = np.array(vel, copy=True)
+    events = 0
+    half = side / 2
+    c = np.asarray(centers, dtype=pos.dtype)
+    for l in range(len(c)):  # squares are apart by `gap` [S-5]: one move cannot enter another
+        inside = np.all(np.abs(pos - c[l]) < half, axis=-1)
+        for j in np.nonzero(inside)[0]:
+            x, y = pos[j]
+            # distance to the faces: left, right, bottom, top (ties: first in this order)
+            dist = [x - (c[l, 0] - half), (c[l, 0] + half) - x,
+                    y - (c[l, 1] - half), (c[l, 1] + half) - y]
+            f = int(np.argmin(dist))
+            axis = f // 2
+            outward = -1.0 if f % 2 == 0 else 1.0  # outward normal component along `axis`
+            face = pos.dtype.type(c[l, axis] + outward * half)
+            # c ± half may round so that |p - c| < half still holds: step outward by ulps
+            # until the point is on the face as the strict-inside test sees it
+            while abs(face - c[l, axis]) < half:
+                face = np.nextafter(face, pos.dtype.type(outward * np.inf))
+            pos[j, axis] = face
+            if vel[j, axis] * outward < 0:  # points inward -> reverse the normal component
+                vel[j, axis] = -vel[j, axis]
+            events += 1
+    return pos, vel, events
+
+
+def reflect_walls(pos: np.ndarray, vel: np.ndarray):
+    """[S-9] Fold positions back into [0, 1]² and reverse the velocity component that crossed,
+    x and y separately (the zero-flux condition eq:BC realised microscopically)."""
+    pos = np.array(pos, copy=True)
+    vel = np.array(vel, copy=True)
+    for a in range(2):
+        lo = pos[:, a] < 0
+        pos[lo, a] = -pos[lo, a]
+        hi = pos[:, a] > 1
+        pos[hi, a] = 2 - pos[hi, a]
+        vel[lo | hi, a] = -vel[lo | hi, a]
+    # only a step longer than the domain could still be outside: keep it in Ω (not in the SPEC)
+    np.clip(pos, 0, 1, out=pos)
+    return pos, vel
+
+
+# ----------------------------------------------------------------------------- robots
+def kbar(xi: np.ndarray, rp: RobotParams) -> np.ndarray:
+    """K̄(ξ) = a exp(-|ξ|²/w) for |ξ| < radius, else 0 (eq:human-robot force, SPEC §6).
+    (..., 2) -> (...)."""
+    xi = np.asarray(xi)
+    r2 = np.sum(xi * xi, axis=-1)
+    val = rp.K_amplitude * np.exp(-r2 / rp.K_width)
+    return np.where(r2 < rp.K_radius ** 2, val, 0).astype(xi.dtype, copy=False)
+
+
+def kbar_grad(xi: np.ndarray, rp: RobotParams) -> np.ndarray:
+    """∇K̄(ξ) = -(2ξ/w) K̄(ξ) inside the support, 0 outside (the jump is ignored, SPEC §6)."""
+    xi = np.asarray(xi)
+    return (-2.0 / rp.K_width) * kbar(xi, rp)[..., None] * xi
+
+
+def navigation_force(points: np.ndarray, robot_pos: np.ndarray, robot_theta: np.ndarray,
+                     rp: RobotParams) -> np.ndarray:
+    """F(x) = Σ_i K̄(x - r_i) [cos θ_i, sin θ_i] (eq:navigation force, eq:human-robot force).
+    (P, 2), (n, 2), (n,) -> (P, 2)."""
+    p = np.asarray(points)
+    r = np.asarray(robot_pos, dtype=p.dtype)
+    th = np.asarray(robot_theta, dtype=p.dtype)
+    K = kbar(p[:, None, :] - r[None, :, :], rp)  # (P, n)
+    e = np.stack([np.cos(th), np.sin(th)], axis=-1)  # (n, 2)
+    return K @ e  # eq:navigation force
+
+
+def robot_accel(robot_pos: np.ndarray, robot_vel: np.ndarray, centers: np.ndarray,
+                rp: RobotParams, side: float) -> np.ndarray:
+    """τ_i = (f_i - ν ṙ_i)/m_i (eq:position controller), with
+    f_i = k_r Σ_{k≠i} (r_i - r_k)/|r_i - r_k|³ + k_o Σ_l (r_i - s_l)/|r_i - s_l|³, the obstacles
+    being every square (nearest point [S-6]) and the four walls (nearest wall point); every
+    distance, robot-robot too, floored at `distance_floor` [S-12].  (n,2),(n,2),(L,2) -> (n,2)."""
+    r = np.asarray(robot_pos)
+    v = np.asarray(robot_vel, dtype=r.dtype)
+    fl = rp.distance_floor
+
+    def repel(xi):  # xi (..., 2) -> xi / max(|xi|, floor)³  [S-12]
+        d = np.maximum(np.sqrt(np.sum(xi * xi, axis=-1)), fl)
+        return xi / (d ** 3)[..., None]
+
+    # robot-robot: the diagonal is ξ = 0, so it contributes 0 even with the floor
+    f = rp.k_r * repel(r[:, None, :] - r[None, :, :]).sum(axis=1)  # eq:position controller
+    # walls x=0, x=1, y=0, y=1: nearest points (0, y), (1, y), (x, 0), (x, 1)
+    zero, one = np.zeros_like(r[:, 0]), np.ones_like(r[:, 0])
+    walls = np.stack([np.stack([zero, r[:, 1]], -1), np.stack([one, r[:, 1]], -1),
+                      np.stack([r[:, 0], zero], -1), np.stack([r[:, 0], one], -1)], axis=1)
+    s = walls
+    if len(centers):
+        s = np.concatenate([nearest_points(r, centers, side), walls], axis=1)  # [S-6], [S-12]
+    f = f + rp.k_o * repel(r[:, None, :] - s).sum(axis=1)  # eq:position controller
+    return (f - rp.nu * v) / rp.mass  # eq:position controller, τ = (f - ν ṙ)/m  [S-10]

@@ -1,0 +1,214 @@
+"""Plain NumPy reference of one iteration and of one run (SPEC §8 order, §10 outputs).
+
+Per iteration, from t = it·dt to t + dt [S-18]: obstacles at t → estimate ρ, u → controller
+(θ, η) → accelerations at t → semi-implicit Euler [S-13] → walls [S-9] → safeguard against the
+squares at t + dt [S-8].
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..params import Scenario
+from ..state import initial_run
+from .control import naive_theta, paper_direction, wrap_angle
+from .fields import kde, l2_norm, linear_velocity, target_density
+from .model import (g1, g2, navigation_force, obstacle_centers, pair_accel, reflect_walls,
+                    robot_accel, safeguard)
+
+STATE_KEYS = ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta",
+              "obs_center0", "obs_dir", "w_hat")
+CONTROLLERS = ("paper", "paper-nonadaptive", "naive", "none")
+
+
+def squares_at(st: dict, t: float, scenario: Scenario) -> np.ndarray:
+    """Centres of the real obstacles at time t, (L, 2); (0, 2) for the setup "none" (whose state
+    carries one unused slot)."""
+    L = scenario.n_obstacles
+    c0 = np.asarray(st["obs_center0"])[:L]
+    return obstacle_centers(c0, np.asarray(st["obs_dir"])[:L], t, scenario.obstacle)
+
+
+def estimate(human_pos, human_vel, scenario: Scenario):
+    """ρ (G, G) by eq:KDE [S-14] and u (G, G, 2) by the scenario's velocity estimator."""
+    est = scenario.estimator
+    rho, u = kde(human_pos, human_vel, scenario.grid, est.bandwidth, est.velocity_eps)
+    if est.velocity == "linear":
+        u = linear_velocity(human_pos, human_vel, scenario.grid)
+    elif est.velocity != "kernel":
+        raise ValueError(f"unknown velocity estimator {est.velocity!r}")
+    return rho, u
+
+
+def _rho_star(scenario: Scenario, ctrl_state: dict, dtype) -> np.ndarray:
+    rs = ctrl_state.get("rho_star")
+    if rs is None or rs.dtype != dtype or rs.shape != (scenario.grid, scenario.grid):
+        rs = target_density(scenario.safe_locations, scenario.estimator.target_sigma,
+                            scenario.grid, dtype)
+        ctrl_state["rho_star"] = rs
+    return rs
+
+
+def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
+    """One iteration from t = it·dt to t + dt of one run (SPEC §8 order [S-18]).
+
+    `st` holds the arrays of `initial_run` (any float dtype; the step computes in
+    st["human_pos"].dtype). `ctrl_state` (mutated in place) carries "w_hat", "ud_prev",
+    "Fd_prev" (and a cached "rho_star") between iterations; start with {}.
+    Returns a dict with the state keys at t + dt and "diag": a dict of
+    l2_error (‖ρ̃(t)‖, from the ρ of the start of the step), rho, u (the estimates at t),
+    eta, eta_raw (n,), eta_raw_max_abs, safeguard_events (humans + robots),
+    safeguard_humans, safeguard_robots, theta_used (θ(t) of the navigation force).
+    """
+    ctrl = scenario.controller
+    if ctrl not in CONTROLLERS:
+        raise ValueError(f"unknown controller {ctrl!r}")
+    ft = np.asarray(st["human_pos"]).dtype
+    x = np.asarray(st["human_pos"])
+    v = np.asarray(st["human_vel"], ft)
+    r = np.asarray(st["robot_pos"], ft)
+    rv = np.asarray(st["robot_vel"], ft)
+    th = np.asarray(st["robot_theta"], ft)
+    dt = scenario.dt
+    t = it * dt
+    G = scenario.grid
+    op, rp, hp = scenario.obstacle, scenario.robot, scenario.human
+    has_obstacles = scenario.setup != "none"
+
+    centers_t = squares_at(st, t, scenario).astype(ft)  # obstacles at time t
+
+    # 1. estimate ρ, u (eq:KDE, [S-14], [S-15])
+    rho, u = estimate(x, v, scenario)
+    rho_star = _rho_star(scenario, ctrl_state, ft)
+    l2 = l2_norm(rho - rho_star, G)  # SPEC §10, at time t
+
+    # 2. controller: θ(t) used by the navigation force, η(t) for θ̇
+    eta = np.zeros_like(th)
+    eta_raw = np.zeros_like(th)
+    if ctrl in ("paper", "paper-nonadaptive"):
+        w = ctrl_state.get("w_hat")
+        if w is None:
+            w = np.asarray(st["w_hat"], ft)
+        out = paper_direction(rho, u, rho_star, r, th, rv, w, ctrl_state.get("ud_prev"),
+                              ctrl_state.get("Fd_prev"), scenario,
+                              adaptive=(ctrl == "paper"))
+        eta, eta_raw = out["eta"], out["eta_raw"]
+        ctrl_state["w_hat"] = out["w_hat"]
+        ctrl_state["ud_prev"] = out["ud"]
+        ctrl_state["Fd_prev"] = out["Fd"]
+        w_new = out["w_hat"]
+    else:
+        w_new = np.asarray(st["w_hat"], ft)
+        if ctrl == "naive":  # not in the paper: θ(t) set before this step's navigation force
+            th = naive_theta(r, scenario.safe_locations).astype(ft)
+
+    # 3. accelerations at time t
+    a_h = pair_accel(x, hp) + g1(t, hp, ft)  # eq:human model, G1
+    if has_obstacles:
+        a_h = a_h + g2(x, centers_t, op)  # [S-7] G2 at the squares' positions at t
+    if ctrl != "none":
+        a_h = a_h + navigation_force(x, r, th, rp)  # eq:navigation force
+    a_h = a_h - hp.friction * v  # [S-4] not in the paper: friction γ (default 0)
+    a_r = robot_accel(r, rv, centers_t, rp, op.side)  # eq:position controller [S-12]
+
+    # 4. semi-implicit Euler [S-13]
+    v_new = v + dt * a_h
+    x_new = x + dt * v_new
+    rv_new = rv + dt * a_r
+    r_new = r + dt * rv_new
+    th_new = wrap_angle(th + dt * eta)  # eq:robot model, θ̇ = η, θ in [0, 2π)
+
+    # 5. walls [S-9], then 6. safeguard against the squares at t + dt [S-8]
+    x_new, v_new = reflect_walls(x_new, v_new)
+    r_new, rv_new = reflect_walls(r_new, rv_new)
+    ev_h = ev_r = 0
+    if has_obstacles:
+        centers_next = squares_at(st, (it + 1) * dt, scenario).astype(ft)  # time t + dt
+        x_new, v_new, ev_h = safeguard(x_new, v_new, centers_next, op.side)
+        r_new, rv_new, ev_r = safeguard(r_new, rv_new, centers_next, op.side)
+
+    new = dict(human_pos=x_new, human_vel=v_new, robot_pos=r_new, robot_vel=rv_new,
+               robot_theta=th_new, obs_center0=st["obs_center0"], obs_dir=st["obs_dir"],
+               w_hat=w_new)
+    new["diag"] = dict(
+        l2_error=l2, rho=rho, u=u, eta=eta, eta_raw=eta_raw,
+        eta_raw_max_abs=float(np.max(np.abs(eta_raw))) if eta_raw.size else 0.0,
+        safeguard_events=ev_h + ev_r, safeguard_humans=ev_h, safeguard_robots=ev_r,
+        theta_used=th,
+    )
+    return new
+
+
+def evacuation_rate(human_pos, scenario: Scenario) -> float:
+    """Fraction of humans within evac_radius of any safe location (SPEC §10)."""
+    x = np.asarray(human_pos, np.float64)
+    mus = np.asarray(scenario.safe_locations, np.float64).reshape(-1, 2)
+    d = np.sqrt(np.sum((x[:, None, :] - mus[None, :, :]) ** 2, axis=-1))
+    return float(np.mean(np.any(d < scenario.evac_radius, axis=1))) if len(x) else 0.0
+
+
+def _snapshot(st: dict, t: float, rho, u, theta_used, scenario: Scenario) -> dict:
+    """State at time t before the iteration moves anything. robot_theta is the stored θ;
+    robot_theta_used the θ(t) of the navigation force (they differ for "naive" only)."""
+    return dict(t=float(t), human_pos=np.array(st["human_pos"]),
+                human_vel=np.array(st["human_vel"]), robot_pos=np.array(st["robot_pos"]),
+                robot_theta=np.array(st["robot_theta"]),
+                robot_theta_used=np.array(theta_used), rho=np.array(rho), u=np.array(u),
+                obs_center=squares_at(st, t, scenario))
+
+
+def _finite(st: dict) -> bool:
+    return all(np.all(np.isfinite(st[k])) for k in ("human_pos", "human_vel", "robot_pos",
+                                                     "robot_vel", "robot_theta", "w_hat"))
+
+
+def simulate(scenario: Scenario, seed: int, run: int = 0, snapshot_times=(), *,
+             dtype=np.float64) -> dict:
+    """One run of K = scenario.steps iterations from `initial_run(scenario, seed, run)`.
+
+    Returns evacuation_rate (float, at T), l2_error (K+1,) (entry k at time k·dt; the last from
+    a KDE of the final state), safeguard_events (int), eta_max_raw (float, max |η| before the
+    clip), nonfinite (bool), snapshots (list of dicts t, human_pos, human_vel, robot_pos,
+    robot_theta, robot_theta_used, rho, u, obs_center, taken at iteration round(t/dt) before it
+    moves anything; t = T uses the final state). `dtype` (not in the brief's signature): the working precision.
+    """
+    K = scenario.steps
+    dt = scenario.dt
+    snap_it = {}
+    for ts in snapshot_times:
+        k = int(round(float(ts) / dt))
+        if not 0 <= k <= K:
+            raise ValueError(f"snapshot time {ts} outside [0, T={scenario.T}]")
+        snap_it.setdefault(k, []).append(float(ts))
+    st = {k: np.asarray(a, dtype=dtype) for k, a in initial_run(scenario, seed, run).items()}
+    ctrl_state: dict = {}
+    l2 = np.empty(K + 1)
+    events = 0
+    eta_max = 0.0
+    nonfinite = False
+    snaps = []
+    for it in range(K):
+        out = step(st, it, scenario, ctrl_state)
+        d = out.pop("diag")
+        l2[it] = d["l2_error"]
+        events += d["safeguard_events"]
+        eta_max = max(eta_max, d["eta_raw_max_abs"])
+        for _ in snap_it.get(it, ()):
+            snaps.append(_snapshot(st, it * dt, d["rho"], d["u"], d["theta_used"], scenario))
+        st = out
+        if not nonfinite and not (_finite(st) and math.isfinite(d["l2_error"])
+                                  and math.isfinite(d["eta_raw_max_abs"])):
+            nonfinite = True
+    rho, u = estimate(st["human_pos"], st["human_vel"], scenario)
+    l2[K] = l2_norm(rho - _rho_star(scenario, ctrl_state, rho.dtype), scenario.grid)
+    th_final = st["robot_theta"]
+    if scenario.controller == "naive":
+        th_final = naive_theta(st["robot_pos"], scenario.safe_locations).astype(rho.dtype)
+    for _ in snap_it.get(K, ()):
+        snaps.append(_snapshot(st, K * dt, rho, u, th_final, scenario))
+    nonfinite = nonfinite or not math.isfinite(l2[K])
+    snaps.sort(key=lambda s: s["t"])
+    return dict(evacuation_rate=evacuation_rate(st["human_pos"], scenario), l2_error=l2,
+                safeguard_events=int(events), eta_max_raw=float(eta_max),
+                nonfinite=bool(nonfinite), snapshots=snaps)

@@ -1,0 +1,88 @@
+"""Bad input: one clear line naming the key and what is allowed, before any kernel runs."""
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from taichi_evac import ConfigError, Scenario, scenario_from_dict, scenario_to_dict
+from taichi_evac.config import load_scenario
+
+
+@pytest.mark.parametrize("d, key, allowed", [
+    ({"humans": 0}, "humans", "positive integer"),
+    ({"humans": -5}, "humans", "positive integer"),
+    ({"robots": 0}, "robots", "positive integer"),
+    ({"humans": 2.5}, "humans", "integer"),
+    ({"dt": 0}, "dt", "> 0"),
+    ({"dt": -0.1}, "dt", "> 0"),
+    ({"T": math.nan}, "T", "finite"),
+    ({"friction": math.nan}, "friction", "finite"),
+    ({"friction": -1}, "friction", ">= 0"),
+    ({"setup": "maze"}, "setup", "none, static, dynamic"),
+    ({"controller": "magic"}, "controller", "paper, paper-nonadaptive, naive, none"),
+    ({"velocity": "cubic"}, "velocity", "kernel, linear"),
+    ({"precision": "f16"}, "precision", "f32, f64"),
+    ({"safe_locations": [[1.5, 0.5]]}, "safe_locations", "outside the domain"),
+    ({"safe_locations": []}, "safe_locations", "non-empty"),
+    ({"humanz": 3}, "humanz", "unknown key"),
+    ({"gains": {"k_eta": math.inf}}, "gains.k_eta", "finite"),
+    ({"gains": {"k_zeta": 1}}, "gains.k_zeta", "unknown key"),
+    ({"grid": 0}, "grid", "positive integer"),
+])
+def test_rejected_values(d, key, allowed):
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(d)
+    msg = str(e.value)
+    assert "\n" not in msg
+    assert msg.startswith(key + ":"), msg
+    assert allowed in msg, msg
+
+
+def test_roundtrip_and_defaults():
+    s = Scenario()
+    assert s.humans == 250 and s.robots == 16 and s.steps == 800 and s.grid == 30
+    assert s.safe_locations == ((13 / 16, 0.5),)
+    assert scenario_from_dict(scenario_to_dict(s)) == s
+    s2 = scenario_from_dict({"friction": 0.5, "velocity": "linear", "setup": "static"})
+    assert s2.human.friction == 0.5 and s2.estimator.velocity == "linear" and s2.n_obstacles == 5
+
+
+def test_toml(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('humans = 80\nsetup = "dynamic"\n[gains]\nk_eta = 0.2\n')
+    s = load_scenario(p)
+    assert s.humans == 80 and s.setup == "dynamic" and s.gains.k_eta == 0.2
+    p.write_text("humans = [")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_scenario(p)
+
+
+@pytest.mark.parametrize("argv, key", [
+    (["--humans", "0"], "humans"),
+    (["--setup", "maze"], "setup"),
+    (["--friction", "nan"], "friction"),
+    (["--runs", "0"], "runs"),
+    (["--controller", "magic"], "controller"),
+    (["--dt", "-1"], "dt"),
+])
+def test_cli_bad_arguments(argv, key):
+    p = subprocess.run([sys.executable, "-m", "taichi_evac.cli", "run", *argv],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0], p.stderr
+    assert "Traceback" not in p.stderr and p.stdout == ""
+
+
+def test_cli_json_is_one_object():
+    p = subprocess.run([sys.executable, "-m", "taichi_evac.cli", "run", "--humans", "30",
+                        "--robots", "3", "--runs", "3", "--T", "1", "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)  # exactly one JSON document on stdout
+    assert len(out["evacuation_rate"]) == 3
+    assert all(0.0 <= r <= 1.0 for r in out["evacuation_rate"])
+    assert len(out["l2_error_final"]) == 3 and out["seconds"] > 0
+    assert out["scenario"]["humans"] == 30 and out["scenario"]["T"] == 1.0
