@@ -60,6 +60,11 @@ def ensure(arch: str = "cpu", precision: str = "f64", threads: Optional[int] = N
         default_fp=ti.f32 if precision == "f32" else ti.f64,
         default_ip=ti.i32,
         offline_cache=True,
+        # Taichi's default fast-math stays on: it lets LLVM vectorise the serial inner sums
+        # (measured 6-14x on the KDE and ∇U∗ρ gathers). The compiled code is the same for every
+        # thread, so results stay independent of thread count and batch; they differ from the
+        # NumPy reference by ulps, and NaN is detected on the host (Simulator.nonfinite).
+        fast_math=True,
         log_level=ti.WARN,
     )
     cache = os.environ.get("TAICHI_EVAC_CACHE")

@@ -198,3 +198,32 @@ def test_whole_step_matches_reference(precision, controller, setup):
                   what=f"{k} run {b}")
         d = np.angle(np.exp(1j * (sim.state.robot_theta[b] - st["robot_theta"])))
         close(d, np.zeros_like(d), precision, scale=10, what="theta")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_safeguard_matches_reference(precision, seed):
+    """Points pushed into squares come out on the nearest face, as in the reference."""
+    sim = _sim(precision, setup="static", humans=400)
+    ws, s = sim.ws, sim.scenario
+    rng = np.random.default_rng(seed)
+    sim.obstacle_centers()
+    ws.obs_next[:] = ws.obs_center
+    # put humans around and inside the squares
+    c = ws.obs_center[:, rng.integers(0, 5, 400)]
+    ws.human_pos[:] = (c + rng.uniform(-0.04, 0.04, c.shape)).astype(ws.dtype)
+    ws.human_vel[:] = rng.standard_normal(ws.human_vel.shape).astype(ws.dtype)
+    ws.human_acc[:] = 0
+    x0, v0 = ws.human_pos.copy(), ws.human_vel.copy()
+    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    ki.integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 5,
+                               s.obstacle.side / 2, 1e-30, events)
+    total = 0
+    for b in range(ws.batch):
+        x, v = ref.reflect_walls(x0[b] + 1e-30 * v0[b], v0[b])
+        x, v, ev = ref.safeguard(x, v, ws.obs_next[b].astype(x.dtype), s.obstacle.side)
+        assert ev == events[b].sum() and ev > 0
+        total += ev
+        # same face, same reversed component; positions equal up to the ulps of fast-math
+        close(ws.human_pos[b], x, precision, what=f"pos seed {seed}")
+        np.testing.assert_array_equal(ws.human_vel[b], v)
+        assert not ref.inside_squares(ws.human_pos[b], ws.obs_next[b], s.obstacle.side).any()

@@ -108,7 +108,7 @@ def test_walls_and_obstacles_confine(setup):
             assert np.all((arr >= 0) & (arr <= 1)), "left the domain"
         c = sim.obstacle_centers()[:, : s.n_obstacles]  # at the current time
         d = np.abs(st.human_pos[:, :, None, :] - c[:, None, :, :])
-        inside = np.all(d < s.obstacle.side / 2 - 1e-12, axis=-1)
+        inside = np.all(d < s.obstacle.side / 2, axis=-1)  # strict, as the safeguard tests
         assert not inside.any(), f"{int(inside.sum())} humans inside a square at t={sim.t}"
 
 

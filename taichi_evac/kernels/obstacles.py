@@ -1,7 +1,34 @@
 """Obstacles: moving squares, the repulsive force G2 and the safeguard (SPEC §3)."""
 import taichi as ti
+from taichi.lang import impl
 
 vec2 = ti.math.vec2
+
+
+@ti.func
+def next_float(x, up: ti.template()):
+    """The neighbouring float of x > 0 towards +inf (up) or 0, by its bit pattern."""
+    if ti.static(impl.get_runtime().default_fp == ti.f64):
+        bits = ti.bit_cast(x, ti.i64)
+        bits += 1 if ti.static(up) else -1
+        x = ti.bit_cast(bits, ti.f64)
+    else:
+        bits = ti.bit_cast(x, ti.i32)
+        bits += 1 if ti.static(up) else -1
+        x = ti.bit_cast(bits, ti.f32)
+    return x
+
+
+@ti.func
+def face_outside(c, half, up: ti.template()):
+    """The face coordinate c ± half, stepped outward by ulps until |face - c| >= half: with
+    rounding, c + half may still test as inside. Two extra ulps keep that true under fast-math's
+    reassociation of the test. (Squares lie inside Ω, so face > 0.)"""
+    f = c + half if ti.static(up) else c - half
+    f = next_float(next_float(f, up), up)
+    while ti.abs(f - c) < half:
+        f = next_float(f, up)
+    return f
 
 
 @ti.func
@@ -37,19 +64,19 @@ def push_out_of_square(p, v, c, half):
         top = (c[1] + half) - p[1]
         m = ti.min(ti.min(left, right), ti.min(bottom, top))
         if m == left:
-            p[0] = c[0] - half
+            p[0] = face_outside(c[0], half, False)
             if v[0] > 0:
                 v[0] = -v[0]
         elif m == right:
-            p[0] = c[0] + half
+            p[0] = face_outside(c[0], half, True)
             if v[0] < 0:
                 v[0] = -v[0]
         elif m == bottom:
-            p[1] = c[1] - half
+            p[1] = face_outside(c[1], half, False)
             if v[1] > 0:
                 v[1] = -v[1]
         else:
-            p[1] = c[1] + half
+            p[1] = face_outside(c[1], half, True)
             if v[1] < 0:
                 v[1] = -v[1]
     return p, v, hit
