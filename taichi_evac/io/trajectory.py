@@ -1,0 +1,320 @@
+"""Trajectories of one run in JuPedSim's SQLite format, which PedPy reads.
+
+Output is an interface, as in JuPedSim (``jupedsim/serialization.py``): a :class:`TrajectoryWriter`
+has ``begin_writing(sim)``, ``write_iteration_state(sim)``, ``every_nth_frame()`` and ``close()``;
+:func:`run_with_writers` steps a :class:`~taichi_evac.simulation.Simulator` to T and only calls them.
+
+The file :class:`SqliteTrajectoryWriter` writes holds the tables of JuPedSim's
+``SqliteTrajectoryWriter`` at database version 2, the newest version whose geometry PedPy 1.x
+(``load_walkable_area_from_jupedsim_sqlite``, checked with PedPy 1.5.1) accepts::
+
+    trajectory_data(frame INTEGER, id INTEGER, pos_x REAL, pos_y REAL, ori_x REAL, ori_y REAL)
+    metadata(key TEXT UNIQUE PRIMARY KEY, value TEXT)   version = 2, fps, xmin, xmax, ymin, ymax
+    geometry(hash INTEGER UNIQUE, wkt TEXT)             walkable area: Ω = [0,1]² less the squares
+    frame_data(frame INTEGER, geometry_hash INTEGER)    the geometry of each frame
+
+and, not in JuPedSim's format (readers that do not know them ignore them)::
+
+    robot_data(frame INTEGER, id INTEGER, pos_x REAL, pos_y REAL, theta REAL)   θ_i in [0, 2π)
+    obstacle_data(frame INTEGER, id INTEGER, center_x REAL, center_y REAL, side REAL)
+    metadata: dt, every_nth_frame, length_unit, time_unit, time_of_frame, seed, run_index,
+              humans, robots, setup, controller, n_obstacles, scenario (JSON), generator
+
+Frame f holds the state at iteration f·K (K = ``every_nth_frame``), i.e. at t = f·K·dt, so
+fps = 1 / (dt·K). Human ids are their index j in ``human_pos[:, j]`` and robot ids their index i
+in ``robot_pos[:, i]`` (both from 0). ori = v_j/‖v_j‖ (the last direction while v_j = 0; (1, 0)
+before the first move). With moving obstacles each frame has its own geometry, as JuPedSim writes
+for a changing geometry; PedPy's walkable-area loader returns the union of them.
+
+Units are the paper's: lengths are fractions of the domain side (PedPy reads them as metres),
+times are the paper's seconds.
+"""
+from __future__ import annotations
+
+import abc
+import hashlib
+import json
+import math
+import os
+import sqlite3
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+DATABASE_VERSION = 2  # JuPedSim's v2 schema: what PedPy 1.x loads, geometry included
+
+
+class TrajectoryWriter(abc.ABC):
+    """What a simulation calls to record itself (JuPedSim's interface, batched runs aside).
+
+    The driver (:func:`run_with_writers`) calls :meth:`begin_writing` once, then
+    :meth:`write_iteration_state` at every iteration that is a multiple of
+    :meth:`every_nth_frame` (0 included), then :meth:`close`; :meth:`abort` instead of
+    :meth:`close` when the run failed.
+    """
+
+    @abc.abstractmethod
+    def begin_writing(self, sim) -> None:
+        """Called once before the first frame (metadata, geometry, tables)."""
+
+    @abc.abstractmethod
+    def write_iteration_state(self, sim) -> None:
+        """Record the state at ``sim.iteration`` (a no-op when it is not a multiple of
+        :meth:`every_nth_frame`)."""
+
+    @abc.abstractmethod
+    def every_nth_frame(self) -> int:
+        """Iterations between two frames (1 = every iteration)."""
+
+    def close(self) -> None:
+        """Flush and release (called after the last frame)."""
+
+    def abort(self) -> None:
+        """Release after a failed run; by default the same as :meth:`close`."""
+        self.close()
+
+
+def run_with_writers(sim, writers: Sequence[TrajectoryWriter], seconds_from: Optional[float] = None):
+    """Step `sim` to T, calling each writer at the iterations it records; returns
+    ``sim.result(seconds)``.
+
+    The simulator is stepped in chunks up to the next iteration some writer records, so writers
+    with large ``every_nth_frame`` cost few Python round trips. Recording does not change the run:
+    the estimates a snapshot needs are the ones the next step computes anyway.
+    """
+    import time
+
+    t0 = time.perf_counter() if seconds_from is None else seconds_from
+    steps = sim.scenario.steps
+    everys = [int(w.every_nth_frame()) for w in writers]
+    started = []
+    try:
+        for w in writers:
+            w.begin_writing(sim)
+            started.append(w)
+        while True:
+            for w in writers:
+                w.write_iteration_state(sim)
+            it = sim.iteration
+            if it >= steps:
+                break
+            nxt = min([(it // e + 1) * e for e in everys] + [steps])
+            sim.step(nxt - it)
+    except BaseException:
+        for w in started:
+            try:
+                w.abort()
+            except Exception:  # the first error is the one to report
+                pass
+        raise
+    for w in writers:
+        w.close()
+    return sim.result(time.perf_counter() - t0)
+
+
+# -- geometry -------------------------------------------------------------------------------------
+def domain_wkt(centers: np.ndarray, side: float) -> str:
+    """WKT of the walkable area: Ω = [0,1]² with the squares of side `side` at `centers` (L, 2) as
+    holes.
+
+    The squares of SPEC [S-5] lie inside Ω and apart from each other, so they are written as holes
+    directly; squares that touch ∂Ω or each other (a user's own obstacle parameters) go through
+    shapely's difference instead, which keeps the polygon valid.
+    """
+    centers = np.asarray(centers, dtype=float).reshape(-1, 2)
+    h = 0.5 * float(side)
+    lo, hi = centers - h, centers + h
+    inside = bool(np.all(lo > 0.0) and np.all(hi < 1.0))
+    apart = True
+    for a in range(len(centers)):
+        for b in range(a + 1, len(centers)):
+            if np.all(lo[a] <= hi[b]) and np.all(lo[b] <= hi[a]):
+                apart = False
+    if not (inside and apart):
+        import shapely
+
+        dom = shapely.box(0.0, 0.0, 1.0, 1.0)
+        if len(centers):
+            dom = dom.difference(shapely.union_all([shapely.box(*lo[k], *hi[k])
+                                                    for k in range(len(centers))]))
+        return shapely.to_wkt(dom, rounding_precision=-1)
+    f = lambda v: repr(float(v))  # noqa: E731 - shortest exact decimal of a double
+    rings = ["(0 0, 1 0, 1 1, 0 1, 0 0)"]  # shell counter-clockwise, holes clockwise
+    for (x0, y0), (x1, y1) in zip(lo, hi):
+        pts = [(x0, y0), (x0, y1), (x1, y1), (x1, y0), (x0, y0)]
+        rings.append("(" + ", ".join(f"{f(x)} {f(y)}" for x, y in pts) + ")")
+    return "POLYGON (" + ", ".join(rings) + ")"
+
+
+def geometry_hash(wkt: str) -> int:
+    """A stable signed 64-bit hash (JuPedSim uses Python's ``hash``, which changes per process)."""
+    return int.from_bytes(hashlib.blake2b(wkt.encode(), digest_size=8).digest(), "little",
+                          signed=True)
+
+
+# -- the SQLite writer ----------------------------------------------------------------------------
+class SqliteTrajectoryWriter(TrajectoryWriter):
+    """Write run `run` of a batch into a JuPedSim SQLite trajectory file (see the module doc).
+
+    The file is built as ``<output_file>.part`` and renamed onto `output_file` by :meth:`close`,
+    so a failed or interrupted run never leaves a half-written trajectory under the final name.
+    """
+
+    def __init__(self, *, output_file, run: int = 0, every_nth_frame: int = 1,
+                 commit_every_nth_write: int = 100) -> None:
+        if int(every_nth_frame) < 1:
+            raise ValueError(f"every_nth_frame: must be a positive integer (>= 1), got {every_nth_frame!r}")
+        if int(commit_every_nth_write) < 1:
+            raise ValueError("commit_every_nth_write: must be a positive integer (>= 1)")
+        self._path = Path(output_file)
+        self._tmp = self._path.with_name(self._path.name + ".part")
+        self._run = int(run)
+        self._every = int(every_nth_frame)
+        self._commit_every = int(commit_every_nth_write)
+        self._con: Optional[sqlite3.Connection] = None
+        self._buffered = 0
+        self._ori: Optional[np.ndarray] = None
+        self._last_geometry: Optional[int] = None
+        self.frames_written = 0
+
+    @property
+    def output_file(self) -> Path:
+        return self._path
+
+    def every_nth_frame(self) -> int:
+        return self._every
+
+    def begin_writing(self, sim) -> None:
+        from ..config import scenario_to_dict
+
+        s = sim.scenario
+        batch = len(sim.run_indices)
+        if not 0 <= self._run < batch:
+            raise ValueError(f"run: index {self._run} is out of range for a batch of {batch} "
+                             f"(allowed 0..{batch - 1})")
+        if self._tmp.exists():
+            self._tmp.unlink()
+        con = sqlite3.connect(self._tmp)
+        con.execute("PRAGMA synchronous=OFF")
+        con.execute("PRAGMA journal_mode=OFF")
+        fps = frame_rate(s.dt, self._every)
+        meta = {
+            "version": DATABASE_VERSION, "fps": fps,
+            "xmin": 0.0, "xmax": 1.0, "ymin": 0.0, "ymax": 1.0,
+            "dt": s.dt, "every_nth_frame": self._every,
+            "length_unit": "domain side (Omega = [0,1]^2, the paper's units; PedPy reads metres)",
+            "time_unit": "s (the paper's time unit)",
+            "time_of_frame": "t = frame / fps = frame * every_nth_frame * dt",
+            "seed": sim.seed, "run_index": int(sim.run_indices[self._run]),
+            "humans": s.humans, "robots": s.robots, "setup": s.setup, "controller": s.controller,
+            "n_obstacles": s.n_obstacles, "obstacle_side": s.obstacle.side,
+            "scenario": json.dumps(scenario_to_dict(s)),
+            "generator": "taichi-evac",
+        }
+        with con:
+            con.execute("CREATE TABLE trajectory_data ("
+                        " frame INTEGER NOT NULL, id INTEGER NOT NULL,"
+                        " pos_x REAL NOT NULL, pos_y REAL NOT NULL,"
+                        " ori_x REAL NOT NULL, ori_y REAL NOT NULL)")
+            con.execute("CREATE TABLE metadata(key TEXT NOT NULL UNIQUE PRIMARY KEY,"
+                        " value TEXT NOT NULL)")
+            con.executemany("INSERT INTO metadata VALUES(?, ?)",
+                            [(k, str(v)) for k, v in meta.items()])
+            con.execute("CREATE TABLE geometry(hash INTEGER NOT NULL, wkt TEXT NOT NULL)")
+            con.execute("CREATE UNIQUE INDEX geometry_hash ON geometry(hash)")
+            con.execute("CREATE TABLE frame_data(frame INTEGER NOT NULL,"
+                        " geometry_hash INTEGER NOT NULL)")
+            con.execute("CREATE INDEX frame_id_idx ON trajectory_data(frame, id)")
+            con.execute("CREATE TABLE robot_data(frame INTEGER NOT NULL, id INTEGER NOT NULL,"
+                        " pos_x REAL NOT NULL, pos_y REAL NOT NULL, theta REAL NOT NULL)")
+            con.execute("CREATE TABLE obstacle_data(frame INTEGER NOT NULL, id INTEGER NOT NULL,"
+                        " center_x REAL NOT NULL, center_y REAL NOT NULL, side REAL NOT NULL)")
+        self._con = con
+        self._ori = np.tile(np.array([1.0, 0.0]), (s.humans, 1))
+        self._n_obstacles = s.n_obstacles
+        self._side = float(s.obstacle.side)
+
+    def write_iteration_state(self, sim) -> None:
+        if self._con is None:
+            raise RuntimeError("SqliteTrajectoryWriter: begin_writing was not called")
+        it = sim.iteration
+        if it % self._every:
+            return
+        frame = it // self._every
+        k = self._run
+        st = sim.state
+        pos = np.asarray(st.human_pos[k], dtype=np.float64)
+        vel = np.asarray(st.human_vel[k], dtype=np.float64)
+        speed = np.linalg.norm(vel, axis=-1)
+        moving = speed > 0
+        self._ori[moving] = vel[moving] / speed[moving, None]
+        ids = np.arange(len(pos))
+        con = self._con
+        con.executemany("INSERT INTO trajectory_data VALUES(?, ?, ?, ?, ?, ?)",
+                        zip([frame] * len(pos), ids.tolist(), pos[:, 0].tolist(),
+                            pos[:, 1].tolist(), self._ori[:, 0].tolist(), self._ori[:, 1].tolist()))
+        rpos = np.asarray(st.robot_pos[k], dtype=np.float64)
+        theta = np.asarray(st.robot_theta[k], dtype=np.float64)
+        con.executemany("INSERT INTO robot_data VALUES(?, ?, ?, ?, ?)",
+                        zip([frame] * len(rpos), range(len(rpos)), rpos[:, 0].tolist(),
+                            rpos[:, 1].tolist(), theta.tolist()))
+        L = self._n_obstacles
+        centers = (np.asarray(sim.obstacle_centers()[k, :L], dtype=np.float64) if L
+                   else np.zeros((0, 2)))
+        con.executemany("INSERT INTO obstacle_data VALUES(?, ?, ?, ?, ?)",
+                        zip([frame] * L, range(L), centers[:, 0].tolist(), centers[:, 1].tolist(),
+                            [self._side] * L))
+        wkt = domain_wkt(centers, self._side)
+        ghash = geometry_hash(wkt)
+        if ghash != self._last_geometry:
+            con.execute("INSERT OR IGNORE INTO geometry(hash, wkt) VALUES(?, ?)", (ghash, wkt))
+            self._last_geometry = ghash
+        con.execute("INSERT INTO frame_data VALUES(?, ?)", (frame, ghash))
+        self.frames_written += 1
+        self._buffered += 1
+        if self._buffered >= self._commit_every:
+            con.commit()
+            self._buffered = 0
+
+    def close(self) -> None:
+        if self._con is None:
+            return
+        try:
+            self._con.commit()
+        finally:
+            self._con.close()
+            self._con = None
+        os.replace(self._tmp, self._path)
+
+    def abort(self) -> None:
+        if self._con is not None:
+            self._con.close()
+            self._con = None
+        if self._tmp.exists():
+            self._tmp.unlink()
+
+
+def read_metadata(path) -> dict:
+    """The metadata table of a trajectory file as a dict of strings."""
+    with sqlite3.connect(path) as con:
+        return dict(con.execute("SELECT key, value FROM metadata").fetchall())
+
+
+def read_table(path, table: str):
+    """One table of a trajectory file (``robot_data``, ``obstacle_data``, ...) as a DataFrame."""
+    import pandas as pd
+
+    allowed = {"trajectory_data", "robot_data", "obstacle_data", "frame_data", "geometry",
+               "metadata"}
+    if table not in allowed:
+        raise ValueError(f"table: unknown table {table!r}; allowed: {', '.join(sorted(allowed))}")
+    with sqlite3.connect(path) as con:
+        return pd.read_sql_query(f"SELECT * FROM {table}", con)
+
+
+def frame_rate(dt: float, every_nth_frame: int) -> float:
+    """fps = 1 / (dt · K)."""
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: must be a positive number, got {dt!r}")
+    return 1.0 / (dt * int(every_nth_frame))
