@@ -1,0 +1,623 @@
+"""The numbers a report shows, computed from a result directory (figures only draw them).
+
+Everything here is plain data: pandas tables, NumPy arrays, small dataclasses. The three axes of the
+paper's study (``humans``, ``robots``, ``setup``) are *primary*; every other axis of a sweep
+(``controller``, ``friction``, ...) makes *groups* that the report shows side by side.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import pandas as pd
+
+from ..params import FLAT_ALIASES, SETUPS
+from ..study.store import CONFIG_TOML, Store, StoreError
+
+PRIMARY = ("humans", "robots", "setup")
+_ALIAS_OF = {f"{t}.{f}": a for a, (t, f) in FLAT_ALIASES.items()}
+#: Trend claims hold when the mean change exceeds this and it has the right sign in 2/3 of slices.
+TREND_MIN = 0.02
+TREND_FRACTION = 2 / 3
+#: "Obstacles matter little": every gap of the medians within this.
+LITTLE = 0.05
+#: "Over 90% evacuated": every cell's median above this.
+HIGH = 0.90
+PAPER_MS_PER_ITERATION = 40.0  # SPEC §11: MATLAB, N=250, n=16, 30×30, a 6-core 2018 laptop
+
+
+def column_of(axis_key: str) -> str:
+    """The runs-table column of an axis key (``human.friction`` is stored as ``friction``)."""
+    return _ALIAS_OF.get(axis_key, axis_key)
+
+
+def _setup_order(values) -> list:
+    vals = list(dict.fromkeys(values))
+    return sorted(vals, key=lambda v: (SETUPS.index(v) if v in SETUPS else len(SETUPS), str(v)))
+
+
+def _sorted_unique(series: pd.Series) -> list:
+    vals = list(dict.fromkeys(series.tolist()))
+    try:
+        return sorted(vals)
+    except TypeError:
+        return vals
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, (float, np.floating)):
+        return f"{float(v):g}"
+    return str(v)
+
+
+# -- loading -------------------------------------------------------------------------------------
+@dataclass
+class Study:
+    root: Path
+    config: dict  # config.json: the resolved sweep
+    runs: pd.DataFrame
+    curves: pd.DataFrame
+    snapshots: dict  # cell_id -> arrays
+    sessions: list
+    config_text: Optional[str]  # the TOML as written, when the sweep came from a file
+    cells: pd.DataFrame = field(default=None)  # one row per planned cell: cell_id, label, axis values
+
+    @property
+    def axis_keys(self) -> list:
+        return list(self.config.get("axes", {}))
+
+    @property
+    def group_keys(self) -> list:
+        """Axis columns other than the primary ones."""
+        return [column_of(k) for k in self.axis_keys if column_of(k) not in PRIMARY]
+
+    @property
+    def seeds(self) -> int:
+        return int(self.config["seeds"])
+
+    @property
+    def runs_expected(self) -> int:
+        return len(self.config["cells"]) * self.seeds
+
+
+def load_study(root: str | Path) -> Study:
+    store = Store.read(root)
+    try:
+        runs, curves = store.consolidate(write=True)
+    except StoreError:  # a read-only directory still gets a report on stdout's behalf
+        runs, curves = store.consolidate(write=False)
+    text_path = Path(root) / CONFIG_TOML
+    cells = pd.DataFrame([{"cell_id": c["cell_id"], "cell_index": c["index"], "label": c["label"],
+                           **{column_of(k): v for k, v in c["values"].items()}}
+                          for c in store.config["cells"]])
+    return Study(root=Path(root), config=store.config, runs=runs, curves=curves,
+                 snapshots=store.load_snapshots(), sessions=store.sessions(),
+                 config_text=text_path.read_text() if text_path.exists() else None, cells=cells)
+
+
+# -- groups --------------------------------------------------------------------------------------
+def group_label(keys: list, values: tuple) -> str:
+    return ", ".join(f"{k}={_fmt(v)}" for k, v in zip(keys, values)) if keys else "all runs"
+
+
+def groups_of(study: Study) -> list:
+    """[(label, {column: value})] in the order of the sweep's cells."""
+    keys = study.group_keys
+    if not keys:
+        return [("all runs", {})]
+    seen = {}
+    for _, row in study.cells.iterrows():
+        vals = tuple(row[k] for k in keys)
+        seen.setdefault(vals, None)
+    return [(group_label(keys, v), dict(zip(keys, v))) for v in seen]
+
+
+def _select(df: pd.DataFrame, where: dict) -> pd.DataFrame:
+    m = np.ones(len(df), bool)
+    for k, v in where.items():
+        m &= (df[k] == v).to_numpy()
+    return df[m]
+
+
+# -- tables --------------------------------------------------------------------------------------
+def cell_summary(study: Study) -> pd.DataFrame:
+    """One row per planned cell: axis values, runs, failures and the rate's statistics."""
+    runs = study.runs
+    rows = []
+    axis_cols = [column_of(k) for k in study.axis_keys]
+    for _, cell in study.cells.iterrows():
+        r = runs[runs["cell_id"] == cell["cell_id"]] if len(runs) else runs
+        rate = r["evacuation_rate"].to_numpy(float) if len(r) else np.array([])
+        ok = rate[np.isfinite(rate)]
+        q1, med, q3 = (np.quantile(ok, [0.25, 0.5, 0.75]) if len(ok) else (np.nan,) * 3)
+        steps = r["steps"].to_numpy(float) if len(r) else np.array([])
+        rows.append({
+            "cell_id": cell["cell_id"], "label": cell["label"],
+            **{c: cell[c] for c in axis_cols},
+            "runs": int(len(r)), "expected": study.seeds,
+            "failures": int(r["failed"].sum()) if len(r) else 0,
+            "mean": float(ok.mean()) if len(ok) else np.nan,
+            "median": float(med), "q1": float(q1), "q3": float(q3), "iqr": float(q3 - q1),
+            "min": float(ok.min()) if len(ok) else np.nan,
+            "max": float(ok.max()) if len(ok) else np.nan,
+            "l2_final_median": float(np.median(r["l2_error_final"])) if len(r) else np.nan,
+            "ms_per_run_iteration": float(np.median(r["wall_seconds"].to_numpy() / steps * 1e3))
+            if len(r) else np.nan,
+            "safeguard_mean": float(r["safeguard_events"].mean()) if len(r) else np.nan,
+            "eta_max_raw": float(r["eta_max_raw"].max()) if len(r) else np.nan,
+        })
+    return pd.DataFrame(rows)
+
+
+def primary_values(study: Study) -> dict:
+    """The values of humans, robots and setup present in the planned cells."""
+    cells = study.cells
+    out = {}
+    base = study.runs if len(study.runs) else None
+    for key in PRIMARY:
+        if key in cells.columns:
+            vals = cells[key].tolist()
+        elif base is not None:
+            vals = base[key].tolist()
+        else:
+            vals = [study.config["hashed"]["cells"][0]["scenario"][key]]
+        out[key] = _setup_order(vals) if key == "setup" else sorted(set(vals))
+    return out
+
+
+def with_primary(study: Study, summary: pd.DataFrame) -> pd.DataFrame:
+    """Summary rows with humans/robots/setup filled in also where they are not axes."""
+    s = summary.copy()
+    first = study.config["hashed"]["cells"]
+    for key in PRIMARY:
+        if key not in s.columns:
+            s[key] = [c["scenario"][key] for c in first]
+    return s
+
+
+# -- figures' data -------------------------------------------------------------------------------
+@dataclass
+class BoxGrid:
+    """Rates for the paper's boxplot figure: rows = humans, columns = setup, x = robots."""
+
+    humans: list
+    setups: list
+    robots: list
+    groups: list  # labels
+    data: dict  # (humans, setup) -> [group][robot index] -> 1-d array of rates
+
+
+def box_grid(study: Study) -> BoxGrid:
+    pv = primary_values(study)
+    runs = _runs_with_primary(study)
+    groups = groups_of(study)
+    data = {}
+    for h in pv["humans"]:
+        for s in pv["setup"]:
+            panel = []
+            for _, where in groups:
+                sub = _select(runs, {"humans": h, "setup": s, **where})
+                panel.append([sub.loc[sub["robots"] == n, "evacuation_rate"].to_numpy(float)
+                              for n in pv["robots"]])
+            data[(h, s)] = panel
+    return BoxGrid(pv["humans"], pv["setup"], pv["robots"], [g for g, _ in groups], data)
+
+
+def _runs_with_primary(study: Study) -> pd.DataFrame:
+    return study.runs  # scenario columns are always present in the runs table
+
+
+@dataclass
+class Heatmap:
+    setup: str
+    group: str
+    humans: list
+    robots: list
+    median: np.ndarray  # (len(humans), len(robots)), NaN where no run
+
+
+def heatmaps(study: Study, summary: pd.DataFrame) -> list:
+    """Median rate over (humans, robots), one per (group, setup)."""
+    s = with_primary(study, summary)
+    pv = primary_values(study)
+    out = []
+    for label, where in groups_of(study):
+        for setup in pv["setup"]:
+            m = np.full((len(pv["humans"]), len(pv["robots"])), np.nan)
+            sub = _select(s, {"setup": setup, **where})
+            for _, row in sub.iterrows():
+                m[pv["humans"].index(row["humans"]), pv["robots"].index(row["robots"])] = row["median"]
+            out.append(Heatmap(setup, label, pv["humans"], pv["robots"], m))
+    return out
+
+
+@dataclass
+class GroupComparison:
+    """Median rate (and IQR) of each group, pooled over the other axes, per setup."""
+
+    groups: list
+    setups: list
+    median: np.ndarray  # (len(setups), len(groups))
+    q1: np.ndarray
+    q3: np.ndarray
+
+
+def group_comparison(study: Study) -> Optional[GroupComparison]:
+    groups = groups_of(study)
+    if len(groups) < 2 or not len(study.runs):
+        return None
+    setups = primary_values(study)["setup"]
+    med = np.full((len(setups), len(groups)), np.nan)
+    q1, q3 = med.copy(), med.copy()
+    for i, s in enumerate(setups):
+        for j, (_, where) in enumerate(groups):
+            r = _select(study.runs, {"setup": s, **where})["evacuation_rate"].to_numpy(float)
+            if len(r):
+                q1[i, j], med[i, j], q3[i, j] = np.quantile(r, [0.25, 0.5, 0.75])
+    return GroupComparison([g for g, _ in groups], setups, med, q1, q3)
+
+
+@dataclass
+class Band:
+    label: str
+    robots: Any
+    group: str
+    t: np.ndarray
+    median: np.ndarray
+    q1: np.ndarray
+    q3: np.ndarray
+    runs: int
+
+
+def l2_bands(study: Study) -> dict:
+    """(humans, setup) -> [Band per (robots, group)]: median and IQR of ‖ρ − ρ*‖ over the seeds."""
+    pv = primary_values(study)
+    curves = study.curves
+    out: dict = {(h, s): [] for h in pv["humans"] for s in pv["setup"]}
+    if not len(curves):
+        return out
+    cell_rows = with_primary(study, study.cells.rename(columns={}))
+    groups = groups_of(study)
+    for _, cell in cell_rows.iterrows():
+        c = curves[curves["cell_id"] == cell["cell_id"]]
+        if not len(c):
+            continue
+        wide = c.pivot_table(index="seed_index", columns="t", values="l2_error")
+        arr = wide.to_numpy(float)
+        q1, med, q3 = np.nanquantile(arr, [0.25, 0.5, 0.75], axis=0)
+        g = next(label for label, where in groups if all(cell[k] == v for k, v in where.items()))
+        out[(cell["humans"], cell["setup"])].append(Band(
+            label=f"n={cell['robots']}" + ("" if len(groups) == 1 else f", {g}"),
+            robots=cell["robots"], group=g, t=wide.columns.to_numpy(float),
+            median=med, q1=q1, q3=q3, runs=arr.shape[0]))
+    return out
+
+
+@dataclass
+class SnapshotView:
+    cell_id: str
+    label: str
+    setup: str
+    arrays: dict
+    evac_radius: float
+    safe_locations: list
+    rate: Optional[float]  # the representative run's final evacuation rate
+
+
+def snapshot_views(study: Study, limit: int = 4) -> list:
+    """The representative runs to draw: per group (the paper's controller first) and setup, the cell
+    with most humans and robots; at most ``limit``."""
+    if not study.snapshots:
+        return []
+    s = with_primary(study, study.cells)
+    groups = groups_of(study)
+    order = sorted(range(len(groups)),
+                   key=lambda i: 0 if groups[i][1].get("controller", "paper") == "paper" else 1)
+    views = []
+    for where, setup in [(groups[i][1], st) for i in order for st in primary_values(study)["setup"]]:
+        if len(views) >= limit:
+            break
+        sub = _select(s, {"setup": setup, **where})
+        sub = sub[sub["cell_id"].isin(list(study.snapshots))]
+        if not len(sub):
+            continue
+        row = sub.sort_values(["humans", "robots"]).iloc[-1]
+        arrays = study.snapshots[row["cell_id"]]
+        sc = arrays["meta"].get("scenario", {})
+        r = study.runs
+        rate = None
+        if len(r):
+            m = r[(r["cell_id"] == row["cell_id"]) & (r["seed_index"] == 0)]
+            rate = float(m["evacuation_rate"].iloc[0]) if len(m) else None
+        views.append(SnapshotView(row["cell_id"], row["label"], setup, arrays,
+                                  float(sc.get("evac_radius", 0.15)),
+                                  [tuple(p) for p in sc.get("safe_locations", [[13 / 16, 0.5]])], rate))
+    return views
+
+
+def chance_level(study: Study, n: int = 1000) -> float:
+    """The rate of a crowd spread uniformly over Ω: the area within ``evac_radius`` of a safe
+    location (of the first cell). A cell near it has not been guided at all."""
+    sc = study.config["hashed"]["cells"][0]["scenario"]
+    c = (np.arange(n) + 0.5) / n
+    X, Y = np.meshgrid(c, c, indexing="ij")
+    inside = np.zeros_like(X, dtype=bool)
+    for mx, my in sc["safe_locations"]:
+        inside |= (X - mx) ** 2 + (Y - my) ** 2 < sc["evac_radius"] ** 2
+    return float(inside.mean())
+
+
+# -- paper claims --------------------------------------------------------------------------------
+@dataclass
+class Claim:
+    claim: str
+    scope: str  # the group it was measured in, or "—"
+    measured: str
+    verdict: str  # "holds" | "does not hold" | "not covered"
+    rule: str
+
+
+def _trend(s: pd.DataFrame, axis: str, others: list) -> tuple:
+    """Per slice of ``others``: Δ = median at the largest ``axis`` value − at the smallest."""
+    deltas = []
+    for _, sl in s.groupby(others, dropna=False) if others else [(None, s)]:
+        sl = sl.dropna(subset=["median"])
+        if sl[axis].nunique() < 2:
+            continue
+        lo, hi = sl[axis].min(), sl[axis].max()
+        deltas.append(float(sl.loc[sl[axis] == hi, "median"].mean() - sl.loc[sl[axis] == lo, "median"].mean()))
+    return np.asarray(deltas)
+
+
+def _by_value(s: pd.DataFrame, axis: str) -> str:
+    parts = [f"{_fmt(v)}: {g['median'].mean():.2f}" for v, g in s.groupby(axis)]
+    return "mean of cell medians by " + axis + " — " + ", ".join(parts)
+
+
+def paper_claims(study: Study, summary: pd.DataFrame) -> list:
+    """SPEC §11's claims, each measured on this sweep (per group), or "not covered"."""
+    s_all = with_primary(study, summary)
+    s_all = s_all[s_all["runs"] > 0]
+    pv = primary_values(study)
+    groups = groups_of(study)
+    multi = len(groups) > 1
+    out: list = []
+
+    def scoped(label):
+        return label if multi else "—"
+
+    # 1, 2: trends
+    for axis, other, text in (("humans", ["robots", "setup"], "Evacuation rate rises with the number of humans N"),
+                              ("robots", ["humans", "setup"], "Evacuation rate rises with the number of robots n")):
+        rule = (f"Δ = median at the largest {axis} − at the smallest, per slice of "
+                f"({', '.join(other)}); holds if mean Δ > {TREND_MIN:g} and Δ > 0 in ≥ 2/3 of slices")
+        if len(pv[axis]) < 2:
+            out.append(Claim(text, "—", f"the sweep has one {axis} value ({_fmt(pv[axis][0])})",
+                             "not covered", rule))
+            continue
+        for label, where in groups:
+            s = _select(s_all, where)
+            d = _trend(s, axis, other)
+            if not len(d):
+                out.append(Claim(text, scoped(label), "no slice with two values", "not covered", rule))
+                continue
+            ok = d.mean() > TREND_MIN and (d > 0).mean() >= TREND_FRACTION
+            out.append(Claim(text, scoped(label),
+                             f"{_by_value(s, axis)}; mean Δ = {d.mean():+.3f}, rises in "
+                             f"{int((d > 0).sum())}/{len(d)} slices",
+                             "holds" if ok else "does not hold", rule))
+
+    # 3: obstacles lower it
+    text = "Obstacles lower the evacuation rate"
+    rule = (f"Δ = median(none) − median(static/dynamic) per (humans, robots); holds if mean Δ > "
+            f"{TREND_MIN:g} and Δ > 0 in ≥ 2/3 of comparisons")
+    obstacle_setups = [x for x in pv["setup"] if x != "none"]
+    if "none" not in pv["setup"] or not obstacle_setups:
+        out.append(Claim(text, "—", f"the sweep has setup {', '.join(pv['setup'])} only",
+                         "not covered", rule))
+    else:
+        for label, where in groups:
+            s = _select(s_all, where)
+            d, per = _obstacle_gaps(s, obstacle_setups)
+            if not len(d):
+                out.append(Claim(text, scoped(label), "no (humans, robots) with both", "not covered", rule))
+                continue
+            ok = d.mean() > TREND_MIN and (d > 0).mean() >= TREND_FRACTION
+            out.append(Claim(text, scoped(label),
+                             f"{per}; mean Δ = {d.mean():+.3f}, lower in {int((d > 0).sum())}/{len(d)}",
+                             "holds" if ok else "does not hold", rule))
+
+    # 4: N >= 200, n >= 10 -> over 90 %
+    text = "For N ≥ 200 and n ≥ 10, over 90% are evacuated"
+    rule = f"every such cell's median rate > {HIGH:.0%}"
+    for label, where in groups:
+        s = _select(s_all, where)
+        sub = s[(s["humans"] >= 200) & (s["robots"] >= 10)]
+        if not len(sub):
+            out.append(Claim(text, "—", "no cell with N ≥ 200 and n ≥ 10", "not covered", rule))
+            break
+        worst = sub.loc[sub["median"].idxmin()]
+        above = int((sub["median"] > HIGH).sum())
+        out.append(Claim(text, scoped(label),
+                         f"{above}/{len(sub)} cells above 90%; cell medians {sub['median'].min():.2f}"
+                         f"–{sub['median'].max():.2f} (lowest: {worst['label']})",
+                         "holds" if above == len(sub) else "does not hold", rule))
+
+    # 5: N >= 200, n >= 12 -> obstacles matter little
+    text = "For N ≥ 200 and n ≥ 12, obstacles matter little"
+    rule = f"|median(none) − median(static/dynamic)| ≤ {LITTLE:g} for every such (humans, robots)"
+    big = [h for h in pv["humans"] if h >= 200]
+    many = [n for n in pv["robots"] if n >= 12]
+    if "none" not in pv["setup"] or not obstacle_setups or not big or not many:
+        why = ("no cell with N ≥ 200 and n ≥ 12" if not big or not many
+               else f"the sweep has setup {', '.join(pv['setup'])} only")
+        out.append(Claim(text, "—", why, "not covered", rule))
+    else:
+        for label, where in groups:
+            s = _select(s_all, where)
+            s = s[(s["humans"] >= 200) & (s["robots"] >= 12)]
+            d, per = _obstacle_gaps(s, obstacle_setups)
+            if not len(d):
+                out.append(Claim(text, scoped(label), "no (humans, robots) with both", "not covered", rule))
+                continue
+            ok = bool(np.all(np.abs(d) <= LITTLE))
+            out.append(Claim(text, scoped(label),
+                             f"{per}; largest gap {np.abs(d).max():.3f} over {len(d)} comparisons",
+                             "holds" if ok else "does not hold", rule))
+    return out
+
+
+def _obstacle_gaps(s: pd.DataFrame, obstacle_setups: list) -> tuple:
+    d = []
+    for _, sl in s.groupby(["humans", "robots"]):
+        base = sl.loc[sl["setup"] == "none", "median"]
+        if not len(base):
+            continue
+        for o in obstacle_setups:
+            v = sl.loc[sl["setup"] == o, "median"]
+            if len(v):
+                d.append(float(base.mean() - v.mean()))
+    parts = [f"{x}: {s.loc[s['setup'] == x, 'median'].mean():.2f}" for x in ["none", *obstacle_setups]
+             if (s["setup"] == x).any()]
+    return np.asarray(d), "mean of cell medians by setup — " + ", ".join(parts)
+
+
+# -- timings and provenance ----------------------------------------------------------------------
+def timings(study: Study, summary: pd.DataFrame) -> dict:
+    runs = study.runs
+    sessions = []
+    total_wall = 0.0
+    for s in study.sessions:
+        end = s.get("finished") or s.get("last_chunk_at") or s.get("started")
+        wall = max(0.0, float(end) - float(s["started"]))
+        total_wall += wall
+        sessions.append({
+            "id": s.get("id"), "status": s.get("status") if s.get("finished") else "killed / still running",
+            "started": _when(s.get("started")), "ended": _when(end), "wall": wall,
+            "runs_computed": s.get("runs_computed", 0), "runs_before": s.get("runs_before", 0),
+            "workers": s.get("workers"), "threads": s.get("threads_per_worker"),
+            "executor": s.get("executor"), "chunk_size": s.get("chunk_size"),
+            "host": s.get("host"), "errors": s.get("errors", []),
+        })
+    computed = sum(s["runs_computed"] for s in sessions)
+    run_iterations = float((runs["steps"]).sum()) if len(runs) else 0.0
+    chunk_seconds = float(runs["wall_seconds"].sum()) if len(runs) else 0.0
+    out = {
+        "sessions": sessions,
+        "total_wall": total_wall,
+        "runs_done": int(len(runs)),
+        "runs_computed": computed,
+        "runs_per_second": computed / total_wall if total_wall > 0 else float("nan"),
+        "run_iterations": run_iterations,
+        "wall_ms_per_run_iteration": total_wall / run_iterations * 1e3 if run_iterations else float("nan"),
+        "worker_ms_per_run_iteration": chunk_seconds / run_iterations * 1e3 if run_iterations else float("nan"),
+        "worker_seconds": chunk_seconds,
+        "paper_ms_per_iteration": PAPER_MS_PER_ITERATION,
+    }
+    s = with_primary(study, summary)
+    s = s[s["runs"] > 0]
+    out["cost"] = {"humans": s["humans"].to_numpy(float), "robots": s["robots"].to_numpy(float),
+                   "ms": s["ms_per_run_iteration"].to_numpy(float)}
+    ref = s[(s["humans"] == 250) & (s["robots"] == 16)]
+    out["ms_at_paper_case"] = float(ref["ms_per_run_iteration"].median()) if len(ref) else None
+    return out
+
+
+def _when(t) -> str:
+    if t is None:
+        return "—"
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(t)))
+
+
+def _git(*args: str) -> Optional[str]:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "-C", str(here), *args], capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def provenance(study: Study) -> dict:
+    commit = _git("rev-parse", "HEAD")
+    # uncommitted or untracked files of the package itself: the commit alone does not say what ran
+    dirty = _git("status", "--porcelain", "--", str(Path(__file__).resolve().parents[1])) if commit else None
+    versions = {}
+    for pkg in ("taichi-evac", "taichi", "numpy", "scipy", "pandas", "pyarrow", "matplotlib",
+                "jinja2", "tqdm"):
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = "not installed"
+    if versions["taichi-evac"] == "not installed":
+        from .. import __version__
+
+        versions["taichi-evac"] = f"{__version__} (source tree)"
+    versions["python"] = platform.python_version()
+    sessions = study.sessions
+    runs = study.runs
+    first = study.config["hashed"]["cells"][0]["scenario"] if study.config["hashed"]["cells"] else {}
+    taichi = [s.get("taichi") for s in sessions if s.get("taichi")]
+    hosts = sorted({s.get("host") for s in sessions if s.get("host")})
+    cpus = sorted({s.get("cpu") for s in sessions if s.get("cpu")})
+    threads = sorted({int(t) for t in runs["threads"].unique()}) if len(runs) else []
+    return {
+        "name": study.config.get("name"),
+        "description": study.config.get("description", ""),
+        "config_hash": study.config.get("config_hash"),
+        "config_text": study.config_text,
+        "config_json": json.dumps({k: study.config[k] for k in ("name", "seeds", "seed", "chunk",
+                                                                "snapshots", "base", "axes")
+                                   if k in study.config}, indent=2),
+        "seeds": study.seeds,
+        "seed": study.config.get("seed", 0),
+        "commit": commit or "not available (not a git checkout, or no commit yet)",
+        "dirty": bool(dirty),
+        "versions": versions,
+        "arch": sorted({t.get("arch") for t in taichi if t.get("arch")}) or [first.get("arch")],
+        "precision": sorted({t.get("precision") for t in taichi if t.get("precision")}) or [first.get("precision")],
+        "threads": threads,
+        "hosts": hosts or [platform.node()],
+        "cpus": cpus,
+        "cores": sorted({s.get("cores") for s in sessions if s.get("cores")}),
+        "platform": sorted({s.get("platform") for s in sessions if s.get("platform")}),
+        "started": _when(min((s["started"] for s in sessions), default=None)),
+        "ended": _when(max(((s.get("finished") or s.get("last_chunk_at") or s["started"])
+                            for s in sessions), default=None)),
+        "generated": _when(time.time()),
+        "root": str(study.root.resolve()),
+        "user": os.environ.get("USER", ""),
+    }
+
+
+def headline(study: Study, summary: pd.DataFrame, claims: list) -> dict:
+    runs = study.runs
+    rate = runs["evacuation_rate"].to_numpy(float) if len(runs) else np.array([])
+    done = summary[summary["runs"] > 0]
+    best = done.loc[done["median"].idxmax()] if len(done) else None
+    worst = done.loc[done["median"].idxmin()] if len(done) else None
+    covered = [c for c in claims if c.verdict != "not covered"]
+    return {
+        "cells": int(len(summary)),
+        "cells_done": int((summary["runs"] >= summary["expected"]).sum()),
+        "runs": int(len(runs)),
+        "runs_expected": study.runs_expected,
+        "complete": len(runs) >= study.runs_expected,
+        "failures": int(runs["failed"].sum()) if len(runs) else 0,
+        "median_rate": float(np.median(rate)) if len(rate) else float("nan"),
+        "mean_rate": float(rate.mean()) if len(rate) else float("nan"),
+        "best": None if best is None else {"label": best["label"], "median": float(best["median"])},
+        "worst": None if worst is None else {"label": worst["label"], "median": float(worst["median"])},
+        "claims_held": sum(c.verdict == "holds" for c in covered),
+        "claims_covered": len(covered),
+        "claims_total": len(claims),
+        "chance": chance_level(study),
+    }

@@ -1,0 +1,358 @@
+"""Plot functions: ``plot_*(ax, ...)`` draw precomputed data on a Matplotlib ``Axes`` and compute
+nothing; ``*_figure(...)`` lay several out on one Figure. The report embeds the figures as PNG.
+
+Grid arrays are indexed ``[i, k]`` with cell centre ((i+½)/G, (k+½)/G), the first index x: they are
+drawn as ``imshow(a.T, origin="lower", extent=(0, 1, 0, 1))``.
+
+Figures are built with :class:`matplotlib.figure.Figure` (no pyplot, no global state, no display).
+"""
+from __future__ import annotations
+
+import base64
+import io
+from typing import Optional, Sequence
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Rectangle
+
+GROUP_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+                "#7f7f7f", "#bcbd22", "#17becf")
+LINESTYLES = ("-", "--", ":", "-.")
+HUMAN_COLOR = "#3b6ea8"
+ROBOT_COLOR = "#d1495b"
+FIELD_COLOR = "#edae49"
+SAFE_COLOR = "#2a9d55"
+VELOCITY_COLOR = "#1f3b73"
+OBSTACLE_COLOR = "#444444"
+RATE_CMAP = "viridis"
+DENSITY_CMAP = "magma"
+
+
+def to_png_base64(fig: Figure, dpi: int = 100) -> str:
+    """The figure as base64 PNG text (for ``<img src="data:image/png;base64,...">``)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight", facecolor="white")
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _unit_square(ax: Axes) -> None:
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
+    ax.set_xticks([0, 0.5, 1])
+    ax.set_yticks([0, 0.5, 1])
+    ax.tick_params(labelsize=7, length=2)
+
+
+def _cell_centres(G: int) -> np.ndarray:
+    return (np.arange(G) + 0.5) / G
+
+
+# -- rates ---------------------------------------------------------------------------------------
+def plot_rate_boxes(ax: Axes, robots: Sequence, groups: Sequence[str], panel: Sequence[Sequence],
+                    title: Optional[str] = None, chance: Optional[float] = None) -> Axes:
+    """Boxes of the evacuation rate at each robot count; one box per group side by side.
+
+    ``panel[g][i]``: 1-d array of the rates of group ``g`` at ``robots[i]`` (may be empty);
+    ``chance``: the rate of a uniformly spread crowd, drawn as a dashed line.
+    """
+    if chance is not None:
+        ax.axhline(chance, color="#b07aa1", linewidth=0.9, linestyle="--", zorder=0)
+    G = max(1, len(groups))
+    width = 0.8 / G
+    for g, series in enumerate(panel):
+        pos, data = [], []
+        for i, values in enumerate(series):
+            if len(values):
+                pos.append(i + (g - (G - 1) / 2) * width)
+                data.append(values)
+        if not data:
+            continue
+        color = GROUP_COLORS[g % len(GROUP_COLORS)]
+        ax.boxplot(data, positions=pos, widths=width * 0.85, patch_artist=True, manage_ticks=False,
+                   boxprops=dict(facecolor=color, alpha=0.35, edgecolor=color),
+                   medianprops=dict(color=color, linewidth=1.8),
+                   whiskerprops=dict(color=color), capprops=dict(color=color),
+                   flierprops=dict(marker=".", markersize=3, markeredgecolor=color, alpha=0.6))
+    ax.set_xticks(range(len(robots)))
+    ax.set_xticklabels([str(n) for n in robots])
+    ax.set_xlim(-0.6, len(robots) - 0.4)
+    ax.set_ylim(-0.02, 1.02)
+    ax.axhline(0.9, color="#999999", linewidth=0.8, linestyle=":")
+    ax.grid(axis="y", alpha=0.3)
+    ax.tick_params(labelsize=8)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax
+
+
+def boxplot_figure(grid, chance: Optional[float] = None) -> Figure:
+    """The paper's figure: rows = humans, columns = obstacle setup, x = robots (a ``BoxGrid``)."""
+    R, C = len(grid.humans), len(grid.setups)
+    fig = Figure(figsize=(max(4.2, 3.6 * C), 2.3 * R + 0.8), layout="constrained")
+    axes = fig.subplots(R, C, squeeze=False, sharex=True, sharey=True)
+    for r, h in enumerate(grid.humans):
+        for c, s in enumerate(grid.setups):
+            ax = axes[r][c]
+            plot_rate_boxes(ax, grid.robots, grid.groups, grid.data[(h, s)],
+                            title=f"setup: {s}" if r == 0 else None, chance=chance)
+            if c == 0:
+                ax.set_ylabel(f"N = {h}\nevacuation rate", fontsize=8)
+            if r == R - 1:
+                ax.set_xlabel("robots n", fontsize=8)
+    if len(grid.groups) > 1:
+        handles = [Patch(facecolor=GROUP_COLORS[g % 10], alpha=0.5, label=lab)
+                   for g, lab in enumerate(grid.groups)]
+        fig.legend(handles=handles, loc="outside upper center", ncols=min(4, len(handles)), fontsize=8,
+                   frameon=False)
+    return fig
+
+
+def plot_rate_heatmap(ax: Axes, median: np.ndarray, humans: Sequence, robots: Sequence,
+                      title: Optional[str] = None, vmin: float = 0.0, vmax: float = 1.0):
+    """Median rate over (humans rows, robots columns), each cell annotated; NaN shown blank."""
+    im = ax.imshow(np.ma.masked_invalid(median), origin="lower", cmap=RATE_CMAP, vmin=vmin,
+                   vmax=vmax, aspect="auto")
+    ax.set_xticks(range(len(robots)))
+    ax.set_xticklabels([str(n) for n in robots], fontsize=8)
+    ax.set_yticks(range(len(humans)))
+    ax.set_yticklabels([str(h) for h in humans], fontsize=8)
+    for i in range(median.shape[0]):
+        for j in range(median.shape[1]):
+            v = median[i, j]
+            if np.isfinite(v):
+                ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7,
+                        color="black" if v > 0.6 else "white")
+    if title:
+        ax.set_title(title, fontsize=9)
+    return im
+
+
+def heatmap_figure(maps: Sequence, groups: Sequence[str], setups: Sequence[str]) -> Figure:
+    """Heatmaps side by side: rows = groups (controller, friction, ...), columns = setups."""
+    R, C = len(groups), len(setups)
+    first = maps[0]
+    w = max(2.8, 0.55 * len(first.robots) + 1.4)
+    h = max(2.2, 0.42 * len(first.humans) + 1.2)
+    fig = Figure(figsize=(w * C + 1.0, h * R + 0.4), layout="constrained")
+    axes = fig.subplots(R, C, squeeze=False)
+    im = None
+    for m in maps:
+        r, c = groups.index(m.group), setups.index(m.setup)
+        ax = axes[r][c]
+        title = f"setup: {m.setup}" + (f"\n{m.group}" if R > 1 else "")
+        im = plot_rate_heatmap(ax, m.median, m.humans, m.robots, title=title)
+        if r == R - 1:
+            ax.set_xlabel("robots n", fontsize=8)
+        if c == 0:
+            ax.set_ylabel("humans N", fontsize=8)
+    if im is not None:
+        cb = fig.colorbar(im, ax=axes, shrink=0.8, aspect=30)
+        cb.set_label("median evacuation rate", fontsize=8)
+        cb.ax.tick_params(labelsize=7)
+    return fig
+
+
+def plot_group_comparison(ax: Axes, cmp) -> Axes:
+    """Median rate with IQR bars per group (rows), one marker per setup (a ``GroupComparison``)."""
+    y = np.arange(len(cmp.groups))
+    S = len(cmp.setups)
+    markers = ("o", "s", "^", "D", "v")
+    for i, s in enumerate(cmp.setups):
+        off = (i - (S - 1) / 2) * 0.18
+        med, q1, q3 = cmp.median[i], cmp.q1[i], cmp.q3[i]
+        ax.errorbar(med, y + off, xerr=np.vstack([med - q1, q3 - med]), fmt=markers[i % 5],
+                    color=GROUP_COLORS[i % 10], capsize=3, markersize=5, label=f"setup: {s}")
+    ax.set_yticks(y)
+    ax.set_yticklabels(cmp.groups, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_xlabel("evacuation rate (median, IQR bars; pooled over humans and robots)", fontsize=8)
+    ax.grid(axis="x", alpha=0.3)
+    ax.axvline(0.9, color="#999999", linewidth=0.8, linestyle=":")
+    ax.legend(fontsize=8, frameon=True, loc="upper right")
+    ax.tick_params(labelsize=8)
+    return ax
+
+
+def comparison_figure(cmp) -> Figure:
+    fig = Figure(figsize=(8.5, 0.55 * len(cmp.groups) + 1.4), layout="constrained")
+    plot_group_comparison(fig.subplots(), cmp)
+    return fig
+
+
+# -- snapshots -----------------------------------------------------------------------------------
+def plot_agents(ax: Axes, human_pos: np.ndarray, human_vel: np.ndarray, robot_pos: np.ndarray,
+                robot_theta: np.ndarray, nav_force: np.ndarray, obs_center: np.ndarray,
+                n_obstacles: int, obstacle_side: float, safe_locations: Sequence, evac_radius: float,
+                velocity_scale: float = 1.0, force_scale: float = 1.0, title: Optional[str] = None) -> Axes:
+    """Humans with velocity arrows, robots with their arrows and navigation force field, obstacles
+    and the safe area(s). ``*_scale``: data units of arrow length per unit of the quantity."""
+    for mu in safe_locations:
+        ax.add_patch(Circle(mu, evac_radius, facecolor=SAFE_COLOR, alpha=0.12, edgecolor=SAFE_COLOR,
+                            linestyle="--", linewidth=1.0, zorder=0))
+    G = nav_force.shape[0]
+    c = _cell_centres(G)
+    X, Y = np.meshgrid(c, c, indexing="ij")
+    mag = np.hypot(nav_force[..., 0], nav_force[..., 1])
+    show = mag > 1e-3 * max(mag.max(), 1e-30)
+    if show.any():
+        ax.quiver(X[show], Y[show], nav_force[..., 0][show], nav_force[..., 1][show], color=FIELD_COLOR,
+                  angles="xy", scale_units="xy", scale=1.0 / force_scale, width=0.004, alpha=0.85,
+                  zorder=1)
+    for l in range(int(n_obstacles)):
+        cx, cy = obs_center[l]
+        ax.add_patch(Rectangle((cx - obstacle_side / 2, cy - obstacle_side / 2), obstacle_side,
+                               obstacle_side, facecolor=OBSTACLE_COLOR, edgecolor="black", zorder=2))
+    ax.quiver(human_pos[:, 0], human_pos[:, 1], human_vel[:, 0], human_vel[:, 1], color=HUMAN_COLOR,
+              angles="xy", scale_units="xy", scale=1.0 / velocity_scale, width=0.003, alpha=0.7, zorder=3)
+    ax.scatter(human_pos[:, 0], human_pos[:, 1], s=5, color=HUMAN_COLOR, zorder=4, linewidths=0)
+    ax.scatter(robot_pos[:, 0], robot_pos[:, 1], s=28, marker="o", color=ROBOT_COLOR,
+               edgecolors="black", linewidths=0.5, zorder=5)
+    ax.quiver(robot_pos[:, 0], robot_pos[:, 1], np.cos(robot_theta), np.sin(robot_theta),
+              color=ROBOT_COLOR, angles="xy", scale_units="xy", scale=1 / 0.06, width=0.006, zorder=6)
+    _unit_square(ax)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax
+
+
+def plot_density(ax: Axes, rho: np.ndarray, vmax: Optional[float] = None, title: Optional[str] = None):
+    """A grid density (ρ or ρ*) as an image."""
+    im = ax.imshow(rho.T, origin="lower", extent=(0, 1, 0, 1), cmap=DENSITY_CMAP, vmin=0, vmax=vmax,
+                   interpolation="bilinear")
+    _unit_square(ax)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return im
+
+
+def plot_velocity_field(ax: Axes, u: np.ndarray, scale: float = 1.0, every: int = 2,
+                        title: Optional[str] = None):
+    """The estimated velocity field u on the grid (every ``every``-th cell), coloured by speed."""
+    G = u.shape[0]
+    c = _cell_centres(G)
+    X, Y = np.meshgrid(c, c, indexing="ij")
+    sl = (slice(0, None, every), slice(0, None, every))
+    ux, uy = u[..., 0][sl], u[..., 1][sl]
+    q = ax.quiver(X[sl], Y[sl], ux, uy, color=VELOCITY_COLOR, angles="xy", scale_units="xy",
+                  scale=1.0 / scale, width=0.005, alpha=0.9)
+    _unit_square(ax)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return q
+
+
+def snapshot_figure(view) -> Figure:
+    """The paper's snapshot figure for a representative run (a ``SnapshotView``): rows = agents,
+    ρ, u; columns = the snapshot instants; the last column shows ρ* and the legend."""
+    a = view.arrays
+    t = np.asarray(a["t"], float)
+    S = len(t)
+    fig = Figure(figsize=(2.75 * (S + 1), 8.6), layout="constrained")
+    axes = fig.subplots(3, S + 1, squeeze=False)
+    speed = np.hypot(a["human_vel"][..., 0], a["human_vel"][..., 1])
+    vmax_speed = float(speed.max()) if speed.size and speed.max() > 0 else 1.0
+    force = np.hypot(a["nav_force"][..., 0], a["nav_force"][..., 1])
+    fmax = float(force.max()) if force.size and force.max() > 0 else 1.0
+    umax = np.hypot(a["u"][..., 0], a["u"][..., 1]).reshape(S, -1).max(axis=1)  # (S,)
+    vmax_rho = float(np.max(a["rho"])) or 1.0  # ρ* peaks far higher: it gets its own scale
+    im = None
+    for j in range(S):
+        plot_agents(axes[0][j], a["human_pos"][j], a["human_vel"][j], a["robot_pos"][j],
+                    a["robot_theta"][j], a["nav_force"][j], a["obs_center"][j],
+                    int(a["n_obstacles"]), float(a["obstacle_side"]), view.safe_locations,
+                    view.evac_radius, velocity_scale=0.06 / vmax_speed, force_scale=0.05 / fmax,
+                    title=f"t = {t[j]:g}")
+        im = plot_density(axes[1][j], a["rho"][j], vmax=vmax_rho, title=f"ρ, t = {t[j]:g}")
+        # u grows by orders of magnitude over a run: arrows normalised per panel, max in the title
+        plot_velocity_field(axes[2][j], a["u"][j], scale=0.06 / (umax[j] or 1.0),
+                            title=f"u, t = {t[j]:g}  (max |u| = {umax[j]:.2g})")
+    legend = axes[0][S]
+    legend.axis("off")
+    legend.legend(handles=[
+        Line2D([], [], marker="o", linestyle="", color=HUMAN_COLOR, markersize=4, label="humans (+ velocity)"),
+        Line2D([], [], marker="o", linestyle="", color=ROBOT_COLOR, markeredgecolor="black",
+               markersize=6, label="robots (+ arrow θ)"),
+        Line2D([], [], color=FIELD_COLOR, linewidth=2, label="navigation force F"),
+        Patch(facecolor=OBSTACLE_COLOR, label="obstacles"),
+        Patch(facecolor=SAFE_COLOR, alpha=0.3, edgecolor=SAFE_COLOR, linestyle="--", label="safe area"),
+    ], loc="center", fontsize=8, frameon=False)
+    fig.colorbar(im, ax=axes[1][S - 1], shrink=0.8, label="ρ").ax.tick_params(labelsize=7)
+    im_star = plot_density(axes[1][S], a["rho_star"], title="target ρ*")
+    fig.colorbar(im_star, ax=axes[1][S], shrink=0.8, label="ρ*").ax.tick_params(labelsize=7)
+    axes[2][S].axis("off")
+    return fig
+
+
+# -- L² error ------------------------------------------------------------------------------------
+def plot_l2_bands(ax: Axes, bands: Sequence, color_by: str = "robots", robots: Sequence = (),
+                  groups: Sequence[str] = (), title: Optional[str] = None) -> Axes:
+    """Median ‖ρ − ρ*‖_{L²} over time with its IQR band, one line per band."""
+    cmap = colormaps["viridis"]
+    for b in bands:
+        if color_by == "robots" and len(robots) > 1:
+            color = cmap(robots.index(b.robots) / max(1, len(robots) - 1) * 0.9)
+            ls = LINESTYLES[groups.index(b.group) % 4] if b.group in groups else "-"
+        else:
+            color = GROUP_COLORS[(groups.index(b.group) if b.group in groups else 0) % 10]
+            ls = "-"
+        ax.fill_between(b.t, b.q1, b.q3, color=color, alpha=0.15, linewidth=0)
+        ax.plot(b.t, b.median, color=color, linestyle=ls, linewidth=1.4, label=b.label)
+    ax.grid(alpha=0.3)
+    ax.tick_params(labelsize=8)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax
+
+
+def l2_figure(bands: dict, humans: Sequence, setups: Sequence, robots: Sequence,
+              groups: Sequence[str]) -> Figure:
+    R, C = len(humans), len(setups)
+    fig = Figure(figsize=(max(4.5, 3.7 * C) + 1.6, 2.3 * R + 0.6), layout="constrained")
+    axes = fig.subplots(R, C, squeeze=False, sharex=True, sharey=True)
+    color_by = "robots" if len(robots) > 1 else "group"
+    for r, h in enumerate(humans):
+        for c, s in enumerate(setups):
+            ax = axes[r][c]
+            plot_l2_bands(ax, bands.get((h, s), []), color_by=color_by, robots=list(robots),
+                          groups=list(groups), title=f"setup: {s}" if r == 0 else None)
+            if c == 0:
+                ax.set_ylabel(f"N = {h}\n‖ρ − ρ*‖$_{{L^2}}$", fontsize=8)
+            if r == R - 1:
+                ax.set_xlabel("t", fontsize=8)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="outside right center", fontsize=7, frameon=False)
+    return fig
+
+
+# -- timings -------------------------------------------------------------------------------------
+def plot_cost(ax: Axes, humans: np.ndarray, robots: np.ndarray, ms: np.ndarray,
+              reference_ms: Optional[float] = None) -> Axes:
+    """Worker time per run-iteration of each cell against N, coloured by n."""
+    sc = ax.scatter(humans, ms, c=robots, cmap="viridis", s=26, edgecolors="black", linewidths=0.3)
+    if reference_ms:
+        ax.axhline(reference_ms, color=ROBOT_COLOR, linestyle="--", linewidth=1)
+        ax.text(ax.get_xlim()[0], reference_ms, " paper: 40 ms / iteration (MATLAB, N=250, n=16)",
+                va="bottom", fontsize=7, color=ROBOT_COLOR)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("humans N", fontsize=8)
+    ax.set_ylabel("ms per run-iteration (worker)", fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.tick_params(labelsize=8)
+    if len(np.unique(robots)) > 1:
+        cb = ax.figure.colorbar(sc, ax=ax)
+        cb.set_label("robots n", fontsize=8)
+        cb.ax.tick_params(labelsize=7)
+    return ax
+
+
+def cost_figure(cost: dict, reference_ms: Optional[float]) -> Figure:
+    fig = Figure(figsize=(6.4, 3.4), layout="constrained")
+    plot_cost(fig.subplots(), cost["humans"], cost["robots"], cost["ms"], reference_ms)
+    return fig

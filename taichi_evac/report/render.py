@@ -1,0 +1,144 @@
+"""``DIR/report.html``: one self-contained file from one jinja2 template.
+
+The numbers come from :mod:`.analysis`, the pictures from :mod:`.figures` (embedded as base64 PNG);
+the template ``templates/report.html.j2`` is rendered once with autoescape on. No HTML is built in
+Python.
+"""
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import jinja2
+
+from . import analysis, figures
+from ..study.store import atomic_write_bytes
+
+TEMPLATE = "report.html.j2"
+
+
+def _env() -> jinja2.Environment:
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("taichi_evac.report", "templates"),
+        autoescape=True,  # every value is escaped, the template included
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True, lstrip_blocks=True,
+    )
+    env.filters["pct"] = _pct
+    env.filters["num"] = _num
+    env.filters["dur"] = _duration
+    return env
+
+
+def _finite(x: Any) -> bool:
+    try:
+        return math.isfinite(float(x))
+    except (TypeError, ValueError):
+        return False
+
+
+def _pct(x: Any, digits: int = 1) -> str:
+    return f"{100 * float(x):.{digits}f}%" if _finite(x) else "—"
+
+
+def _num(x: Any, digits: int = 3) -> str:
+    if isinstance(x, bool) or not _finite(x):
+        return "—" if not isinstance(x, (str, bool)) else str(x)
+    x = float(x)
+    if x != 0 and (abs(x) >= 1e5 or abs(x) < 10 ** -digits):
+        return f"{x:.{digits}g}"
+    return f"{x:.{digits}f}".rstrip("0").rstrip(".") if "." in f"{x:.{digits}f}" else f"{x:.{digits}f}"
+
+
+def _duration(seconds: Any) -> str:
+    if not _finite(seconds):
+        return "—"
+    s = float(seconds)
+    if s < 60:
+        return f"{s:.1f} s"
+    m, s = divmod(int(round(s)), 60)
+    if m < 60:
+        return f"{m} min {s:02d} s"
+    h, m = divmod(m, 60)
+    return f"{h} h {m:02d} min"
+
+
+def build_context(study: analysis.Study) -> dict:
+    """Every value the template shows (figures as base64 PNG text)."""
+    summary = analysis.cell_summary(study)
+    claims = analysis.paper_claims(study, summary)
+    pv = analysis.primary_values(study)
+    groups = analysis.groups_of(study)
+    group_labels = [g for g, _ in groups]
+    figs: dict = {}
+    notes: dict = {}
+    have_runs = len(study.runs) > 0
+    headline = analysis.headline(study, summary, claims)
+
+    if have_runs:
+        figs["boxplot"] = figures.to_png_base64(
+            figures.boxplot_figure(analysis.box_grid(study), chance=headline["chance"]))
+        maps = analysis.heatmaps(study, summary)
+        if len(pv["humans"]) * len(pv["robots"]) > 1:
+            figs["heatmap"] = figures.to_png_base64(
+                figures.heatmap_figure(maps, group_labels, pv["setup"]))
+        else:
+            notes["heatmap"] = (f"The sweep has a single (humans, robots) pair "
+                                f"(N={pv['humans'][0]}, n={pv['robots'][0]}): no heatmap to draw.")
+        cmp = analysis.group_comparison(study)
+        if cmp is not None:
+            figs["comparison"] = figures.to_png_base64(figures.comparison_figure(cmp))
+        bands = analysis.l2_bands(study)
+        if any(bands.values()):
+            figs["l2"] = figures.to_png_base64(
+                figures.l2_figure(bands, pv["humans"], pv["setup"], pv["robots"], group_labels))
+    snapshots = []
+    for view in analysis.snapshot_views(study):
+        snapshots.append({"cell_id": view.cell_id, "label": view.label, "setup": view.setup,
+                          "rate": view.rate,
+                          "times": [float(t) for t in view.arrays["t"]],
+                          "png": figures.to_png_base64(figures.snapshot_figure(view), dpi=90)})
+    timing = analysis.timings(study, summary)
+    if have_runs and len(timing["cost"]["ms"]):
+        # the paper's 40 ms is for N=250, n=16: drawn only where the sweep has that case
+        ref = analysis.PAPER_MS_PER_ITERATION if timing["ms_at_paper_case"] is not None else None
+        figs["cost"] = figures.to_png_base64(figures.cost_figure(timing["cost"], ref))
+    axis_cols = [analysis.column_of(k) for k in study.axis_keys]
+    rows = summary.to_dict("records")
+    return {
+        "title": f"{study.config.get('name')} — taichi-evac study",
+        "name": study.config.get("name"),
+        "description": study.config.get("description", ""),
+        "headline": headline,
+        "axes": [{"key": k, "values": [analysis._fmt(v) for v in vals]}
+                 for k, vals in study.config.get("axes", {}).items()],
+        "axis_cols": axis_cols,
+        "group_labels": group_labels,
+        "primary": {k: [analysis._fmt(v) for v in vals] for k, vals in pv.items()},
+        "summary": rows,
+        "claims": [c.__dict__ for c in claims],
+        "figs": figs,
+        "notes": notes,
+        "snapshots": snapshots,
+        "timing": timing,
+        "prov": analysis.provenance(study),
+        "generated": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+
+
+def render_html(context: dict) -> str:
+    return _env().get_template(TEMPLATE).render(**context)
+
+
+def render_report(root: str | Path) -> Path:
+    """Write ``root/report.html`` for the sweep results in ``root``; return its path."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)  # no display: figures are only ever saved
+    study = analysis.load_study(root)
+    html = render_html(build_context(study))
+    out = Path(root) / "report.html"
+    atomic_write_bytes(out, html.encode("utf-8"))
+    return out

@@ -1,0 +1,108 @@
+"""``taichi-evac sweep CONFIG --out DIR`` and ``taichi-evac report DIR``.
+
+:func:`add_commands` registers both on the main CLI's subparsers (:mod:`taichi_evac.cli`); each
+handler returns the exit status. ``python -m taichi_evac.study.cli`` runs them on their own.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Optional, Sequence
+
+
+def add_commands(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sweep", help="run a sweep of scenarios × seeds into DIR (resumable), then write its report",
+        description="Run every cell × seed of a sweep file into DIR. Killing it loses nothing: run the "
+                    "same command again and it computes only the runs that are missing.")
+    p.add_argument("config", metavar="CONFIG", help="sweep TOML file (name, seeds, [base], [axes])")
+    p.add_argument("--out", required=True, metavar="DIR", help="result directory (created if missing)")
+    p.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="worker processes (default: one per core; 0 = in this process); with "
+                        "--executor dask, the local Dask cluster's workers")
+    p.add_argument("--executor", choices=("local", "dask"), default=None,
+                   help="where chunks run: local (a process pool, the default) or dask (a local Dask "
+                        "cluster of K workers on 127.0.0.1, or --scheduler's)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run the chunks on this Dask cluster (implies --executor dask; --workers K "
+                        "then sizes the chunks for K workers; needs pip install 'taichi-evac[dask]')")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-report", action="store_true", help="do not write DIR/report.html at the end")
+    p.set_defaults(func=cmd_sweep)
+
+    r = subparsers.add_parser("report", help="write DIR/report.html from a sweep's results",
+                              description="Write DIR/report.html (one self-contained file) from the "
+                                          "results of `taichi-evac sweep` in DIR.")
+    r.add_argument("dir", metavar="DIR", help="result directory of a sweep")
+    r.set_defaults(func=cmd_report)
+
+
+def cmd_sweep(args) -> int:
+    from .runner import run_sweep
+
+    if args.workers is not None and args.workers < 0:
+        raise ValueError(f"--workers: must be >= 0, got {args.workers}")
+    executor, options = _executor_of(args)
+    try:
+        out = run_sweep(args.config, args.out, workers=args.workers, progress=not args.no_progress,
+                        report=not args.no_report, executor=executor, executor_options=options)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"taichi-evac sweep: interrupted; every finished chunk is saved in {args.out}: "
+                         "run the same command again to resume\n")
+        return 130
+    done = out.runs_before + out.runs_computed
+    msg = (f"{done}/{out.runs_total} runs in {out.out_dir} ({out.runs_computed} computed now, "
+           f"{out.runs_before} already there) in {out.wall_seconds:.1f} s")
+    if out.report_path is not None:
+        msg += f"; report: {out.report_path}"
+    print(msg)
+    if out.failed_chunks:
+        sys.stderr.write(f"taichi-evac sweep: error: {len(out.failed_chunks)} chunk(s) failed, first: "
+                         f"{out.failed_chunks[0][1]}; run the same command again to retry them\n")
+        return 1
+    return 0
+
+
+def _executor_of(args) -> tuple:
+    """(executor name or None for the default, executor options) from --executor/--scheduler."""
+    name = getattr(args, "executor", None)
+    scheduler = getattr(args, "scheduler", None)
+    if scheduler is not None and name == "local":
+        raise ValueError("--scheduler: sends the chunks to Dask; it cannot go with --executor local")
+    if scheduler is None and name != "dask":
+        return None, {}  # the runner's default (a local pool; --workers 0 runs in this process)
+    if args.workers == 0:
+        raise ValueError("--workers: a Dask cluster needs >= 1 worker, got 0")
+    import importlib.util
+
+    from .executors import DASK_INSTALL
+
+    if importlib.util.find_spec("distributed") is None:
+        raise RuntimeError(f"--executor dask needs Dask distributed: {DASK_INSTALL}")
+    if scheduler is None:
+        return "dask", {}
+    from .dask_executor import check_scheduler_address
+
+    return "dask", {"scheduler": check_scheduler_address(scheduler, what="--scheduler")}
+
+
+def cmd_report(args) -> int:
+    from .store import StoreError
+    from pathlib import Path
+
+    from ..report.render import render_report
+
+    if not Path(args.dir).is_dir():
+        raise StoreError(f"{args.dir}: no such directory")
+    print(render_report(args.dir))
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Both commands without the rest of the CLI (the same error handling as ``taichi-evac``)."""
+    from ..cli import main as cli_main
+
+    return cli_main(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,325 @@
+"""Sweep configuration: a TOML file -> validated cells crossed with seeds.
+
+A sweep file has a ``name``, the number of ``seeds`` per cell, an optional base ``seed``, a ``[base]``
+table of scenario values and an ``[axes]`` table of lists; the keys are those of ``taichi-evac run``
+(:data:`taichi_evac.config.SCENARIO_KEYS`, nested tables spelt ``gains.k_eta``)::
+
+    name = "tiny"
+    seeds = 4
+    [base]
+    controller = "paper"
+    [axes]
+    humans = [50, 100]
+    robots = [4, 8]
+    setup = ["none", "static"]
+
+Every combination of the axes is a :class:`Cell`: the cartesian product in the order the axes are
+written, the last axis varying fastest (like nested ``for`` loops). Each cell runs ``seeds`` runs;
+run ``k`` of every cell is run index ``k`` of ``simulate(scenario, seed=seed)``, so cells share their
+random draws (common random numbers: seed ``k`` has the same obstacle layout in "static" and
+"dynamic", the same initial crowd for every robot count).
+
+Validation is strict and happens before anything runs: unknown keys, empty or non-list axes, repeated
+axis values and every value the simulator rejects raise :class:`ConfigError` with one line; scenario
+values are checked by :func:`taichi_evac.config.scenario_from_dict` (the same checks as ``run``).
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+
+from ..config import ConfigError, load_toml, scenario_from_dict, scenario_to_dict
+from ..params import TABLES, Scenario
+
+#: Top-level keys of a sweep file.
+SWEEP_KEYS = ("name", "description", "seeds", "seed", "chunk", "snapshots", "base", "axes")
+#: Bumped when the meaning of a stored result changes; part of the config hash.
+STORE_FORMAT = "taichi-evac-study-1"
+#: Snapshot instants when the file gives none: five, evenly spread over [0, T] (0, 20, ..., 80 at T=80).
+DEFAULT_SNAPSHOT_COUNT = 5
+
+
+def canonical_json(obj: Any) -> str:
+    """Deterministic JSON (sorted keys, no spaces): the text that is hashed."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_json_default)
+
+
+def _json_default(o: Any):
+    if isinstance(o, tuple):
+        return list(o)
+    if hasattr(o, "item"):  # numpy scalars
+        return o.item()
+    raise TypeError(f"not JSON-serialisable: {o!r}")
+
+
+def short_hash(obj: Any, n: int = 16) -> str:
+    return hashlib.sha256(canonical_json(obj).encode()).hexdigest()[:n]
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One combination of axis values: a scenario that runs ``seeds`` times.
+
+    ``values`` holds the axis values in axis order, as resolved by the validator (``humans`` an int,
+    ``friction`` a float, ...); ``scenario`` is the full resolved :class:`Scenario`.
+    """
+
+    index: int
+    cell_id: str
+    values: tuple  # ((axis key, value), ...)
+    scenario: Scenario
+    scenario_hash: str
+    snapshot_times: tuple  # instants (in [0, T]) of the representative run's snapshots
+
+    @property
+    def label(self) -> str:
+        return ", ".join(f"{k}={_fmt(v)}" for k, v in self.values) or "base"
+
+    def value(self, key: str) -> Any:
+        return dict(self.values)[key]
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, (list, tuple)):
+        return json.dumps(v, default=_json_default)
+    return str(v)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A validated sweep: its cells, seeds and the hash of everything that decides its results."""
+
+    name: str
+    description: str
+    seeds: int
+    seed: int
+    chunk: int | None
+    snapshots: tuple | None  # as given in the file (None: the default instants per cell)
+    base: dict
+    axes: tuple  # ((key, (value, ...)), ...) in file order
+    cells: tuple  # (Cell, ...)
+    source_text: str | None = None  # the TOML text, when read from a file
+
+    @property
+    def axis_keys(self) -> tuple:
+        return tuple(k for k, _ in self.axes)
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.cells) * self.seeds
+
+    def runs(self) -> Iterator[tuple]:
+        """Every (cell, seed index) of the sweep, cell-major."""
+        for cell in self.cells:
+            for s in range(self.seeds):
+                yield cell, s
+
+    def hashed(self) -> dict:
+        """What decides the results; its hash identifies a result directory. The name, the
+        description, the chunk size and the worker count are left out: they do not change a number."""
+        return {
+            "format": STORE_FORMAT,
+            "seeds": self.seeds,
+            "seed": self.seed,
+            "axes": list(self.axis_keys),
+            "cells": [
+                {"values": [[k, v] for k, v in c.values], "scenario": scenario_to_dict(c.scenario),
+                 "snapshot_times": list(c.snapshot_times)}
+                for c in self.cells
+            ],
+        }
+
+    @property
+    def config_hash(self) -> str:
+        return short_hash(self.hashed())
+
+    def resolved(self) -> dict:
+        """The resolved config, JSON-friendly (stored in the result directory and the report)."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "seeds": self.seeds,
+            "seed": self.seed,
+            "chunk": self.chunk,
+            "snapshots": None if self.snapshots is None else list(self.snapshots),
+            "base": self.base,
+            "axes": {k: list(v) for k, v in self.axes},
+            "config_hash": self.config_hash,
+            "hashed": self.hashed(),
+            "cells": [
+                {"index": c.index, "cell_id": c.cell_id, "label": c.label,
+                 "values": {k: v for k, v in c.values}, "scenario_hash": c.scenario_hash,
+                 "snapshot_times": list(c.snapshot_times)}
+                for c in self.cells
+            ],
+        }
+
+
+def _int_key(d: Mapping, key: str, default: Any, minimum: int) -> Any:
+    if key not in d:
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ConfigError(f"{key}: expected an integer, got {v!r}")
+    if v < minimum:
+        raise ConfigError(f"{key}: must be >= {minimum}, got {v!r}")
+    return v
+
+
+def _flatten_axes(axes: Any) -> list:
+    """``[axes]`` -> [(key, values)], nested tables (``gains.k_eta``) flattened to dotted keys."""
+    if not isinstance(axes, Mapping):
+        raise ConfigError(f"axes: expected a table of lists, got {axes!r}")
+    out = []
+    for key, values in axes.items():
+        if key in TABLES and isinstance(values, Mapping):
+            for sub, sub_values in values.items():
+                out.append((f"{key}.{sub}", sub_values))
+        else:
+            out.append((key, values))
+    for key, values in out:
+        if not isinstance(values, list):
+            raise ConfigError(f"axes.{key}: expected a list of values, got {values!r}")
+        if len(values) == 0:
+            raise ConfigError(f"axes.{key}: empty axis; give at least one value")
+    return out
+
+
+def _merge(base: Mapping, assignments: Sequence[tuple]) -> dict:
+    """base + axis values (dotted keys go into their nested table)."""
+    d = copy.deepcopy(dict(base))
+    for key, value in assignments:
+        if "." in key:
+            table, sub = key.split(".", 1)
+            t = dict(d.get(table, {})) if isinstance(d.get(table, {}), Mapping) else {}
+            t[sub] = value
+            d[table] = t
+        else:
+            d[key] = value
+    return d
+
+
+def _axis_value(scenario: Scenario, key: str) -> Any:
+    """The resolved value of an axis key in a scenario (JSON-friendly)."""
+    if "." in key:
+        table, sub = key.split(".", 1)
+        return scenario_to_dict(scenario)[table][sub]
+    v = scenario_to_dict(scenario).get(key, None)
+    if v is None:
+        v = getattr(scenario, key)
+    return v
+
+
+def _snapshot_times(snapshots: tuple | None, scenario: Scenario) -> tuple:
+    T, dt = scenario.T, scenario.dt
+    if snapshots is None:
+        k = DEFAULT_SNAPSHOT_COUNT
+        times = [T * i / (k - 1) for i in range(k)]
+    else:
+        times = [t for t in snapshots if t <= T + 1e-9]
+    # on the iteration grid, as the simulator records them
+    return tuple(sorted({round(round(t / dt) * dt, 10) for t in times}))
+
+
+def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
+    """Validate a sweep dict (a parsed TOML file) and expand it into cells."""
+    if not isinstance(d, Mapping):
+        raise ConfigError(f"sweep: expected a table, got {type(d).__name__}")
+    for key in d:
+        if key not in SWEEP_KEYS:
+            raise ConfigError(f"{key}: unknown key of a sweep file; allowed: {', '.join(SWEEP_KEYS)}")
+    name = d.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError("name: a sweep needs a name (a non-empty string)")
+    description = d.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(f"description: expected a string, got {description!r}")
+    if "seeds" not in d:
+        raise ConfigError("seeds: a sweep needs the number of seeds per cell (an integer >= 1)")
+    seeds = _int_key(d, "seeds", None, 1)
+    seed = _int_key(d, "seed", 0, 0)
+    chunk = _int_key(d, "chunk", None, 1)
+    snapshots = d.get("snapshots")
+    if snapshots is not None:
+        if (not isinstance(snapshots, list) or not snapshots
+                or not all(isinstance(t, (int, float)) and not isinstance(t, bool) and t >= 0
+                           for t in snapshots)):
+            raise ConfigError(f"snapshots: expected a non-empty list of times >= 0, got {snapshots!r}")
+        snapshots = tuple(float(t) for t in snapshots)
+
+    base = d.get("base", {})
+    if not isinstance(base, Mapping):
+        raise ConfigError(f"base: expected a table of scenario values, got {base!r}")
+    base = dict(base)
+    try:
+        scenario_from_dict(base)
+    except ConfigError as e:
+        raise ConfigError(f"[base] {e}") from None
+
+    axes = _flatten_axes(d.get("axes", {}))
+    for key, values in axes:
+        top = key.split(".", 1)[0]
+        if key in base or ("." in key and isinstance(base.get(top), Mapping)
+                           and key.split(".", 1)[1] in base[top]):
+            raise ConfigError(f"axes.{key}: also set in [base]; give it in one place")
+        seen = []
+        for v in values:
+            try:
+                s = scenario_from_dict(_merge(base, [(key, v)]))
+            except ConfigError as e:
+                raise ConfigError(f"axes.{key} = {v!r}: {e}") from None
+            r = _axis_value(s, key)
+            if r in seen:
+                raise ConfigError(f"axes.{key}: value {v!r} appears twice")
+            seen.append(r)
+    keys = [k for k, _ in axes]
+    if len(set(keys)) != len(keys):
+        dup = next(k for k in keys if keys.count(k) > 1)
+        raise ConfigError(f"axes.{dup}: given twice")
+
+    combos = list(itertools.product(*[values for _, values in axes])) if axes else [()]
+    width = max(3, len(str(len(combos) - 1)))
+    cells = []
+    for i, combo in enumerate(combos):
+        assignment = list(zip(keys, combo))
+        try:
+            scenario = scenario_from_dict(_merge(base, assignment))
+        except ConfigError as e:
+            label = ", ".join(f"{k}={_fmt(v)}" for k, v in assignment)
+            raise ConfigError(f"cell ({label}): {e}") from None
+        values = tuple((k, _axis_value(scenario, k)) for k in keys)
+        cells.append(Cell(
+            index=i,
+            cell_id=f"c{i:0{width}d}",
+            values=values,
+            scenario=scenario,
+            scenario_hash=short_hash(scenario_to_dict(scenario), 12),
+            snapshot_times=_snapshot_times(snapshots, scenario),
+        ))
+    return Sweep(
+        name=name.strip(), description=description, seeds=seeds, seed=seed, chunk=chunk,
+        snapshots=snapshots, base=base,
+        axes=tuple((k, tuple(v)) for k, v in axes), cells=tuple(cells), source_text=source_text,
+    )
+
+
+def load_sweep(config: str | Path | Mapping[str, Any] | Sweep) -> Sweep:
+    """A sweep from a TOML path, a dict, or an already parsed :class:`Sweep`."""
+    if isinstance(config, Sweep):
+        return config
+    if isinstance(config, Mapping):
+        return parse_sweep(config)
+    p = Path(config)
+    d = load_toml(p)
+    return parse_sweep(d, source_text=p.read_text(encoding="utf-8"))
+
+
+__all__ = ["Cell", "Sweep", "ConfigError", "parse_sweep", "load_sweep", "canonical_json", "short_hash",
+           "SWEEP_KEYS", "STORE_FORMAT"]

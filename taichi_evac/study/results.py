@@ -1,0 +1,148 @@
+"""What one chunk of a sweep yields, as plain picklable data.
+
+A chunk is one cell × a slice of its seeds, simulated as one batch. :func:`run_chunk` is the function an
+executor calls in its worker (a spawned local process, or a Dask worker); :class:`ChunkResult` is what
+comes back to the parent, which alone writes the store.
+"""
+from __future__ import annotations
+
+import os
+import socket
+import time
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+from ..params import Scenario
+
+#: The L² error curve is kept every this many iterations (and at the last one).
+CURVE_EVERY = 10
+#: Seed index of the representative run whose snapshots are stored.
+REPRESENTATIVE_SEED = 0
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """One cell × seed indices, the unit of work an executor runs."""
+
+    cell_id: str
+    cell_index: int
+    scenario: Scenario
+    seed: int  # the sweep's base seed S
+    seed_indices: tuple  # run indices k of simulate(scenario, seed=S)
+    snapshot_times: tuple  # instants of the representative run (used only if it is in this chunk)
+    threads: Optional[int] = None  # CPU threads for the worker's Taichi runtime
+
+    @property
+    def runs(self) -> int:
+        return len(self.seed_indices)
+
+    @property
+    def name(self) -> str:
+        return f"{self.cell_id}_s{self.seed_indices[0]:05d}-{self.seed_indices[-1]:05d}"
+
+    @property
+    def has_representative(self) -> bool:
+        return REPRESENTATIVE_SEED in self.seed_indices
+
+    @property
+    def cost(self) -> float:
+        """A rough relative cost, for ordering chunks (largest first): pairs of humans dominate."""
+        s = self.scenario
+        return self.runs * s.steps * (s.humans ** 2 + 4 * s.humans * s.robots + 4 * s.grid ** 2 * (s.robots + 4))
+
+
+@dataclass
+class ChunkResult:
+    """The numbers of one finished chunk (arrays are per run, in ``seed_indices`` order)."""
+
+    task: ChunkTask
+    evacuation_rate: np.ndarray  # (B,)
+    l2_initial: np.ndarray  # (B,)
+    l2_final: np.ndarray  # (B,)
+    curve_steps: np.ndarray  # (M,) iterations kept: 0, 10, 20, ..., K
+    curve_times: np.ndarray  # (M,)
+    l2_curve: np.ndarray  # (B, M)
+    safeguard_events: np.ndarray  # (B,)
+    eta_max_raw: np.ndarray  # (B,)
+    nonfinite: np.ndarray  # (B,) bool
+    seconds: float  # wall time of the batch (simulate), s
+    runtime: dict  # Taichi arch / precision / threads in the worker
+    host: str
+    pid: int
+    started_at: float  # unix time
+    finished_at: float
+    snapshot: Optional[dict] = None  # the representative run's arrays (B axis dropped), if in the chunk
+    extra: dict = field(default_factory=dict)
+
+
+def curve_steps(steps: int, every: int = CURVE_EVERY) -> np.ndarray:
+    idx = list(range(0, steps + 1, every))
+    if idx[-1] != steps:
+        idx.append(steps)
+    return np.asarray(idx, dtype=np.int64)
+
+
+def representative_snapshot(res: Any, position: int) -> dict:
+    """The snapshot arrays of run ``position`` of a batch result, with the batch axis dropped."""
+    snaps = res.snapshots or {}
+    out: dict = {}
+    for key, arr in snaps.items():
+        a = np.asarray(arr)
+        out[key] = a if key == "t" else a[:, position]
+    out["rho_star"] = np.asarray(res.rho_star)
+    out["l2_error"] = np.asarray(res.l2_error)[position]
+    out["times"] = np.asarray(res.times)
+    out["n_obstacles"] = np.asarray(int(res.n_obstacles))
+    out["obstacle_side"] = np.asarray(float(res.obstacle_side))
+    return out
+
+
+def from_simulation(task: ChunkTask, res: Any, started_at: float, finished_at: float,
+                    runtime: dict) -> ChunkResult:
+    """Reduce a batch result of ``simulate`` to what the store keeps."""
+    run_indices = [int(k) for k in np.asarray(res.run_indices)]
+    if run_indices != list(task.seed_indices):
+        raise RuntimeError(f"{task.name}: simulate returned runs {run_indices}, asked for "
+                           f"{list(task.seed_indices)}")
+    l2 = np.asarray(res.l2_error, dtype=np.float64)
+    steps = curve_steps(l2.shape[1] - 1)
+    times = np.asarray(res.times, dtype=np.float64)
+    snapshot = None
+    if task.has_representative and task.snapshot_times:
+        snapshot = representative_snapshot(res, run_indices.index(REPRESENTATIVE_SEED))
+    return ChunkResult(
+        task=task,
+        evacuation_rate=np.asarray(res.evacuation_rate, dtype=np.float64),
+        l2_initial=l2[:, 0].copy(),
+        l2_final=l2[:, -1].copy(),
+        curve_steps=steps,
+        curve_times=times[steps],
+        l2_curve=l2[:, steps].copy(),
+        safeguard_events=np.asarray(res.safeguard_events, dtype=np.int64),
+        eta_max_raw=np.asarray(res.eta_max_raw, dtype=np.float64),
+        nonfinite=np.asarray(res.nonfinite, dtype=bool),
+        seconds=float(res.seconds),
+        runtime=dict(runtime),
+        host=socket.gethostname(),
+        pid=os.getpid(),
+        started_at=started_at,
+        finished_at=finished_at,
+        snapshot=snapshot,
+    )
+
+
+def run_chunk(task: ChunkTask) -> ChunkResult:
+    """Simulate one chunk (in whatever process the executor chose) and reduce its result."""
+    from .. import runtime
+    from .. import simulate  # the batched simulator
+
+    s = task.scenario
+    runtime.ensure(s.arch, s.precision, task.threads)
+    started = time.time()
+    snapshot_times = tuple(task.snapshot_times) if task.has_representative else ()
+    res = simulate(s, runs=task.runs, seed=task.seed, snapshot_times=snapshot_times,
+                   threads=task.threads, run_indices=tuple(task.seed_indices))
+    finished = time.time()
+    return from_simulation(task, res, started, finished, runtime.describe())
