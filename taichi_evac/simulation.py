@@ -42,14 +42,19 @@ class Workspace:
         B, N, n, G = batch, scenario.humans, scenario.robots, scenario.grid
         L = max(1, scenario.n_obstacles)
         M = scenario.gains.rbf_lattice ** 2
+        Np = kfields.kde_padded(N)
         for name, shape in [
             ("human_pos", (B, N, 2)), ("human_vel", (B, N, 2)), ("human_acc", (B, N, 2)),
+            # structure-of-arrays scratch and KDE weight rows (kernels/humans.py, fields.py)
+            ("human_x", (B, Np)), ("human_y", (B, Np)), ("human_vx", (B, Np)),
+            ("human_vy", (B, Np)), ("robot_e", (B, n, 2)),
+            ("kde_wx", (B, G, Np)), ("kde_wy", (B, G, Np)), ("kde_wxu", (B, G, Np)),
+            ("kde_wxv", (B, G, Np)),
             ("robot_pos", (B, n, 2)), ("robot_vel", (B, n, 2)), ("robot_acc", (B, n, 2)),
             ("robot_theta", (B, n)), ("robot_eta", (B, n)),
             ("obs_center0", (B, L, 2)), ("obs_dir", (B, L, 2)),
             ("obs_center", (B, L, 2)), ("obs_next", (B, L, 2)),
             ("w_hat", (B, 2, M)), ("eta_max_raw", (B,)),
-            ("kde_wx", (B, N, G)), ("kde_wy", (B, N, G)),
             ("rho", (B, G, G)), ("u", (B, G, G, 2)),
             ("l2", (B, scenario.steps + 1)),
         ]:

@@ -1,8 +1,9 @@
 """The paper's direction controller (SPEC §8) and its non-adaptive variant (Theorem 2)."""
 from __future__ import annotations
 
+from .. import tables
 from ..kernels import control as K
-from ..kernels.fields import conv_gradU_kernel
+from ..kernels import fft as kfft
 from . import register
 from .base import Controller
 
@@ -19,26 +20,33 @@ class Paper(Controller):
     def setup(self, sim):
         ws = sim.ws
         B, G = ws.batch, self.scenario.grid
-        for name in ("grad_rt", "ud", "dt_ud", "ut", "Fd", "Ft", "conv"):
+        for name in ("grad_rt", "ud", "dt_ud", "ut", "Fd", "Ft", "conv", "nav_F", "nav_S"):
             ws.alloc(name, (B, G, G, 2))
         for name in ("a_int", "b_int"):
             ws.alloc(name, (B, G, G))
+        ws.alloc("ut_flat", (B, 2, G * G))
+        phi = tables.rbf_basis(self.scenario)  # (M, G, G)
+        ws.put("phi_flat", phi.reshape(phi.shape[0], G * G))
+        ws.put("phi_t", phi.transpose(1, 2, 0))
         ws.alloc("robot_D", (B, self.scenario.robots))
         ws.alloc("robot_active", (B, self.scenario.robots), int_=True)
+        # ∇U∗ρ by FFT (kernels/fft.py): spectrum of ∇U and scratch, once per simulator
+        kfft.alloc(ws, tables.gradU_table(self.scenario), G)
 
     def update(self, sim, first):
         s, ws = self.scenario, sim.ws
         g, rp = s.gains, s.robot
         f = int(first)
         K.desired_velocity_kernel(ws.rho, ws.u, ws.grad_rho_star, g.k_rho, g.grad_floor, s.dt, f,
-                                  ws.grad_rt, ws.ud, ws.dt_ud, ws.ut)
+                                  ws.grad_rt, ws.ud, ws.dt_ud, ws.ut, ws.ut_flat)
         if self.adaptive:
-            K.update_weights_kernel(ws.ut, ws.phi, g.Gamma, g.k_w, s.dt, ws.w_hat)
-        conv_gradU_kernel(ws.rho, ws.gradU_tab, ws.conv)
-        K.desired_force_kernel(ws.rho, ws.u, ws.ut, ws.grad_rt, ws.dt_ud, ws.w_hat, ws.phi,
+            K.update_weights_kernel(ws.ut_flat, ws.phi_flat, g.Gamma, g.k_w, s.dt, ws.w_hat)
+        kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, ws.conv)  # [S-17]
+        K.desired_force_kernel(ws.rho, ws.u, ws.ut, ws.grad_rt, ws.dt_ud, ws.w_hat, ws.phi_t,
                                ws.gradU_tab, ws.conv, 0, ws.robot_pos, ws.robot_vel, ws.robot_theta,
                                g.k_u, rp.K_amplitude, rp.K_width, rp.K_radius, s.dt, f,
-                               ws.Fd, ws.Ft, ws.a_int, ws.b_int)
+                               ws.robot_e, ws.nav_F, ws.nav_S, ws.Fd, ws.Ft,
+                               ws.a_int, ws.b_int)
         K.direction_rates_kernel(ws.Ft, ws.a_int, ws.b_int, ws.robot_pos, ws.robot_theta,
                                  rp.K_amplitude, rp.K_width, rp.K_radius, g.k_eta, g.active_tol,
                                  g.eta_max, ws.robot_D, ws.robot_active, ws.robot_eta,

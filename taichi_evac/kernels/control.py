@@ -5,9 +5,20 @@ import math
 import taichi as ti
 
 from .fields import conv_gradU_at, grid_diff, grid_diff_scalar
-from .robots import kbar
+from .robots import kbar, robot_arrows
 
 vec2 = ti.math.vec2
+
+
+@ti.func
+def support_box(rx, ry, radius, G):
+    """Cell index ranges [i0, i1] × [k0, k1] holding every cell centre within `radius` of (rx, ry)
+    (one cell of margin), clipped to the grid: the support Ω_i of K̄ around a robot."""
+    i0 = ti.max(0, ti.cast(ti.floor((rx - radius) * G - 0.5), ti.i32) - 1)
+    i1 = ti.min(G - 1, ti.cast(ti.ceil((rx + radius) * G - 0.5), ti.i32) + 1)
+    k0 = ti.max(0, ti.cast(ti.floor((ry - radius) * G - 0.5), ti.i32) - 1)
+    k1 = ti.min(G - 1, ti.cast(ti.ceil((ry + radius) * G - 0.5), ti.i32) + 1)
+    return i0, i1, k0, k1
 
 
 @ti.func
@@ -30,6 +41,7 @@ def desired_velocity_kernel(
     ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) u_d; holds u_d(t - dt) on entry
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d [S-3]
     ut: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ũ = u - u_d
+    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ again, component-major, cell a = i G + k
 ):
     G = rho.shape[1]
     dx = 1.0 / G
@@ -43,24 +55,25 @@ def desired_velocity_kernel(
             dt_ud[b, i, k, c] = 0.0 if first != 0 else (d[c] - ud[b, i, k, c]) / dt  # [S-3]
             ud[b, i, k, c] = d[c]
             ut[b, i, k, c] = u[b, i, k, c] - d[c]
+            ut_flat[b, c, i * G + k] = u[b, i, k, c] - d[c]
 
 
 @ti.kernel
 def update_weights_kernel(
-    ut: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
-    phi: ti.types.ndarray(ndim=3),  # (M, G, G) RBF basis on the grid
+    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ, component-major
+    phi_flat: ti.types.ndarray(ndim=2),  # (M, G*G) RBF basis on the grid
     Gamma: float,
     k_w: float,
     dt: float,
     # outputs
     w_hat: ti.types.ndarray(ndim=3),  # (B, 2, M), updated in place
 ):
-    G = ut.shape[1]
-    dx2 = 1.0 / (G * G)
-    for b, c, m in ti.ndrange(ut.shape[0], 2, phi.shape[0]):
+    GG = ut_flat.shape[2]
+    dx2 = 1.0 / GG
+    for b, c, m in ti.ndrange(ut_flat.shape[0], 2, phi_flat.shape[0]):
         s = 0.0
-        for i, k in ti.ndrange(G, G):
-            s += phi[m, i, k] * ut[b, i, k, c]
+        for a in range(GG):  # ∫ φ_m ũ_c dx: a contiguous sum (vectorised)
+            s += phi_flat[m, a] * ut_flat[b, c, a]
         w = w_hat[b, c, m]
         w_hat[b, c, m] = w + dt * Gamma * (s * dx2 - k_w * w)  # eq:update law, explicit Euler
 
@@ -73,7 +86,7 @@ def desired_force_kernel(
     grad_rt: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇ρ̃
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d
     w_hat: ti.types.ndarray(ndim=3),  # (B, 2, M)
-    phi: ti.types.ndarray(ndim=3),  # (M, G, G)
+    phi_t: ti.types.ndarray(ndim=3),  # (G, G, M) RBF basis, neuron index last
     gradU_tab: ti.types.ndarray(ndim=3),  # (2G-1, 2G-1, 2)
     conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ, precomputed, or unused if conv_inline
     conv_inline: int,
@@ -85,6 +98,9 @@ def desired_force_kernel(
     dt: float,
     first: int,
     # outputs
+    robot_e: ti.types.ndarray(ndim=3),  # (B, n, 2) scratch: arrows [cos θ, sin θ]
+    nav_F: ti.types.ndarray(ndim=4),  # (B, G, G, 2) scratch: F on the grid
+    nav_S: ti.types.ndarray(ndim=4),  # (B, G, G, 2) scratch: Σ_k (∇K̄(x - r_k)·ṙ_k) e_k
     Fd: ti.types.ndarray(ndim=4),  # (B, G, G, 2) F_d; holds F_d(t - dt) on entry
     Ft: ti.types.ndarray(ndim=4),  # (B, G, G, 2) F̃ = F - F_d
     a_int: ti.types.ndarray(ndim=3),  # (B, G, G) integrand of A
@@ -92,8 +108,33 @@ def desired_force_kernel(
 ):
     G = rho.shape[1]
     dx = 1.0 / G
-    M = phi.shape[0]
+    M = phi_t.shape[2]
     n_rob = robot_pos.shape[1]
+    for b, r in ti.ndrange(rho.shape[0], n_rob):
+        robot_arrows(robot_theta, robot_e, b, r)
+    # F (eq:navigation force) and Σ_k F_ξ^k ṙ_k on the grid, ∇K̄ = -(2ξ/w) K̄: one thread per run
+    # visits each robot's support box only, adding in robot order, so every cell gets the same
+    # sequence of additions as a gather over all robots would (and no atomics)
+    for b in range(rho.shape[0]):
+        for i, k in ti.ndrange(G, G):
+            for c in ti.static(range(2)):
+                nav_F[b, i, k, c] = 0.0
+                nav_S[b, i, k, c] = 0.0
+        for r in range(n_rob):
+            rx, ry = robot_pos[b, r, 0], robot_pos[b, r, 1]
+            e = vec2(robot_e[b, r, 0], robot_e[b, r, 1])
+            rv = vec2(robot_vel[b, r, 0], robot_vel[b, r, 1])
+            i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
+            for i in range(i0, i1 + 1):
+                for k in range(k0, k1 + 1):
+                    xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
+                    kb = kbar(xi, K_amp, K_width, K_radius)
+                    if kb != 0.0:
+                        f = kb * e
+                        sv = ((-2.0 / K_width) * kb * xi).dot(rv) * e
+                        for c in ti.static(range(2)):
+                            nav_F[b, i, k, c] += f[c]
+                            nav_S[b, i, k, c] += sv[c]
     for b, i, k in ti.ndrange(rho.shape[0], G, G):
         uu = vec2(u[b, i, k, 0], u[b, i, k, 1])
         # (u·∇)u, component-wise with the grid derivatives [S-2]
@@ -105,9 +146,12 @@ def desired_force_kernel(
             cv = conv_gradU_at(rho, gradU_tab, b, i, k, G, dx)
         else:
             cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])
-        g_est = vec2(0.0, 0.0)  # φᵀŵ (eq:ANN)
+        g0 = 0.0  # φᵀŵ (eq:ANN), contiguous sums over the neurons
+        g1 = 0.0
         for m in range(M):
-            g_est += phi[m, i, k] * vec2(w_hat[b, 0, m], w_hat[b, 1, m])
+            g0 += phi_t[i, k, m] * w_hat[b, 0, m]
+            g1 += phi_t[i, k, m] * w_hat[b, 1, m]
+        g_est = vec2(g0, g1)
         utv = vec2(ut[b, i, k, 0], ut[b, i, k, 1])
         grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
         # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
@@ -116,19 +160,8 @@ def desired_force_kernel(
         dt_fd = vec2(0.0, 0.0)
         if first == 0:
             dt_fd = (fd - vec2(Fd[b, i, k, 0], Fd[b, i, k, 1])) / dt  # [S-3]
-        # F on the grid and Σ_k F_ξ^k ṙ_k = Σ_k (∇K̄(x - r_k)·ṙ_k) e_k, ∇K̄ = -(2ξ/w) K̄
-        x = vec2((i + 0.5) * dx, (k + 0.5) * dx)
-        F = vec2(0.0, 0.0)
-        S = vec2(0.0, 0.0)
-        for r in range(n_rob):
-            xi = x - vec2(robot_pos[b, r, 0], robot_pos[b, r, 1])
-            kb = kbar(xi, K_amp, K_width, K_radius)
-            if kb != 0.0:
-                th = robot_theta[b, r]
-                e = vec2(ti.cos(th), ti.sin(th))
-                F += kb * e
-                gk = (-2.0 / K_width) * kb * xi
-                S += gk.dot(vec2(robot_vel[b, r, 0], robot_vel[b, r, 1])) * e
+        F = vec2(nav_F[b, i, k, 0], nav_F[b, i, k, 1])
+        S = vec2(nav_S[b, i, k, 0], nav_S[b, i, k, 1])
         ft = F - fd
         for c in ti.static(range(2)):
             Fd[b, i, k, c] = fd[c]
@@ -173,10 +206,7 @@ def direction_rates_kernel(
             e_th = vec2(-ti.sin(th), ti.cos(th))
             # only cells near the robot can lie in the support Ω_i: skipping exact zeros keeps
             # the sum bit-identical to the full-grid sum
-            i0 = ti.max(0, ti.cast(ti.floor((rx - K_radius) * G - 0.5), ti.i32) - 1)
-            i1 = ti.min(G - 1, ti.cast(ti.ceil((rx + K_radius) * G - 0.5), ti.i32) + 1)
-            k0 = ti.max(0, ti.cast(ti.floor((ry - K_radius) * G - 0.5), ti.i32) - 1)
-            k1 = ti.min(G - 1, ti.cast(ti.ceil((ry + K_radius) * G - 0.5), ti.i32) + 1)
+            i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
             D = 0.0
             nf2 = 0.0
             nk2 = 0.0

@@ -3,12 +3,70 @@ integrals (eq:KDE; SPEC §1, §7).
 
 The Gaussian KDE factorises in x and y: exp(-|x_a - x_j|²/2h²) = wx[j, i] wy[j, k], so the weights
 are two rows of G numbers per human and the grid sum is a small product per cell (a gather).
+
+The simulator uses :func:`kde_kernel` (one launch): the weights are stored as (B, G, N_pad) rows,
+N_pad = N rounded up to KDE_CHUNK with zero tails, so that every cell's sum over humans is a
+contiguous, store-free inner loop that LLVM vectorises; the exponentials are :func:`exp_neg`.
+:func:`kde_weights_kernel` and :func:`kde_fields_kernel` are the plain (B, N, G) version of the same
+sums (libm exp, scalar), kept as the Taichi-side reference.
 """
 import math
 
 import taichi as ti
+from taichi.lang import impl
 
 vec2 = ti.math.vec2
+
+
+def _f64() -> bool:
+    """Whether kernels compile for float64 (Taichi's default float, set by runtime.ensure)."""
+    return impl.get_runtime().default_fp == ti.f64
+
+
+# e^x = 2^n e^r, n = round(x log2 e), |r| <= ln2/2; Taylor terms to the working precision
+_LOG2E = 1.4426950408889634
+_LN2_HI = 0.693145751953125  # 15 significant bits: n * _LN2_HI is exact for |n| < 2^9
+_LN2_LO = 1.4286068203094173e-06  # ln 2 - _LN2_HI
+_EXP_DEG = {False: 7, True: 13}  # remainder |r|^(d+1)/(d+1)! <= 5e-9 (f32), 4e-18 (f64)
+_EXP_MIN = {False: -87.0, True: -708.0}  # below: 0 (the true value is under the least normal)
+
+
+@ti.func
+def exp_neg(x):
+    """e^x for x <= 0 in straight-line arithmetic, so that loops calling it vectorise (a libm
+    call does not). Not in the paper: a numerical device.
+
+    Error bound (tested in tests/test_fft.py::test_exp_neg_bound): for x_min <= x <= 0,
+    |exp_neg(x) - e^x| <= (4 + 2|x|) u e^x, u the unit roundoff (6e-8 in f32, 1.1e-16 in f64),
+    hence an absolute error <= 4.3 u for every x <= 0. The |x| u term is the rounding of the
+    reduced argument (fast-math folds the two-part ln 2), the same size as the effect of rounding x
+    itself. Below x_min (-87 in f32, -708 in f64) it returns 0, an absolute error under 1.7e-38
+    (f32) or 3.4e-308 (f64).
+    """
+    f64 = ti.static(_f64())
+    xc = ti.max(x, ti.static(_EXP_MIN[f64]))
+    n = ti.floor(xc * _LOG2E + 0.5)
+    r = xc - n * _LN2_HI - n * _LN2_LO
+    q = ti.static(1.0 / math.factorial(_EXP_DEG[f64])) * 1.0
+    for d in ti.static(range(_EXP_DEG[f64] - 1, -1, -1)):
+        q = q * r + ti.static(1.0 / math.factorial(d))
+    ni = ti.cast(n, ti.i32)
+    s = 0.0
+    if ti.static(f64):
+        s = ti.bit_cast(ti.cast(ni + 1023, ti.i64) << 52, ti.f64)
+    else:
+        s = ti.bit_cast((ni + 127) << 23, ti.f32)
+    return ti.select(x < ti.static(_EXP_MIN[f64]), 0.0, q * s)
+
+
+@ti.kernel
+def exp_neg_kernel(
+    x: ti.types.ndarray(ndim=1),  # (K,) arguments <= 0
+    # outputs
+    y: ti.types.ndarray(ndim=1),  # (K,) e^x
+):
+    for i in range(x.shape[0]):
+        y[i] = exp_neg(x[i])
 
 
 @ti.func
@@ -56,6 +114,94 @@ def kde_fields_kernel(
         uu = (norm * m) / (norm * r + eps)  # Nadaraya-Watson u = m/(ρ + ε) [S-15]
         u[b, i, k, 0] = uu[0]
         u[b, i, k, 1] = uu[1]
+
+
+KDE_CHUNK = 16  # humans per weight chunk = f32 lanes of AVX-512; N_pad is a multiple of it
+KDE_TILE = (2, 3)  # cells per thread in the density sums (18 accumulators fit the registers)
+
+
+def kde_padded(N: int) -> int:
+    """N_pad: N rounded up to a multiple of KDE_CHUNK (the weight rows' length)."""
+    return -(-N // KDE_CHUNK) * KDE_CHUNK
+
+
+@ti.kernel
+def kde_kernel(
+    human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    h: float,
+    eps: float,
+    # outputs
+    human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: positions and velocities as
+    human_y: ti.types.ndarray(ndim=2),  # (B, N_pad)   structure of arrays (tails unused)
+    human_vx: ti.types.ndarray(ndim=2),  # (B, N_pad)
+    human_vy: ti.types.ndarray(ndim=2),  # (B, N_pad)
+    wx: ti.types.ndarray(ndim=3),  # (B, G, N_pad) e^{-(x_i - x_j)²/2h²}; tail j >= N stays 0
+    wy: ti.types.ndarray(ndim=3),  # (B, G, N_pad) e^{-(y_k - y_j)²/2h²}
+    wxu: ti.types.ndarray(ndim=3),  # (B, G, N_pad) wx v_j,x
+    wxv: ti.types.ndarray(ndim=3),  # (B, G, N_pad) wx v_j,y
+    rho: ti.types.ndarray(ndim=3),  # (B, G, G) eq:KDE
+    u: ti.types.ndarray(ndim=4),  # (B, G, G, 2) [S-15]
+):
+    B, N = human_pos.shape[0], human_pos.shape[1]
+    G, Np = wx.shape[1], wx.shape[2]
+    for b, j in ti.ndrange(B, N):
+        human_x[b, j] = human_pos[b, j, 0]
+        human_y[b, j] = human_pos[b, j, 1]
+        human_vx[b, j] = human_vel[b, j, 0]
+        human_vy[b, j] = human_vel[b, j, 1]
+    # 1-D weights, a chunk of humans per thread: computed into local vectors (a loop that
+    # vectorises), then copied out
+    for b, i, c in ti.ndrange(B, G, Np // KDE_CHUNK):
+        cx = ti.Vector.zero(float, KDE_CHUNK)
+        cy = ti.Vector.zero(float, KDE_CHUNK)
+        cu = ti.Vector.zero(float, KDE_CHUNK)
+        cv = ti.Vector.zero(float, KDE_CHUNK)
+        xc = (i + 0.5) / G
+        for jj in range(KDE_CHUNK):
+            j = c * KDE_CHUNK + jj  # j >= N reads the padding; not stored below
+            dx = (xc - human_x[b, j]) / h
+            dy = (xc - human_y[b, j]) / h
+            w = exp_neg(-0.5 * dx * dx)  # gaussian_1d, eq:KDE
+            cx[jj] = w
+            cy[jj] = exp_neg(-0.5 * dy * dy)
+            cu[jj] = w * human_vx[b, j]
+            cv[jj] = w * human_vy[b, j]
+        for jj in range(KDE_CHUNK):
+            j = c * KDE_CHUNK + jj
+            if j < N:
+                wx[b, i, j] = cx[jj]
+                wy[b, i, j] = cy[jj]
+                wxu[b, i, j] = cu[jj]
+                wxv[b, i, j] = cv[jj]
+    norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
+    # a tile of KDE_TILE[0] × KDE_TILE[1] cells per thread: each weight row loaded serves several
+    # cells (register reuse, as in a matrix product); the sum over humans is a contiguous,
+    # store-free loop that vectorises; the zero tail j >= N adds exact zeros
+    TI = ti.static(KDE_TILE[0])
+    TK = ti.static(KDE_TILE[1])
+    for b, ti_, tk in ti.ndrange(B, (G + TI - 1) // TI, (G + TK - 1) // TK):
+        r = ti.Matrix.zero(float, TI, TK)
+        m0 = ti.Matrix.zero(float, TI, TK)
+        m1 = ti.Matrix.zero(float, TI, TK)
+        rows = ti.Vector([ti.min(ti_ * TI + a, G - 1) for a in ti.static(range(TI))])
+        cols = ti.Vector([ti.min(tk * TK + c, G - 1) for c in ti.static(range(TK))])
+        for j in range(Np):
+            for a in ti.static(range(TI)):
+                x, xu, xv = wx[b, rows[a], j], wxu[b, rows[a], j], wxv[b, rows[a], j]
+                for c in ti.static(range(TK)):
+                    w = wy[b, cols[c], j]
+                    r[a, c] += x * w
+                    m0[a, c] += xu * w
+                    m1[a, c] += xv * w
+        for a in ti.static(range(TI)):
+            for c in ti.static(range(TK)):
+                i, k = ti_ * TI + a, tk * TK + c
+                if i < G and k < G:  # edge tiles repeat the last row/column: not stored
+                    rho[b, i, k] = norm * r[a, c]  # eq:KDE, not renormalised [S-14]
+                    d = norm * r[a, c] + eps
+                    u[b, i, k, 0] = (norm * m0[a, c]) / d  # Nadaraya-Watson u = m/(ρ + ε) [S-15]
+                    u[b, i, k, 1] = (norm * m1[a, c]) / d
 
 
 @ti.func
@@ -160,6 +306,6 @@ def l2_error_kernel(
 def estimate(scenario, ws) -> None:
     """ρ and u of the current human state into ws.rho, ws.u (eq:KDE, [S-15])."""
     est = scenario.estimator
-    kde_weights_kernel(ws.human_pos, est.bandwidth, ws.kde_wx, ws.kde_wy)
-    kde_fields_kernel(ws.kde_wx, ws.kde_wy, ws.human_vel, est.bandwidth, est.velocity_eps,
-                      ws.rho, ws.u)
+    kde_kernel(ws.human_pos, ws.human_vel, est.bandwidth, est.velocity_eps,
+               ws.human_x, ws.human_y, ws.human_vx, ws.human_vy,
+               ws.kde_wx, ws.kde_wy, ws.kde_wxu, ws.kde_wxv, ws.rho, ws.u)

@@ -1,8 +1,16 @@
-"""Humans: pair social forces, G1, and the total acceleration (eq:human model; SPEC §2)."""
+"""Humans: pair social forces, G1, and the total acceleration (eq:human model; SPEC §2).
+
+The all-pairs sum is a gather (each thread owns human j of run b and sums over k serially) written so
+that LLVM vectorises its inner loop: positions are read from structure-of-arrays copies
+(human_x, human_y (B, N_pad)), the exponential is :func:`fields.exp_neg` (straight-line arithmetic;
+a libm call does not vectorise) and the r = 0 case is a select, not a branch. The vectorised sum is
+reassociated into SIMD lanes, the same way for every thread, run and batch.
+"""
 import taichi as ti
 
+from .fields import exp_neg
 from .obstacles import g2_force
-from .robots import navigation_force
+from .robots import navigation_force_e, robot_arrows
 
 vec2 = ti.math.vec2
 
@@ -29,6 +37,39 @@ def social_force(xi, C_r, sigma_r, C_a, sigma_a, one_exp: ti.template()):
 
 
 @ti.func
+def social_coef(r2, C_r, sigma_r, C_a, sigma_a, one_exp: ti.template()):
+    """c(r²) with -∇U(ξ) = c ξ: c = -U'(r)/r, U'(r) = -(C_r/σ_r) e^{-r/σ_r} + (C_a/σ_a) e^{-r/σ_a}
+    (eq:human social force); c = 0 at ξ = 0. One exp when σ_a = 2σ_r (e^{-r/σ_r} = (e^{-r/σ_a})²);
+    exp_neg's error bound (4 + 2 r/σ) u, u the unit roundoff, applies to each exponential."""
+    # no 0/0 in the lane that the select below discards; for 0 < |ξ| < 1e-15 the force is then
+    # |ξ|/1e-15 of its (bounded) value: humans that close are coincident for every purpose here
+    r = ti.sqrt(ti.max(r2, 1e-30))
+    ea = exp_neg(-r * (1.0 / sigma_a))
+    er = 0.0
+    if ti.static(one_exp):
+        er = ea * ea
+    else:
+        er = exp_neg(-r * (1.0 / sigma_r))
+    c = ((C_r / sigma_r) * er - (C_a / sigma_a) * ea) / r
+    return ti.select(r2 > 0.0, c, 0.0)
+
+
+@ti.func
+def pair_sum(x, human_x: ti.template(), human_y: ti.template(), b, N, C_r, sigma_r, C_a, sigma_a,
+             one_exp: ti.template()):
+    """Σ_k -∇U(x - x_k) over all humans k of run b (eq:human model; the k = j term is 0)."""
+    sx = 0.0
+    sy = 0.0
+    for k in range(N):
+        dx = x[0] - human_x[b, k]
+        dy = x[1] - human_y[b, k]
+        c = social_coef(dx * dx + dy * dy, C_r, sigma_r, C_a, sigma_a, one_exp)
+        sx += c * dx
+        sy += c * dy
+    return vec2(sx, sy)
+
+
+@ti.func
 def g1_force(t, amplitude, omega):
     """G1(x,t) = -a sin(ω t) [1, 1] (Simulation study, No obstacle)."""
     g = -amplitude * ti.sin(omega * t)
@@ -51,42 +92,78 @@ def _make_accel_kernel(one_exp: bool):
         half: float, g2_strength: float, g2_range: float, g2_floor: float,
         nav_on: int, K_amp: float, K_width: float, K_radius: float,
         # outputs
+        human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: x-coordinates (structure of arrays)
+        human_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: y-coordinates
+        robot_e: ti.types.ndarray(ndim=3),  # (B, n, 2) scratch: arrows [cos θ, sin θ]
         human_acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
     ):
-        N = human_pos.shape[1]
+        B, N = human_pos.shape[0], human_pos.shape[1]
+        for b, j in ti.ndrange(B, N):
+            human_x[b, j] = human_pos[b, j, 0]
+            human_y[b, j] = human_pos[b, j, 1]
+        for b, i in ti.ndrange(B, robot_theta.shape[1]):
+            robot_arrows(robot_theta, robot_e, b, i)
         inv_n = 1.0 / N
-        for b, j in ti.ndrange(human_pos.shape[0], N):
+        for b, j in ti.ndrange(B, N):
             x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
-            pair = vec2(0.0, 0.0)
-            for k in range(N):  # all pairs; f(x, x) = 0 covers k = j
-                pair += social_force(x - vec2(human_pos[b, k, 0], human_pos[b, k, 1]),
-                                     C_r, sigma_r, C_a, sigma_a, one_exp)
+            pair = pair_sum(x, human_x, human_y, b, N, C_r, sigma_r, C_a, sigma_a, one_exp)
             a = inv_n * pair + g1_force(t, g1_amp, g1_omega)  # eq:human model
             for l in range(n_obs):
                 a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half,
                               g2_strength, g2_range, g2_floor)
             if nav_on != 0:
-                a += navigation_force(x, robot_pos, robot_theta, b, robot_pos.shape[1], K_amp,
-                                      K_width, K_radius)
+                a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1], K_amp,
+                                        K_width, K_radius)
             a -= friction * vec2(human_vel[b, j, 0], human_vel[b, j, 1])  # [S-4] not in the paper
             human_acc[b, j, 0] = a[0]
             human_acc[b, j, 1] = a[1]
 
-    return human_accel_kernel
+    @ti.kernel
+    def pair_accel_fast_kernel(
+        human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+        C_r: float, sigma_r: float, C_a: float, sigma_a: float,
+        # outputs
+        human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
+        human_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
+        out: ti.types.ndarray(ndim=3),  # (B, N, 2) -(1/N) Σ_k ∇U(x_j - x_k)
+    ):
+        B, N = human_pos.shape[0], human_pos.shape[1]
+        for b, j in ti.ndrange(B, N):
+            human_x[b, j] = human_pos[b, j, 0]
+            human_y[b, j] = human_pos[b, j, 1]
+        for b, j in ti.ndrange(B, N):
+            x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
+            pair = pair_sum(x, human_x, human_y, b, N, C_r, sigma_r, C_a, sigma_a, one_exp)
+            out[b, j, 0] = pair[0] / N
+            out[b, j, 1] = pair[1] / N
+
+    return human_accel_kernel, pair_accel_fast_kernel
+
+
+def _one_exp(hp) -> bool:
+    return abs(hp.sigma_a - 2.0 * hp.sigma_r) <= 1e-15 * hp.sigma_a
 
 
 _accel_kernels = {True: _make_accel_kernel(True), False: _make_accel_kernel(False)}
 
 
 def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
+    """Launcher: ws.human_acc (B, N, 2) at time t (ws.obs_center holds the obstacles at t)."""
     hp, op, rp = scenario.human, scenario.obstacle, scenario.robot
-    one_exp = abs(hp.sigma_a - 2.0 * hp.sigma_r) <= 1e-15 * hp.sigma_a
-    _accel_kernels[one_exp](
+    _accel_kernels[_one_exp(hp)][0](
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, ws.n_obstacles, t,
         hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a, hp.friction, hp.g1_amplitude, hp.g1_omega,
         op.side / 2, op.g2_strength, op.g2_range, op.g2_floor,
         int(nav_on), rp.K_amplitude, rp.K_width, rp.K_radius,
-        ws.human_acc)
+        ws.human_x, ws.human_y, ws.robot_e, ws.human_acc)
+
+
+def pair_accel(scenario, ws, out) -> None:
+    """Launcher: the pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), into out (B, N, 2), by the same
+    vectorised gather as :func:`human_accel` (for tests and benchmarks)."""
+    hp = scenario.human
+    _accel_kernels[_one_exp(hp)][1](ws.human_pos, hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a,
+                                    ws.human_x, ws.human_y, out)
 
 
 @ti.kernel
@@ -96,7 +173,8 @@ def pair_accel_kernel(
     # outputs
     out: ti.types.ndarray(ndim=3),  # (B, N, 2)
 ):
-    """The pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), for tests and benchmarks."""
+    """The pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), two libm exps per pair, not vectorised: the
+    plain reading of the equation, kept as the Taichi-side reference of :func:`pair_accel`."""
     N = human_pos.shape[1]
     for b, j in ti.ndrange(human_pos.shape[0], N):
         x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])

@@ -30,6 +30,27 @@ def navigation_force(p, robot_pos: ti.template(), robot_theta: ti.template(), b,
 
 
 @ti.func
+def navigation_force_e(p, robot_pos: ti.template(), robot_e: ti.template(), b, n_rob, amp, width,
+                       radius):
+    """F(x,t) as :func:`navigation_force`, with the arrows [cos θ_i, sin θ_i] precomputed in
+    robot_e (B, n, 2) (:func:`robot_arrows`), once per run rather than once per point."""
+    f = vec2(0.0, 0.0)
+    for i in range(n_rob):
+        k = kbar(p - vec2(robot_pos[b, i, 0], robot_pos[b, i, 1]), amp, width, radius)
+        if k != 0.0:
+            f += k * vec2(robot_e[b, i, 0], robot_e[b, i, 1])
+    return f
+
+
+@ti.func
+def robot_arrows(robot_theta: ti.template(), robot_e: ti.template(), b, i):
+    """robot_e[b, i] = [cos θ_i, sin θ_i], the arrow of eq:human-robot force."""
+    th = robot_theta[b, i]
+    robot_e[b, i, 0] = ti.cos(th)
+    robot_e[b, i, 1] = ti.sin(th)
+
+
+@ti.func
 def coverage_repulsion(d_vec, gain, floor):
     """One term of f_i = -∇(k / |r_i - s|) = k (r_i - s)/|r_i - s|³, distance floored [S-12]
     (eq:position controller)."""

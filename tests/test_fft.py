@@ -1,0 +1,192 @@
+"""The fast numerical paths against the plain Taichi kernels and the NumPy reference, several seeds,
+f64 tight and f32 at the bounds stated in the code:
+
+- ∇U∗ρ by FFT (kernels/fft.py) vs the direct sum (fields.conv_gradU_kernel) and reference.conv_gradU;
+- exp_neg (fields.py), the vectorisable exponential, against its stated bound;
+- the vectorised pair gather (humans.pair_accel) and the one-launch KDE (fields.kde_kernel) vs the
+  plain kernels (humans.pair_accel_kernel, fields.kde_weights_kernel + kde_fields_kernel) and the
+  reference.
+"""
+import numpy as np
+import pytest
+
+from conftest import SEEDS
+from taichi_evac import Scenario, Simulator, tables
+from taichi_evac import reference as ref
+from taichi_evac.kernels import fft as kfft
+from taichi_evac.kernels import fields as kf
+from taichi_evac.kernels import humans as kh
+
+# the bound of kernels/fft.py, relative to max |∇U∗ρ|
+FFT_TOL = {"f64": 1e-12, "f32": 1e-5}
+
+
+def _rel(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return np.abs(a - b).max() / np.abs(b).max()
+
+
+def test_fft_size_and_split():
+    assert kfft.fft_size(30) == 64 and kfft.fft_size(32) == 64 and kfft.fft_size(33) == 128
+    assert kfft.fft_size(1) == 2
+    for P in (2, 4, 8, 64, 128, 256):
+        R1, R2 = kfft.fft_split(P)
+        assert R1 * R2 == P and R1 >= R2
+
+
+def test_spectrum_is_the_exact_linear_convolution():
+    """Host side alone: the zero-padded circular convolution with the stored spectrum equals the
+    direct sum (so the FFT path is exact up to rounding)."""
+    s = Scenario()
+    G = s.grid
+    P = kfft.fft_size(G)
+    rho = np.random.default_rng(5).random((G, G))
+    spec = kfft.gradU_spectrum(tables.gradU_table(s), G)
+    pad = np.zeros((P, P))
+    pad[:G, :G] = rho
+    c = np.fft.ifft2(np.fft.fft2(pad) * (spec[..., 0] + 1j * spec[..., 1])) * P * P
+    got = np.stack([c.real[:G, :G], c.imag[:G, :G]], axis=-1)
+    want = ref.conv_gradU(rho, s.human, G)
+    assert _rel(got, want) < 1e-13
+
+
+def _conv_all(precision, grid, seed, B=3, scale=5.0):
+    sim = Simulator(Scenario(precision=precision, humans=20, robots=2, grid=grid), runs=B, seed=0)
+    ws, s = sim.ws, sim.scenario
+    rng = np.random.default_rng(seed)
+    ws.rho[:] = (scale * rng.random(ws.rho.shape)).astype(ws.dtype)
+    fft_out = np.zeros(ws.rho.shape + (2,), ws.dtype)
+    direct = np.zeros_like(fft_out)
+    kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, fft_out)
+    kf.conv_gradU_kernel(ws.rho, ws.gradU_tab, direct)
+    refs = [ref.conv_gradU(ws.rho[b].astype(float), s.human, s.grid) for b in range(B)]
+    return fft_out, direct, refs
+
+
+@pytest.mark.parametrize("seed", SEEDS + (11, 12))
+def test_fft_conv_matches_direct_and_reference(precision, seed):
+    fft_out, direct, refs = _conv_all(precision, 30, seed)
+    tol = FFT_TOL[precision]
+    for b, want in enumerate(refs):
+        e_ref = _rel(fft_out[b], want)
+        e_dir = _rel(fft_out[b], direct[b])
+        assert e_ref < tol, f"seed {seed} run {b}: FFT vs reference rel. error {e_ref:.2e} > {tol:g}"
+        assert e_dir < tol, f"seed {seed} run {b}: FFT vs direct rel. error {e_dir:.2e} > {tol:g}"
+
+
+@pytest.mark.parametrize("grid", [8, 17, 33])
+def test_fft_conv_other_grids(precision, grid):
+    """P = 16 (4·4), 64 (8·8) with G = 17 ≥ P/4, and P = 128 (16·8)."""
+    fft_out, direct, refs = _conv_all(precision, grid, seed=grid)
+    for b, want in enumerate(refs):
+        assert _rel(fft_out[b], want) < FFT_TOL[precision], f"grid {grid} run {b}"
+        assert _rel(fft_out[b], direct[b]) < FFT_TOL[precision], f"grid {grid} run {b}"
+
+
+def test_fft_conv_realistic_density(precision):
+    """A KDE density of clustered humans (large dynamic range) rather than uniform noise."""
+    sim = Simulator(Scenario(precision=precision, humans=200, robots=4), runs=2, seed=1)
+    ws, s = sim.ws, sim.scenario
+    rng = np.random.default_rng(3)
+    ws.human_pos[:] = np.clip(0.2 + 0.05 * rng.standard_normal(ws.human_pos.shape), 0, 1).astype(ws.dtype)
+    kf.estimate(s, ws)
+    out = np.zeros(ws.rho.shape + (2,), ws.dtype)
+    kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, out)
+    for b in range(2):
+        want = ref.conv_gradU(ws.rho[b].astype(float), s.human, s.grid)
+        assert _rel(out[b], want) < FFT_TOL[precision]
+
+
+def test_fft_conv_batch_independent(precision):
+    """Run b's result is bitwise the same alone or inside a batch (each thread owns its rows)."""
+    fft_out, _, _ = _conv_all(precision, 30, seed=4, B=5)
+    sim = Simulator(Scenario(precision=precision, humans=20, robots=2), runs=1, seed=0)
+    ws = sim.ws
+    ws.rho[:] = (5.0 * np.random.default_rng(4).random((5, 30, 30))).astype(ws.dtype)[3:4]
+    one = np.zeros((1, 30, 30, 2), ws.dtype)
+    kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, one)
+    assert np.array_equal(one[0], fft_out[3])
+
+
+def test_paper_controller_uses_fft(precision):
+    """Paper.update writes the FFT convolution into ws.conv."""
+    sim = Simulator(Scenario(precision=precision, humans=50, robots=4), runs=2, seed=2)
+    sim.step(1)
+    ws, s = sim.ws, sim.scenario
+    for b in range(2):
+        want = ref.conv_gradU(ws.rho[b].astype(float), s.human, s.grid)
+        assert _rel(ws.conv[b], want) < FFT_TOL[precision]
+
+
+# ----------------------------------------------------------------------------- exp_neg
+def test_exp_neg_bound(precision):
+    """|exp_neg(x) - e^x| <= (4 + 2|x|) u e^x on [x_min, 0]; 0 below x_min (fields.exp_neg)."""
+    dt = np.float32 if precision == "f32" else np.float64
+    u = np.finfo(dt).eps / 2
+    x_min = -87.0 if precision == "f32" else -708.0
+    x = np.concatenate([-np.linspace(0.0, 30.0, 300001), -np.logspace(-10, np.log10(-x_min), 20001),
+                        [0.0, -0.5, -1e-30, x_min]]).astype(dt)
+    x = x[x >= x_min]
+    y = np.zeros_like(x)
+    kf.exp_neg_kernel(x, y)
+    exact = np.exp(x.astype(np.float64))
+    ratio = np.abs(y / exact - 1.0) / ((4 + 2 * np.abs(x.astype(np.float64))) * u)
+    worst = int(np.argmax(ratio))
+    assert ratio[worst] <= 1.0, f"x = {x[worst]!r}: error {ratio[worst]:.2f} x the bound"
+    below = np.array([x_min - 0.5, -1e4, -np.inf], dt)
+    yb = np.zeros_like(below)
+    kf.exp_neg_kernel(below, yb)
+    assert np.all(yb == 0.0)
+
+
+# ----------------------------------------------------------------------------- pair forces, KDE
+def _random_sim(precision, seed, N=97, B=3):
+    """N not a multiple of the KDE chunk, so the padded tails are exercised."""
+    sim = Simulator(Scenario(precision=precision, humans=N, robots=3), runs=B, seed=0)
+    ws = sim.ws
+    rng = np.random.default_rng(seed)
+    ws.human_pos[:] = rng.random(ws.human_pos.shape).astype(ws.dtype)
+    ws.human_vel[:] = (0.1 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
+    ws.human_pos[0, 1] = ws.human_pos[0, 0]  # a coincident pair: no force between them
+    return sim
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_fast_pair_gather(precision, seed):
+    sim = _random_sim(precision, seed)
+    ws, s = sim.ws, sim.scenario
+    fast = np.zeros_like(ws.human_pos)
+    plain = np.zeros_like(ws.human_pos)
+    kh.pair_accel(s, ws, fast)
+    kh.pair_accel_kernel(ws.human_pos, s.human.C_r, s.human.sigma_r, s.human.C_a, s.human.sigma_a,
+                         plain)
+    tol = {"f64": 1e-13, "f32": 1e-5}[precision]
+    for b in range(ws.batch):
+        want = ref.pair_accel(ws.human_pos[b].astype(float), s.human)
+        assert _rel(fast[b], want) < tol, f"seed {seed} run {b}: vs reference"
+        assert _rel(fast[b], plain[b]) < tol, f"seed {seed} run {b}: vs pair_accel_kernel"
+    assert np.isfinite(fast).all()
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_fast_kde(precision, seed):
+    sim = _random_sim(precision, seed)
+    ws, s = sim.ws, sim.scenario
+    est = s.estimator
+    kf.estimate(s, ws)
+    N, G = s.humans, s.grid
+    assert ws.kde_wx.shape[2] % kf.KDE_CHUNK == 0 and ws.kde_wx.shape[2] >= N
+    for name in ("kde_wx", "kde_wy", "kde_wxu", "kde_wxv"):
+        assert np.all(getattr(ws, name)[:, :, N:] == 0), f"{name}: padded tail not zero"
+    wx = np.zeros((ws.batch, N, G), ws.dtype)
+    wy = np.zeros_like(wx)
+    rho = np.zeros_like(ws.rho)
+    u = np.zeros_like(ws.u)
+    kf.kde_weights_kernel(ws.human_pos, est.bandwidth, wx, wy)
+    kf.kde_fields_kernel(wx, wy, ws.human_vel, est.bandwidth, est.velocity_eps, rho, u)
+    tol = {"f64": 1e-13, "f32": 1e-5}[precision]
+    for b in range(ws.batch):
+        r_ref, u_ref = ref.kde(ws.human_pos[b].astype(float), ws.human_vel[b].astype(float), G,
+                               est.bandwidth, est.velocity_eps)
+        assert _rel(ws.rho[b], r_ref) < tol and _rel(ws.u[b], u_ref) < tol, f"seed {seed} run {b}"
+        assert _rel(ws.rho[b], rho[b]) < tol and _rel(ws.u[b], u[b]) < tol, f"seed {seed} run {b}"
