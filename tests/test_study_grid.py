@@ -144,8 +144,10 @@ def test_chunk_planning_covers_each_missing_run_once():
     assert plan_chunks(s, {(c.cell_id, k) for c, k in s.runs()}, 4, 1) == []
     # an explicit chunk size wins; the automatic one is capped at 32 and keeps every worker busy
     assert auto_chunk(parse_sweep(sweep_dict(chunk=3)), workers=2) == 3
-    paper = load_sweep(ROOT / "configs" / "paper.toml")
-    assert auto_chunk(paper, workers=2) == 32
+    import tomllib
+    paper = tomllib.loads((ROOT / "configs" / "paper.toml").read_text())
+    assert paper.pop("chunk") == 128  # the shipped study runs one batch per cell
+    assert auto_chunk(parse_sweep(paper), workers=2) == 32
     assert auto_chunk(parse_sweep(sweep_dict(seeds=8, axes={"humans": [50]})), workers=2) == 1
 
 
