@@ -141,15 +141,9 @@ def machine_record(arch: str, threads: Optional[int]) -> dict:
 
     from . import __version__
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    from .runtime import cpu_model
+
+    cpu = cpu_model()
     try:
         from importlib.metadata import version
 

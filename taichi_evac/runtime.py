@@ -89,3 +89,17 @@ def describe() -> dict:
     if c is None:
         return {"arch": None, "precision": None, "threads": None}
     return {"arch": c.arch, "precision": c.precision, "threads": c.threads or os.cpu_count()}
+
+
+def cpu_model() -> str:
+    """The CPU's model name (for provenance and benchmark records)."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()

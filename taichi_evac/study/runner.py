@@ -84,15 +84,9 @@ def plan_chunks(sweep: Sweep, done: set, chunk: int, threads: Optional[int]) -> 
 
 
 def host_info() -> dict:
-    cpu = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    from ..runtime import cpu_model
+
+    cpu = cpu_model()
     return {"host": socket.gethostname(), "platform": platform.platform(), "cpu": cpu,
             "cores": cpu_cores(), "python": platform.python_version()}
 
