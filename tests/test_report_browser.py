@@ -58,6 +58,26 @@ def test_report_command_rewrites_it(tiny_report, capsys):
     assert "no such directory" in capsys.readouterr().err
 
 
+def test_report_can_embed_animations(tiny_report, capsys):
+    """`report DIR --animate` embeds a GIF of each representative run; off by default."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    from taichi_evac.cli import main
+
+    html = tiny_report.read_text()
+    assert "data:image/gif" not in html  # off by default
+    assert main(["report", str(tiny_report.parent), "--animate"]) == 0
+    gifs = re.findall(r'src="data:image/gif;base64,([^"]+)"', tiny_report.read_text())
+    assert len(gifs) == 2  # one per setup (none, static)
+    im = Image.open(io.BytesIO(base64.b64decode(gifs[0])))
+    assert im.n_frames == 20 // 8 + 1 and im.size[0] > 100  # T = 2: iterations 0, 8, 16
+    assert main(["report", str(tiny_report.parent)]) == 0  # back to the small report
+    capsys.readouterr()
+
+
 @pytest.mark.browser
 def test_report_in_headless_chromium(tiny_report):
     sync_api = pytest.importorskip("playwright.sync_api")

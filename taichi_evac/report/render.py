@@ -65,7 +65,28 @@ def _duration(seconds: Any) -> str:
     return f"{h} h {m:02d} min"
 
 
-def build_context(study: analysis.Study) -> dict:
+def representative_animations(study: analysis.Study, views: list, every: int = 8,
+                              dpi: int = 55) -> dict:
+    """cell_id -> base64 GIF of the representative run of each snapshot view (issue 6; optional,
+    off by default: it re-simulates each run alone, identical to the run in its batch, and draws
+    one frame every `every` iterations)."""
+    import base64
+
+    from ..io.animate import gif_bytes, record_run
+    from ..study.grid import SWEEP_KEYS, parse_sweep
+    from ..study.results import REPRESENTATIVE_SEED
+
+    sweep = parse_sweep({k: study.config[k] for k in SWEEP_KEYS if study.config.get(k) is not None})
+    cells = {c.cell_id: c for c in sweep.cells}
+    out = {}
+    for view in views:
+        frames, scene, _ = record_run(cells[view.cell_id].scenario, seed=sweep.seed,
+                                      run_index=REPRESENTATIVE_SEED, every_nth_frame=every)
+        out[view.cell_id] = base64.b64encode(gif_bytes(frames, scene, dpi=dpi)).decode("ascii")
+    return out
+
+
+def build_context(study: analysis.Study, animate: bool = False) -> dict:
     """Every value the template shows (figures as base64 PNG text)."""
     summary = analysis.cell_summary(study)
     claims = analysis.paper_claims(study, summary)
@@ -95,11 +116,14 @@ def build_context(study: analysis.Study) -> dict:
             figs["l2"] = figures.to_png_base64(
                 figures.l2_figure(bands, pv["humans"], pv["setup"], pv["robots"], group_labels))
     snapshots = []
-    for view in analysis.snapshot_views(study):
+    views = analysis.snapshot_views(study)
+    gifs = representative_animations(study, views) if animate else {}
+    for view in views:
         snapshots.append({"cell_id": view.cell_id, "label": view.label, "setup": view.setup,
                           "rate": view.rate,
                           "times": [float(t) for t in view.arrays["t"]],
-                          "png": figures.to_png_base64(figures.snapshot_figure(view), dpi=90)})
+                          "png": figures.to_png_base64(figures.snapshot_figure(view), dpi=90),
+                          "gif": gifs.get(view.cell_id)})
     timing = analysis.timings(study, summary)
     if have_runs and len(timing["cost"]["ms"]):
         # the paper's 40 ms is for N=250, n=16: drawn only where the sweep has that case
@@ -132,13 +156,14 @@ def render_html(context: dict) -> str:
     return _env().get_template(TEMPLATE).render(**context)
 
 
-def render_report(root: str | Path) -> Path:
-    """Write ``root/report.html`` for the sweep results in ``root``; return its path."""
+def render_report(root: str | Path, animate: bool = False) -> Path:
+    """Write ``root/report.html`` for the sweep results in ``root``; return its path. With
+    ``animate``, embed a GIF of each representative run (larger file, some seconds per run)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)  # no display: figures are only ever saved
     study = analysis.load_study(root)
-    html = render_html(build_context(study))
+    html = render_html(build_context(study, animate=animate))
     out = Path(root) / "report.html"
     atomic_write_bytes(out, html.encode("utf-8"))
     return out

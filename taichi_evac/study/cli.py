@@ -27,12 +27,16 @@ def add_commands(subparsers) -> None:
                         "then sizes the chunks for K workers; needs pip install 'taichi-evac[dask]')")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-report", action="store_true", help="do not write DIR/report.html at the end")
+    p.add_argument("--animate", action="store_true",
+                   help="embed an animation of each representative run in the report (larger file)")
     p.set_defaults(func=cmd_sweep)
 
     r = subparsers.add_parser("report", help="write DIR/report.html from a sweep's results",
                               description="Write DIR/report.html (one self-contained file) from the "
                                           "results of `taichi-evac sweep` in DIR.")
     r.add_argument("dir", metavar="DIR", help="result directory of a sweep")
+    r.add_argument("--animate", action="store_true",
+                   help="embed an animation of each representative run (larger file)")
     r.set_defaults(func=cmd_report)
 
 
@@ -44,7 +48,8 @@ def cmd_sweep(args) -> int:
     executor, options = _executor_of(args)
     try:
         out = run_sweep(args.config, args.out, workers=args.workers, progress=not args.no_progress,
-                        report=not args.no_report, executor=executor, executor_options=options)
+                        report=not args.no_report, executor=executor, executor_options=options,
+                        animate=args.animate)
     except KeyboardInterrupt:
         sys.stderr.write(f"taichi-evac sweep: interrupted; every finished chunk is saved in {args.out}: "
                          "run the same command again to resume\n")
@@ -93,7 +98,7 @@ def cmd_report(args) -> int:
 
     if not Path(args.dir).is_dir():
         raise StoreError(f"{args.dir}: no such directory")
-    print(render_report(args.dir))
+    print(render_report(args.dir, animate=args.animate))
     return 0
 
 

@@ -99,23 +99,26 @@ def _one_line(e: BaseException) -> str:
 def run_sweep(config: str | Path | Mapping[str, Any] | Sweep, out_dir: str | Path,
               workers: Optional[int] = None, progress: bool = True,
               executor: Executor | str | None = None, report: bool = True,
-              executor_options: Optional[dict] = None) -> SweepOutcome:
+              executor_options: Optional[dict] = None, animate: bool = False) -> SweepOutcome:
     """Run (or resume) a sweep into ``out_dir`` and write its report.
 
     ``workers``: worker processes (default: one per core; 0 runs the chunks in this process).
     ``executor``: an :class:`Executor`, or a registered name ("local", "inline", "dask", ...).
+    ``animate``: embed an animation of each representative run in the report.
     Raises :class:`~taichi_evac.config.ConfigError` (one line) for a bad config or directory.
     """
     sweep = load_sweep(config)
     t0 = time.time()
     store = Store.open(out_dir, sweep)
     try:
-        return _run(sweep, store, workers, progress, executor, report, executor_options or {}, t0)
+        return _run(sweep, store, workers, progress, executor, report, executor_options or {}, t0,
+                    animate)
     finally:
         store.close()
 
 
-def _run(sweep: Sweep, store: Store, workers, progress, executor, report, executor_options, t0):
+def _run(sweep: Sweep, store: Store, workers, progress, executor, report, executor_options, t0,
+         animate=False):
     done = store.done()
     runs_before = sum(1 for c, s in sweep.runs() if (c.cell_id, s) in done)
     cores = cpu_cores()
@@ -178,7 +181,7 @@ def _run(sweep: Sweep, store: Store, workers, progress, executor, report, execut
     if report:
         from ..report.render import render_report
 
-        outcome.report_path = render_report(store.root)
+        outcome.report_path = render_report(store.root, animate=animate)
     return outcome
 
 
