@@ -1,6 +1,7 @@
 """Obstacles: moving squares, the repulsive force G2 and the safeguard (SPEC §3)."""
 import taichi as ti
-from taichi.lang import impl
+
+from .fields import _f64
 
 vec2 = ti.math.vec2
 
@@ -8,7 +9,7 @@ vec2 = ti.math.vec2
 @ti.func
 def next_float(x, up: ti.template()):
     """The neighbouring float of x > 0 towards +inf (up) or 0, by its bit pattern."""
-    if ti.static(impl.get_runtime().default_fp == ti.f64):
+    if ti.static(_f64()):
         bits = ti.bit_cast(x, ti.i64)
         bits += 1 if ti.static(up) else -1
         x = ti.bit_cast(bits, ti.f64)
