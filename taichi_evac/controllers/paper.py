@@ -1,6 +1,8 @@
 """The paper's direction controller (SPEC §8) and its non-adaptive variant (Theorem 2)."""
 from __future__ import annotations
 
+import numpy as np
+
 from .. import tables
 from ..kernels import control as K
 from ..kernels import fft as kfft
@@ -20,14 +22,16 @@ class Paper(Controller):
     def setup(self, sim):
         ws = sim.ws
         B, G = ws.batch, self.scenario.grid
-        for name in ("grad_rt", "ud", "dt_ud", "ut", "Fd", "Ft", "conv", "nav_F", "nav_S"):
+        for name in ("grad_rt", "ud", "dt_ud", "Fd", "Ft", "conv", "nav_F", "nav_S"):
             ws.alloc(name, (B, G, G, 2))
-        for name in ("a_int", "b_int"):
-            ws.alloc(name, (B, G, G))
+        for name in ("a_row", "b_row"):
+            ws.alloc(name, (B, G))
         ws.alloc("ut_flat", (B, 2, G * G))
-        phi = tables.rbf_basis(self.scenario)  # (M, G, G)
-        ws.put("phi_flat", phi.reshape(phi.shape[0], G * G))
-        ws.put("phi_t", phi.transpose(1, 2, 0))
+        GGp = K.gest_padded(G)
+        ws.alloc("g_est", (B, 2, GGp))  # stays 0 without adaptation (ŵ ≡ 0)
+        phi = tables.rbf_basis(self.scenario).reshape(-1, G * G)  # (M, G²)
+        ws.put("phi_flat", phi)
+        ws.put("phi_pad", np.pad(phi, ((0, 0), (0, GGp - G * G))))
         ws.alloc("robot_D", (B, self.scenario.robots))
         ws.alloc("robot_active", (B, self.scenario.robots), int_=True)
         # ∇U∗ρ by FFT (kernels/fft.py): spectrum of ∇U and scratch, once per simulator
@@ -38,16 +42,17 @@ class Paper(Controller):
         g, rp = s.gains, s.robot
         f = int(first)
         K.desired_velocity_kernel(ws.rho, ws.u, ws.grad_rho_star, g.k_rho, g.grad_floor, s.dt, f,
-                                  ws.grad_rt, ws.ud, ws.dt_ud, ws.ut, ws.ut_flat)
+                                  ws.grad_rt, ws.ud, ws.dt_ud, ws.ut_flat)
         if self.adaptive:
-            K.update_weights_kernel(ws.ut_flat, ws.phi_flat, g.Gamma, g.k_w, s.dt, ws.w_hat)
+            K.update_weights_kernel(ws.ut_flat, ws.phi_flat, ws.phi_pad, g.Gamma, g.k_w, s.dt, ws.w_hat,
+                                    ws.g_est)
         kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, ws.conv)  # [S-17]
-        K.desired_force_kernel(ws.rho, ws.u, ws.ut, ws.grad_rt, ws.dt_ud, ws.w_hat, ws.phi_t,
+        K.desired_force_kernel(ws.rho, ws.u, ws.ut_flat, ws.grad_rt, ws.dt_ud, ws.g_est,
                                ws.gradU_tab, ws.conv, 0, ws.robot_pos, ws.robot_vel, ws.robot_theta,
                                g.k_u, rp.K_amplitude, rp.K_width, rp.K_radius, s.dt, f,
                                ws.robot_e, ws.nav_F, ws.nav_S, ws.Fd, ws.Ft,
-                               ws.a_int, ws.b_int)
-        K.direction_rates_kernel(ws.Ft, ws.a_int, ws.b_int, ws.robot_pos, ws.robot_theta,
+                               ws.a_row, ws.b_row)
+        K.direction_rates_kernel(ws.Ft, ws.a_row, ws.b_row, ws.robot_pos, ws.robot_theta,
                                  rp.K_amplitude, rp.K_width, rp.K_radius, g.k_eta, g.active_tol,
                                  g.eta_max, ws.robot_D, ws.robot_active, ws.robot_eta,
                                  ws.eta_max_raw)

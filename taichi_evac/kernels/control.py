@@ -9,6 +9,13 @@ from .robots import kbar, robot_arrows
 
 vec2 = ti.math.vec2
 
+GEST_CHUNK = 16  # cells per thread in φᵀŵ (f32 lanes of AVX-512)
+
+
+def gest_padded(G: int) -> int:
+    """GG_pad: G² rounded up to a multiple of GEST_CHUNK."""
+    return -(-G * G // GEST_CHUNK) * GEST_CHUNK
+
 
 @ti.func
 def support_box(rx, ry, radius, G):
@@ -40,53 +47,67 @@ def desired_velocity_kernel(
     grad_rt: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇ρ̃
     ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) u_d; holds u_d(t - dt) on entry
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d [S-3]
-    ut: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ũ = u - u_d
-    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ again, component-major, cell a = i G + k
+    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ = u - u_d, component-major, cell a = i G + k
 ):
     G = rho.shape[1]
     dx = 1.0 / G
-    for b, i, k in ti.ndrange(rho.shape[0], G, G):
-        # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative is linear, ∇ρ* is precomputed
-        g = vec2(grid_diff_scalar(rho, b, i, k, 0, G, dx) - grad_rho_star[i, k, 0],
-                 grid_diff_scalar(rho, b, i, k, 1, G, dx) - grad_rho_star[i, k, 1])
-        d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
-        for c in ti.static(range(2)):
-            grad_rt[b, i, k, c] = g[c]
-            dt_ud[b, i, k, c] = 0.0 if first != 0 else (d[c] - ud[b, i, k, c]) / dt  # [S-3]
-            ud[b, i, k, c] = d[c]
-            ut[b, i, k, c] = u[b, i, k, c] - d[c]
-            ut_flat[b, c, i * G + k] = u[b, i, k, c] - d[c]
+    # one thread per grid row (b, i), cells k in a serial loop: no index division per cell
+    for b, i in ti.ndrange(rho.shape[0], G):
+        for k in range(G):
+            # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative is linear, ∇ρ* is precomputed
+            g = vec2(grid_diff_scalar(rho, b, i, k, 0, G, dx) - grad_rho_star[i, k, 0],
+                     grid_diff_scalar(rho, b, i, k, 1, G, dx) - grad_rho_star[i, k, 1])
+            d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
+            for c in ti.static(range(2)):
+                grad_rt[b, i, k, c] = g[c]
+                dt_ud[b, i, k, c] = 0.0 if first != 0 else (d[c] - ud[b, i, k, c]) / dt  # [S-3]
+                ud[b, i, k, c] = d[c]
+                ut_flat[b, c, i * G + k] = u[b, i, k, c] - d[c]
 
 
 @ti.kernel
 def update_weights_kernel(
     ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ, component-major
     phi_flat: ti.types.ndarray(ndim=2),  # (M, G*G) RBF basis on the grid
+    phi_pad: ti.types.ndarray(ndim=2),  # (M, GG_pad) the same, zero-padded to whole chunks
     Gamma: float,
     k_w: float,
     dt: float,
     # outputs
     w_hat: ti.types.ndarray(ndim=3),  # (B, 2, M), updated in place
+    g_est: ti.types.ndarray(ndim=3),  # (B, 2, GG_pad) φᵀŵ on the grid (eq:ANN), with the new ŵ
 ):
     GG = ut_flat.shape[2]
+    M = phi_flat.shape[0]
     dx2 = 1.0 / GG
-    for b, c, m in ti.ndrange(ut_flat.shape[0], 2, phi_flat.shape[0]):
-        s = 0.0
-        for a in range(GG):  # ∫ φ_m ũ_c dx: a contiguous sum (vectorised)
-            s += phi_flat[m, a] * ut_flat[b, c, a]
-        w = w_hat[b, c, m]
-        w_hat[b, c, m] = w + dt * Gamma * (s * dx2 - k_w * w)  # eq:update law, explicit Euler
+    for b, c in ti.ndrange(ut_flat.shape[0], 2):
+        for m in range(M):
+            s = 0.0
+            for a in range(GG):  # ∫ φ_m ũ_c dx: a contiguous sum (vectorised)
+                s += phi_flat[m, a] * ut_flat[b, c, a]
+            w = w_hat[b, c, m]
+            w_hat[b, c, m] = w + dt * Gamma * (s * dx2 - k_w * w)  # eq:update law, explicit Euler
+    # φᵀŵ with the new ŵ: a chunk of cells per thread accumulated in a local vector (one SIMD
+    # register), neuron by neuron, then stored; phi_flat and g_est are padded to whole chunks
+    for b, c, ch in ti.ndrange(ut_flat.shape[0], 2, g_est.shape[2] // GEST_CHUNK):
+        acc = ti.Vector.zero(float, GEST_CHUNK)
+        a0 = ch * GEST_CHUNK
+        for m in range(M):
+            w = w_hat[b, c, m]
+            for j in ti.static(range(GEST_CHUNK)):
+                acc[j] += phi_pad[m, a0 + j] * w
+        for j in ti.static(range(GEST_CHUNK)):
+            g_est[b, c, a0 + j] = acc[j]
 
 
 @ti.kernel
 def desired_force_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
-    ut: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ũ
+    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ
     grad_rt: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇ρ̃
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d
-    w_hat: ti.types.ndarray(ndim=3),  # (B, 2, M)
-    phi_t: ti.types.ndarray(ndim=3),  # (G, G, M) RBF basis, neuron index last
+    g_est: ti.types.ndarray(ndim=3),  # (B, 2, GG_pad) φᵀŵ (update_weights_kernel; 0 if ŵ ≡ 0)
     gradU_tab: ti.types.ndarray(ndim=3),  # (2G-1, 2G-1, 2)
     conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ, precomputed, or unused if conv_inline
     conv_inline: int,
@@ -103,12 +124,11 @@ def desired_force_kernel(
     nav_S: ti.types.ndarray(ndim=4),  # (B, G, G, 2) scratch: Σ_k (∇K̄(x - r_k)·ṙ_k) e_k
     Fd: ti.types.ndarray(ndim=4),  # (B, G, G, 2) F_d; holds F_d(t - dt) on entry
     Ft: ti.types.ndarray(ndim=4),  # (B, G, G, 2) F̃ = F - F_d
-    a_int: ti.types.ndarray(ndim=3),  # (B, G, G) integrand of A
-    b_int: ti.types.ndarray(ndim=3),  # (B, G, G) integrand of B
+    a_row: ti.types.ndarray(ndim=2),  # (B, G) Σ_k of the integrand of A over row i
+    b_row: ti.types.ndarray(ndim=2),  # (B, G) Σ_k of the integrand of B over row i
 ):
     G = rho.shape[1]
     dx = 1.0 / G
-    M = phi_t.shape[2]
     n_rob = robot_pos.shape[1]
     for b, r in ti.ndrange(rho.shape[0], n_rob):
         robot_arrows(robot_theta, robot_e, b, r)
@@ -135,46 +155,49 @@ def desired_force_kernel(
                         for c in ti.static(range(2)):
                             nav_F[b, i, k, c] += f[c]
                             nav_S[b, i, k, c] += sv[c]
-    for b, i, k in ti.ndrange(rho.shape[0], G, G):
-        uu = vec2(u[b, i, k, 0], u[b, i, k, 1])
-        # (u·∇)u, component-wise with the grid derivatives [S-2]
-        adv = vec2(0.0, 0.0)
-        for c in ti.static(range(2)):
-            adv[c] = uu[0] * grid_diff(u, b, i, k, c, 0, G, dx) + uu[1] * grid_diff(u, b, i, k, c, 1, G, dx)
-        cv = vec2(0.0, 0.0)
-        if conv_inline != 0:
-            cv = conv_gradU_at(rho, gradU_tab, b, i, k, G, dx)
-        else:
-            cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])
-        g0 = 0.0  # φᵀŵ (eq:ANN), contiguous sums over the neurons
-        g1 = 0.0
-        for m in range(M):
-            g0 += phi_t[i, k, m] * w_hat[b, 0, m]
-            g1 += phi_t[i, k, m] * w_hat[b, 1, m]
-        g_est = vec2(g0, g1)
-        utv = vec2(ut[b, i, k, 0], ut[b, i, k, 1])
-        grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
-        # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
-        fd = (-k_u * utv - rho[b, i, k] * grt + adv + cv - g_est
-              + vec2(dt_ud[b, i, k, 0], dt_ud[b, i, k, 1]))
-        dt_fd = vec2(0.0, 0.0)
-        if first == 0:
-            dt_fd = (fd - vec2(Fd[b, i, k, 0], Fd[b, i, k, 1])) / dt  # [S-3]
-        F = vec2(nav_F[b, i, k, 0], nav_F[b, i, k, 1])
-        S = vec2(nav_S[b, i, k, 0], nav_S[b, i, k, 1])
-        ft = F - fd
-        for c in ti.static(range(2)):
-            Fd[b, i, k, c] = fd[c]
-            Ft[b, i, k, c] = ft[c]
-        a_int[b, i, k] = ft.dot(utv - dt_fd - S)  # integrand of A (eq:direction controller)
-        b_int[b, i, k] = ft.dot(ft)  # integrand of B = ‖F̃‖²
+    # the per-cell terms, one thread per grid row (b, i)
+    for b, i in ti.ndrange(rho.shape[0], G):
+        sa = 0.0
+        sb = 0.0
+        for k in range(G):
+            a = i * G + k
+            uu = vec2(u[b, i, k, 0], u[b, i, k, 1])
+            # (u·∇)u, component-wise with the grid derivatives [S-2]
+            adv = vec2(0.0, 0.0)
+            for c in ti.static(range(2)):
+                adv[c] = (uu[0] * grid_diff(u, b, i, k, c, 0, G, dx)
+                          + uu[1] * grid_diff(u, b, i, k, c, 1, G, dx))
+            cv = vec2(0.0, 0.0)
+            if conv_inline != 0:
+                cv = conv_gradU_at(rho, gradU_tab, b, i, k, G, dx)
+            else:
+                cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])
+            g_hat = vec2(g_est[b, 0, a], g_est[b, 1, a])  # φᵀŵ (eq:ANN)
+            utv = vec2(ut_flat[b, 0, a], ut_flat[b, 1, a])
+            grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
+            # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
+            fd = (-k_u * utv - rho[b, i, k] * grt + adv + cv - g_hat
+                  + vec2(dt_ud[b, i, k, 0], dt_ud[b, i, k, 1]))
+            dt_fd = vec2(0.0, 0.0)
+            if first == 0:
+                dt_fd = (fd - vec2(Fd[b, i, k, 0], Fd[b, i, k, 1])) / dt  # [S-3]
+            F = vec2(nav_F[b, i, k, 0], nav_F[b, i, k, 1])
+            S = vec2(nav_S[b, i, k, 0], nav_S[b, i, k, 1])
+            ft = F - fd
+            for c in ti.static(range(2)):
+                Fd[b, i, k, c] = fd[c]
+                Ft[b, i, k, c] = ft[c]
+            sa += ft.dot(utv - dt_fd - S)  # integrand of A (eq:direction controller)
+            sb += ft.dot(ft)  # integrand of B = ‖F̃‖²
+        a_row[b, i] = sa
+        b_row[b, i] = sb
 
 
 @ti.kernel
 def direction_rates_kernel(
     Ft: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
-    a_int: ti.types.ndarray(ndim=3),  # (B, G, G)
-    b_int: ti.types.ndarray(ndim=3),  # (B, G, G)
+    a_row: ti.types.ndarray(ndim=2),  # (B, G) row sums of the integrand of A
+    b_row: ti.types.ndarray(ndim=2),  # (B, G) row sums of the integrand of B
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
     K_amp: float, K_width: float, K_radius: float,
@@ -194,9 +217,9 @@ def direction_rates_kernel(
     for b in range(Ft.shape[0]):
         A = 0.0
         Bv = 0.0
-        for i, k in ti.ndrange(G, G):
-            A += a_int[b, i, k]
-            Bv += b_int[b, i, k]
+        for i in range(G):
+            A += a_row[b, i]
+            Bv += b_row[b, i]
         A *= dx2
         Bv *= dx2
         n_act = 0
