@@ -36,6 +36,15 @@ def rbf_basis(s: Scenario) -> np.ndarray:
                      for cx in cent for cy in cent])
 
 
+def rbf_factors(s: Scenario) -> np.ndarray:
+    """(L, G) e[p, i] = exp(-(x_i - c_p)²/(2w²)): the Gaussians are separable, so
+    φ_{pL+q}(x_i, y_k) = e[p, i] e[q, k] (the same lattice in x and y; see :func:`rbf_basis`)."""
+    L, w = s.gains.rbf_lattice, s.gains.rbf_width
+    c = cell_centers(s.grid)
+    cent = (np.arange(L) + 0.5) / L
+    return np.exp(-((c[None, :] - cent[:, None]) ** 2) / (2 * w**2))
+
+
 def gradU_table(s: Scenario) -> np.ndarray:
     """(2G-1, 2G-1, 2) ∇U(ξ) at the offsets ξ = ((di, dk) - (G-1)) Δx, ∇U(0) = 0 [S-17]."""
     G, hp = s.grid, s.human

@@ -1,8 +1,6 @@
 """The paper's direction controller (SPEC §8) and its non-adaptive variant (Theorem 2)."""
 from __future__ import annotations
 
-import numpy as np
-
 from .. import tables
 from ..kernels import control as K
 from ..kernels import fft as kfft
@@ -27,11 +25,11 @@ class Paper(Controller):
         for name in ("a_row", "b_row"):
             ws.alloc(name, (B, G))
         ws.alloc("ut_flat", (B, 2, G * G))
-        GGp = K.gest_padded(G)
-        ws.alloc("g_est", (B, 2, GGp))  # stays 0 without adaptation (ŵ ≡ 0)
-        phi = tables.rbf_basis(self.scenario).reshape(-1, G * G)  # (M, G²)
-        ws.put("phi_flat", phi)
-        ws.put("phi_pad", np.pad(phi, ((0, 0), (0, GGp - G * G))))
+        L = self.scenario.gains.rbf_lattice
+        ws.alloc("g_est", (B, 2, G * G))  # stays 0 without adaptation (ŵ ≡ 0)
+        ws.put("rbf_e", tables.rbf_factors(self.scenario))  # (L, G): φ is separable
+        ws.alloc("rbf_t", (B, 2, G, L))
+        ws.alloc("rbf_v", (B, 2, L, G))
         ws.alloc("robot_D", (B, self.scenario.robots))
         ws.alloc("robot_active", (B, self.scenario.robots), int_=True)
         # ∇U∗ρ by FFT (kernels/fft.py): spectrum of ∇U and scratch, once per simulator
@@ -44,8 +42,8 @@ class Paper(Controller):
         K.desired_velocity_kernel(ws.rho, ws.u, ws.grad_rho_star, g.k_rho, g.grad_floor, s.dt, f,
                                   ws.grad_rt, ws.ud, ws.dt_ud, ws.ut_flat)
         if self.adaptive:
-            K.update_weights_kernel(ws.ut_flat, ws.phi_flat, ws.phi_pad, g.Gamma, g.k_w, s.dt, ws.w_hat,
-                                    ws.g_est)
+            K.update_weights_kernel(ws.ut_flat, ws.rbf_e, g.rbf_lattice, g.Gamma, g.k_w, s.dt,
+                                    ws.rbf_t, ws.rbf_v, ws.w_hat, ws.g_est)
         kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, ws.conv)  # [S-17]
         K.desired_force_kernel(ws.rho, ws.u, ws.ut_flat, ws.grad_rt, ws.dt_ud, ws.g_est,
                                ws.gradU_tab, ws.conv, 0, ws.robot_pos, ws.robot_vel, ws.robot_theta,

@@ -9,13 +9,6 @@ from .robots import kbar, robot_arrows
 
 vec2 = ti.math.vec2
 
-GEST_CHUNK = 16  # cells per thread in φᵀŵ (f32 lanes of AVX-512)
-
-
-def gest_padded(G: int) -> int:
-    """GG_pad: G² rounded up to a multiple of GEST_CHUNK."""
-    return -(-G * G // GEST_CHUNK) * GEST_CHUNK
-
 
 @ti.func
 def support_box(rx, ry, radius, G):
@@ -67,37 +60,47 @@ def desired_velocity_kernel(
 
 @ti.kernel
 def update_weights_kernel(
-    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ, component-major
-    phi_flat: ti.types.ndarray(ndim=2),  # (M, G*G) RBF basis on the grid
-    phi_pad: ti.types.ndarray(ndim=2),  # (M, GG_pad) the same, zero-padded to whole chunks
+    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ, component-major, cell a = i G + k
+    rbf_e: ti.types.ndarray(ndim=2),  # (L, G) 1-D factors: φ_{pL+q}(x_i, y_k) = e[p,i] e[q,k]
+    L: ti.template(),
     Gamma: float,
     k_w: float,
     dt: float,
     # outputs
-    w_hat: ti.types.ndarray(ndim=3),  # (B, 2, M), updated in place
-    g_est: ti.types.ndarray(ndim=3),  # (B, 2, GG_pad) φᵀŵ on the grid (eq:ANN), with the new ŵ
+    rbf_t: ti.types.ndarray(ndim=4),  # (B, 2, G, L) scratch: Σ_k e[q,k] ũ_c[i,k]
+    rbf_v: ti.types.ndarray(ndim=4),  # (B, 2, L, G) scratch: Σ_q ŵ_c[p,q] e[q,k]
+    w_hat: ti.types.ndarray(ndim=3),  # (B, 2, L*L), updated in place
+    g_est: ti.types.ndarray(ndim=3),  # (B, 2, G*G) φᵀŵ on the grid (eq:ANN), with the new ŵ
 ):
-    GG = ut_flat.shape[2]
-    M = phi_flat.shape[0]
-    dx2 = 1.0 / GG
-    for b, c in ti.ndrange(ut_flat.shape[0], 2):
-        for m in range(M):
+    """The Gaussian RBFs factorise in x and y, so both grid sums ∫ φ_m ũ and φᵀŵ are two short
+    1-D contractions (L G² + L² G products each instead of L² G²)."""
+    B, G = ut_flat.shape[0], rbf_e.shape[1]
+    dx2 = 1.0 / (G * G)
+    for b, c, i in ti.ndrange(B, 2, G):
+        for q in ti.static(range(L)):
             s = 0.0
-            for a in range(GG):  # ∫ φ_m ũ_c dx: a contiguous sum (vectorised)
-                s += phi_flat[m, a] * ut_flat[b, c, a]
-            w = w_hat[b, c, m]
-            w_hat[b, c, m] = w + dt * Gamma * (s * dx2 - k_w * w)  # eq:update law, explicit Euler
-    # φᵀŵ with the new ŵ: a chunk of cells per thread accumulated in a local vector (one SIMD
-    # register), neuron by neuron, then stored; phi_flat and g_est are padded to whole chunks
-    for b, c, ch in ti.ndrange(ut_flat.shape[0], 2, g_est.shape[2] // GEST_CHUNK):
-        acc = ti.Vector.zero(float, GEST_CHUNK)
-        a0 = ch * GEST_CHUNK
-        for m in range(M):
-            w = w_hat[b, c, m]
-            for j in ti.static(range(GEST_CHUNK)):
-                acc[j] += phi_pad[m, a0 + j] * w
-        for j in ti.static(range(GEST_CHUNK)):
-            g_est[b, c, a0 + j] = acc[j]
+            for k in range(G):
+                s += rbf_e[q, k] * ut_flat[b, c, i * G + k]
+            rbf_t[b, c, i, q] = s
+    for b, c in ti.ndrange(B, 2):
+        for p, q in ti.static(ti.ndrange(L, L)):
+            s = 0.0  # ∫ φ_m ũ_c dx, m = p L + q
+            for i in range(G):
+                s += rbf_e[p, i] * rbf_t[b, c, i, q]
+            w = w_hat[b, c, p * L + q]
+            w_hat[b, c, p * L + q] = w + dt * Gamma * (s * dx2 - k_w * w)  # eq:update law, explicit Euler
+        for p in ti.static(range(L)):
+            for k in range(G):
+                v = 0.0
+                for q in ti.static(range(L)):
+                    v += w_hat[b, c, p * L + q] * rbf_e[q, k]
+                rbf_v[b, c, p, k] = v
+    for b, c, i in ti.ndrange(B, 2, G):
+        for k in range(G):
+            g = 0.0  # φᵀŵ (eq:ANN)
+            for p in ti.static(range(L)):
+                g += rbf_e[p, i] * rbf_v[b, c, p, k]
+            g_est[b, c, i * G + k] = g
 
 
 @ti.kernel
@@ -107,7 +110,7 @@ def desired_force_kernel(
     ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ
     grad_rt: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇ρ̃
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d
-    g_est: ti.types.ndarray(ndim=3),  # (B, 2, GG_pad) φᵀŵ (update_weights_kernel; 0 if ŵ ≡ 0)
+    g_est: ti.types.ndarray(ndim=3),  # (B, 2, G*G) φᵀŵ (update_weights_kernel; 0 if ŵ ≡ 0)
     gradU_tab: ti.types.ndarray(ndim=3),  # (2G-1, 2G-1, 2)
     conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ, precomputed, or unused if conv_inline
     conv_inline: int,

@@ -9,12 +9,18 @@ one complex kernel K = ∂₁U + i ∂₂U: ρ is real, so one inverse transform
 (:func:`gradU_spectrum`).
 
 Per run, three passes (the top-level loops of one kernel: one launch), each thread owning one row or
-column of the run's spectrum, computing it serially and writing it once (a gather: no atomics, so
-results do not depend on thread count or batch composition):
+column of the run's spectrum (or a pair), computing it serially and writing it once (a gather: no
+atomics, so results do not depend on thread count or batch composition):
 
-1. rows i < G: forward FFT of the zero-padded real rows of ρ (rows ≥ G are zero, never stored);
-2. columns: forward FFT, product with FFT(K), inverse FFT, rows a < G kept;
+1. rows i < G, two at a time: ρ is real, so one complex FFT of ρ[i] + iρ[i+1] gives both zero-padded
+   row spectra (rows ≥ G are zero, never stored); only columns v ≤ P/2 are kept;
+2. columns v ≤ P/2: forward FFT; column P - v is its Hermitian mirror (ρ real); both × FFT(K),
+   inverse FFT, rows a < G kept;
 3. rows a < G: inverse FFT, columns < G kept; real part = x-component, imaginary = y-component.
+
+The real-input packing and the mirror cut the length-P transforms per run from 2G + 2P to
+⌈G/2⌉ + P/2 + 1 forward and P + G inverse ones (142 instead of 188 at G = 30): the same sums, only
+the rounding differs.
 
 Each length-P transform is a two-level Cooley–Tukey split P = R1·R2 (8·8 for G = 30): R2 DFTs of
 length R1, twiddles W_P^{n2 k1}, R1 DFTs of length R2, the short DFTs being fully unrolled radix-2
@@ -151,32 +157,55 @@ def conv_gradU_fft_kernel(
     out: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17]
 ):
     B = rho.shape[0]
-    # 1. rows i < G: forward transform of the zero-padded real row
-    for b, i in ti.ndrange(B, G):
+    H = P // 2
+    # 1. rows i < G in pairs: one complex transform of z = ρ[i] + i ρ[i+1] (both real) yields both
+    #    row spectra, X_i[v] = (Z[v] + conj Z[-v])/2 and X_{i+1}[v] = (Z[v] - conj Z[-v])/2i; only
+    #    v ≤ P/2 is kept (ρ is real: the rest follows by Hermitian symmetry, used in pass 2)
+    for b, i2 in ti.ndrange(B, (G + 1) // 2):
+        i = 2 * i2
+        two = i + 1 < G  # an odd G leaves the last row alone (imaginary part 0)
         xr = ti.Vector.zero(float, P)
         xi = ti.Vector.zero(float, P)
         for n in range(G):
             xr[n] = rho[b, i, n]
+            if two:
+                xi[n] = rho[b, i + 1, n]
         xr, xi = fft_line(xr, xi, tw, P, R1, R2, -1)
-        for v in range(P):
-            work[b, i, v, 0] = xr[v]
-            work[b, i, v, 1] = xi[v]
-    # 2. columns: forward transform (rows ≥ G are zero), × FFT(K), inverse transform, a < G kept
-    for b, v in ti.ndrange(B, P):
-        xr = ti.Vector.zero(float, P)
-        xi = ti.Vector.zero(float, P)
+        for v in range(H + 1):
+            w = (P - v) % P
+            zr, zi, cr, ci = xr[v], xi[v], xr[w], xi[w]
+            work[b, i, v, 0] = 0.5 * (zr + cr)
+            work[b, i, v, 1] = 0.5 * (zi - ci)
+            if two:
+                work[b, i + 1, v, 0] = 0.5 * (zi + ci)
+                work[b, i + 1, v, 1] = -0.5 * (zr - cr)
+    # 2. columns v ≤ P/2: forward transform (rows ≥ G are zero); column P - v of the spectrum of
+    #    the real ρ is its mirror, Y[u, P-v] = conj Y[-u, v]; each column then × FFT(K), inverse
+    #    transform, rows a < G kept. A thread writes only columns v and P - v, read by no other.
+    for b, v in ti.ndrange(B, H + 1):
+        yr = ti.Vector.zero(float, P)
+        yi = ti.Vector.zero(float, P)
         for i in range(G):
-            xr[i] = work[b, i, v, 0]
-            xi[i] = work[b, i, v, 1]
-        xr, xi = fft_line(xr, xi, tw, P, R1, R2, -1)
-        for u in range(P):
-            ar, ai, br, bi = xr[u], xi[u], khat[u, v, 0], khat[u, v, 1]
-            xr[u] = ar * br - ai * bi
-            xi[u] = ar * bi + ai * br
-        xr, xi = fft_line(xr, xi, tw, P, R1, R2, 1)
-        for a in range(G):
-            work[b, a, v, 0] = xr[a]
-            work[b, a, v, 1] = xi[a]
+            yr[i] = work[b, i, v, 0]
+            yi[i] = work[b, i, v, 1]
+        yr, yi = fft_line(yr, yi, tw, P, R1, R2, -1)
+        for side in range(2):
+            col = v if side == 0 else P - v
+            if side == 0 or (v != 0 and v != H):
+                xr = ti.Vector.zero(float, P)
+                xi = ti.Vector.zero(float, P)
+                for u in range(P):
+                    ar, ai = yr[u], yi[u]
+                    if side == 1:
+                        m = (P - u) % P
+                        ar, ai = yr[m], -yi[m]
+                    br, bi = khat[u, col, 0], khat[u, col, 1]
+                    xr[u] = ar * br - ai * bi
+                    xi[u] = ar * bi + ai * br
+                xr, xi = fft_line(xr, xi, tw, P, R1, R2, 1)
+                for a in range(G):
+                    work[b, a, col, 0] = xr[a]
+                    work[b, a, col, 1] = xi[a]
     # 3. rows a < G: inverse transform, k < G kept; (∂₁U∗ρ) + i(∂₂U∗ρ)
     for b, a in ti.ndrange(B, G):
         xr = ti.Vector.zero(float, P)
