@@ -4,7 +4,7 @@ import math
 
 import taichi as ti
 
-from .fields import conv_gradU_at, grid_diff, grid_diff_scalar
+from .fields import conv_gradU_at
 from .robots import kbar, robot_arrows
 
 vec2 = ti.math.vec2
@@ -27,6 +27,30 @@ def desired_velocity(grad_rt, k_rho, grad_floor):
     return -(k_rho / ti.max(grad_rt.norm(), grad_floor)) * grad_rt
 
 
+@ti.func
+def row_neighbours(i, G, dx):
+    """[S-2] neighbours and divisor of the grid derivative along an axis at index i: central
+    inside, one-sided at the edges (numpy.gradient), so (f[ip] - f[im]) / den in both cases."""
+    im = ti.max(i - 1, 0)
+    ip = ti.min(i + 1, G - 1)
+    return im, ip, (ip - im) * dx
+
+
+@ti.func
+def ud_cell(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), k_rho, grad_floor,
+            dt, first, grad_rt: ti.template(), ud: ti.template(), dt_ud: ti.template(),
+            ut_flat: ti.template(), b, i, k, im, ip, den_i, km, kp, den_k, G):
+    # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed
+    g = vec2((rho[b, ip, k] - rho[b, im, k]) / den_i - grad_rho_star[i, k, 0],
+             (rho[b, i, kp] - rho[b, i, km]) / den_k - grad_rho_star[i, k, 1])
+    d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
+    for c in ti.static(range(2)):
+        grad_rt[b, i, k, c] = g[c]
+        dt_ud[b, i, k, c] = ti.select(first != 0, 0.0, (d[c] - ud[b, i, k, c]) / dt)  # [S-3]
+        ud[b, i, k, c] = d[c]
+        ut_flat[b, c, i * G + k] = u[b, i, k, c] - d[c]
+
+
 @ti.kernel
 def desired_velocity_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
@@ -44,18 +68,18 @@ def desired_velocity_kernel(
 ):
     G = rho.shape[1]
     dx = 1.0 / G
-    # one thread per grid row (b, i), cells k in a serial loop: no index division per cell
+    # one thread per grid row (b, i); the row's interior is a branch-free loop with affine
+    # neighbours (it vectorises), its two edge cells are peeled off
     for b, i in ti.ndrange(rho.shape[0], G):
-        for k in range(G):
-            # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative is linear, ∇ρ* is precomputed
-            g = vec2(grid_diff_scalar(rho, b, i, k, 0, G, dx) - grad_rho_star[i, k, 0],
-                     grid_diff_scalar(rho, b, i, k, 1, G, dx) - grad_rho_star[i, k, 1])
-            d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
-            for c in ti.static(range(2)):
-                grad_rt[b, i, k, c] = g[c]
-                dt_ud[b, i, k, c] = 0.0 if first != 0 else (d[c] - ud[b, i, k, c]) / dt  # [S-3]
-                ud[b, i, k, c] = d[c]
-                ut_flat[b, c, i * G + k] = u[b, i, k, c] - d[c]
+        im, ip, den_i = row_neighbours(i, G, dx)
+        for k in range(1, G - 1):
+            ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
+                    ut_flat, b, i, k, im, ip, den_i, k - 1, k + 1, 2.0 * dx, G)
+        for e in range(2):
+            k = e * (G - 1)
+            km, kp, den_k = row_neighbours(k, G, dx)
+            ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
+                    ut_flat, b, i, k, im, ip, den_i, km, kp, den_k, G)
 
 
 @ti.kernel
@@ -101,6 +125,43 @@ def update_weights_kernel(
             for p in ti.static(range(L)):
                 g += rbf_e[p, i] * rbf_v[b, c, p, k]
             g_est[b, c, i * G + k] = g
+
+
+@ti.func
+def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
+            dt_ud: ti.template(), g_est: ti.template(), gradU_tab: ti.template(),
+            conv: ti.template(), conv_inline, k_u, dt, first, nav_F: ti.template(),
+            nav_S: ti.template(), Fd: ti.template(), Ft: ti.template(), b, i, k, im, ip, den_i,
+            km, kp, den_k, G, dx):
+    """F_d, F̃ at cell (i, k) (eq:Fd); returns the integrands of A and B there."""
+    a = i * G + k
+    uu = vec2(u[b, i, k, 0], u[b, i, k, 1])
+    # (u·∇)u, component-wise with the grid derivatives [S-2]
+    adv = vec2(0.0, 0.0)
+    for c in ti.static(range(2)):
+        adv[c] = (uu[0] * (u[b, ip, k, c] - u[b, im, k, c]) / den_i
+                  + uu[1] * (u[b, i, kp, c] - u[b, i, km, c]) / den_k)
+    cv = vec2(0.0, 0.0)
+    if conv_inline != 0:
+        cv = conv_gradU_at(rho, gradU_tab, b, i, k, G, dx)
+    else:
+        cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])
+    g_hat = vec2(g_est[b, 0, a], g_est[b, 1, a])  # φᵀŵ (eq:ANN)
+    utv = vec2(ut_flat[b, 0, a], ut_flat[b, 1, a])
+    grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
+    # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
+    fd = (-k_u * utv - rho[b, i, k] * grt + adv + cv - g_hat
+          + vec2(dt_ud[b, i, k, 0], dt_ud[b, i, k, 1]))
+    fd_prev = vec2(Fd[b, i, k, 0], Fd[b, i, k, 1])
+    dt_fd = ti.select(first != 0, 0.0, (fd - fd_prev) / dt)  # [S-3]
+    F = vec2(nav_F[b, i, k, 0], nav_F[b, i, k, 1])
+    S = vec2(nav_S[b, i, k, 0], nav_S[b, i, k, 1])
+    ft = F - fd
+    for c in ti.static(range(2)):
+        Fd[b, i, k, c] = fd[c]
+        Ft[b, i, k, c] = ft[c]
+    # integrands of A (eq:direction controller) and of B = ‖F̃‖²
+    return ft.dot(utv - dt_fd - S), ft.dot(ft)
 
 
 @ti.kernel
@@ -158,40 +219,26 @@ def desired_force_kernel(
                         for c in ti.static(range(2)):
                             nav_F[b, i, k, c] += f[c]
                             nav_S[b, i, k, c] += sv[c]
-    # the per-cell terms, one thread per grid row (b, i)
+    # the per-cell terms, one thread per grid row (b, i): the interior is a branch-free loop with
+    # affine neighbours, the two edge cells are peeled off
     for b, i in ti.ndrange(rho.shape[0], G):
+        im, ip, den_i = row_neighbours(i, G, dx)
         sa = 0.0
         sb = 0.0
-        for k in range(G):
-            a = i * G + k
-            uu = vec2(u[b, i, k, 0], u[b, i, k, 1])
-            # (u·∇)u, component-wise with the grid derivatives [S-2]
-            adv = vec2(0.0, 0.0)
-            for c in ti.static(range(2)):
-                adv[c] = (uu[0] * grid_diff(u, b, i, k, c, 0, G, dx)
-                          + uu[1] * grid_diff(u, b, i, k, c, 1, G, dx))
-            cv = vec2(0.0, 0.0)
-            if conv_inline != 0:
-                cv = conv_gradU_at(rho, gradU_tab, b, i, k, G, dx)
-            else:
-                cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])
-            g_hat = vec2(g_est[b, 0, a], g_est[b, 1, a])  # φᵀŵ (eq:ANN)
-            utv = vec2(ut_flat[b, 0, a], ut_flat[b, 1, a])
-            grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
-            # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
-            fd = (-k_u * utv - rho[b, i, k] * grt + adv + cv - g_hat
-                  + vec2(dt_ud[b, i, k, 0], dt_ud[b, i, k, 1]))
-            dt_fd = vec2(0.0, 0.0)
-            if first == 0:
-                dt_fd = (fd - vec2(Fd[b, i, k, 0], Fd[b, i, k, 1])) / dt  # [S-3]
-            F = vec2(nav_F[b, i, k, 0], nav_F[b, i, k, 1])
-            S = vec2(nav_S[b, i, k, 0], nav_S[b, i, k, 1])
-            ft = F - fd
-            for c in ti.static(range(2)):
-                Fd[b, i, k, c] = fd[c]
-                Ft[b, i, k, c] = ft[c]
-            sa += ft.dot(utv - dt_fd - S)  # integrand of A (eq:direction controller)
-            sb += ft.dot(ft)  # integrand of B = ‖F̃‖²
+        for k in range(1, G - 1):
+            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
+                             k_u, dt, first, nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, k - 1,
+                             k + 1, 2.0 * dx, G, dx)
+            sa += ca
+            sb += cb
+        for e in range(2):
+            k = e * (G - 1)
+            km, kp, den_k = row_neighbours(k, G, dx)
+            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
+                             k_u, dt, first, nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp,
+                             den_k, G, dx)
+            sa += ca
+            sb += cb
         a_row[b, i] = sa
         b_row[b, i] = sb
 
