@@ -116,9 +116,32 @@ def test_grid_gradient_and_convolution(precision, seed):
 @pytest.mark.parametrize("controller", ["paper", "paper-nonadaptive"])
 def test_direction_controller(precision, seed, controller):
     """u_d, ŵ, F_d, D_i, active set and η over two iterations (the second has ∂t terms)."""
-    sim = _sim(precision, humans=150, robots=12, controller=controller)
+    _check_direction_controller(precision, seed, controller)
+
+
+def test_direction_controller_other_lattice(precision):
+    """The separable RBF contractions index ŵ as the reference does for another lattice."""
+    from taichi_evac.params import ControllerGains
+
+    _check_direction_controller(precision, 5, "paper",
+                                gains=ControllerGains(rbf_lattice=3, rbf_width=0.3))
+
+
+def test_rbf_factors_are_the_basis():
+    from taichi_evac import tables
+
+    s = Scenario(grid=17)
+    e = tables.rbf_factors(s)  # (L, G)
+    L, G = e.shape
+    outer = np.einsum("pi,qk->pqik", e, e).reshape(L * L, G, G)
+    np.testing.assert_allclose(outer, tables.rbf_basis(s), rtol=1e-14, atol=0)
+
+
+def _check_direction_controller(precision, seed, controller, **kw):
+    sim = _sim(precision, humans=150, robots=12, controller=controller, **kw)
     s, ws = sim.scenario, sim.ws
-    ctrl = [dict(w=np.zeros((2, 25)), ud=None, Fd=None) for _ in range(ws.batch)]
+    M = s.gains.rbf_lattice ** 2
+    ctrl = [dict(w=np.zeros((2, M)), ud=None, Fd=None) for _ in range(ws.batch)]
     for it in range(2):
         _random_state(sim, 100 * seed + it)
         kf.estimate(s, ws)
