@@ -65,7 +65,6 @@ class Workspace:
         grad_rs = np.stack(np.gradient(self.rho_star_np, 1.0 / G), axis=-1)
         self.put("rho_star", self.rho_star_np)
         self.put("grad_rho_star", grad_rs)
-        self.put("phi", tables.rbf_basis(scenario))
         self.put("gradU_tab", tables.gradU_table(scenario))
         self.put("safe", np.asarray(scenario.safe_locations, dtype=float))
 

@@ -4,7 +4,7 @@ import math
 
 import taichi as ti
 
-from .fields import conv_gradU_at
+from .fields import conv_gradU_at, row_neighbours
 from .robots import kbar, robot_arrows
 
 vec2 = ti.math.vec2
@@ -25,15 +25,6 @@ def support_box(rx, ry, radius, G):
 def desired_velocity(grad_rt, k_rho, grad_floor):
     """u_d = -k_ρ ∇ρ̃ with k_ρ = k'/max(|∇ρ̃|, floor) (eq:ud, unit-speed density feedback)."""
     return -(k_rho / ti.max(grad_rt.norm(), grad_floor)) * grad_rt
-
-
-@ti.func
-def row_neighbours(i, G, dx):
-    """[S-2] neighbours and divisor of the grid derivative along an axis at index i: central
-    inside, one-sided at the edges (numpy.gradient), so (f[ip] - f[im]) / den in both cases."""
-    im = ti.max(i - 1, 0)
-    ip = ti.min(i + 1, G - 1)
-    return im, ip, (ip - im) * dx
 
 
 @ti.func

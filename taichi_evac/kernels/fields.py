@@ -205,45 +205,25 @@ def kde_kernel(
 
 
 @ti.func
-def grid_diff(f: ti.template(), b, i, k, c, axis, G, dx):
-    """[S-2] ∂f/∂x_axis at cell (i, k) of component c: central inside, one-sided at the edges
-    (numpy.gradient). f is (B, G, G, C)."""
-    d = 0.0
-    if axis == 0:
-        if i == 0:
-            d = (f[b, 1, k, c] - f[b, 0, k, c]) / dx
-        elif i == G - 1:
-            d = (f[b, G - 1, k, c] - f[b, G - 2, k, c]) / dx
-        else:
-            d = (f[b, i + 1, k, c] - f[b, i - 1, k, c]) / (2.0 * dx)
-    else:
-        if k == 0:
-            d = (f[b, i, 1, c] - f[b, i, 0, c]) / dx
-        elif k == G - 1:
-            d = (f[b, i, G - 1, c] - f[b, i, G - 2, c]) / dx
-        else:
-            d = (f[b, i, k + 1, c] - f[b, i, k - 1, c]) / (2.0 * dx)
-    return d
+def row_neighbours(i, G, dx):
+    """[S-2] neighbours and divisor of the grid derivative along an axis at index i: central
+    inside, one-sided at the edges (numpy.gradient), so d = (f[ip] - f[im]) / den in both cases
+    (den = dx or 2 dx exactly). Branch-free, so loops over cells that use it vectorise."""
+    im = ti.max(i - 1, 0)
+    ip = ti.min(i + 1, G - 1)
+    return im, ip, (ip - im) * dx
 
 
 @ti.func
-def grid_diff_scalar(f: ti.template(), b, i, k, axis, G, dx):
-    """[S-2] as grid_diff for a scalar field f (B, G, G)."""
+def grid_diff_scalar(f: ti.template(), b, i, k, axis: ti.template(), G, dx):
+    """[S-2] ∂f/∂x_axis at cell (i, k) of a scalar field f (B, G, G)."""
     d = 0.0
-    if axis == 0:
-        if i == 0:
-            d = (f[b, 1, k] - f[b, 0, k]) / dx
-        elif i == G - 1:
-            d = (f[b, G - 1, k] - f[b, G - 2, k]) / dx
-        else:
-            d = (f[b, i + 1, k] - f[b, i - 1, k]) / (2.0 * dx)
+    if ti.static(axis == 0):
+        im, ip, den = row_neighbours(i, G, dx)
+        d = (f[b, ip, k] - f[b, im, k]) / den
     else:
-        if k == 0:
-            d = (f[b, i, 1] - f[b, i, 0]) / dx
-        elif k == G - 1:
-            d = (f[b, i, G - 1] - f[b, i, G - 2]) / dx
-        else:
-            d = (f[b, i, k + 1] - f[b, i, k - 1]) / (2.0 * dx)
+        km, kp, den = row_neighbours(k, G, dx)
+        d = (f[b, i, kp] - f[b, i, km]) / den
     return d
 
 
