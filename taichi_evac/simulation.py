@@ -48,8 +48,7 @@ class Workspace:
             # structure-of-arrays scratch and KDE weight rows (kernels/humans.py, fields.py)
             ("human_x", (B, Np)), ("human_y", (B, Np)), ("human_vx", (B, Np)),
             ("human_vy", (B, Np)), ("robot_e", (B, n, 2)),
-            ("kde_wx", (B, G, Np)), ("kde_wy", (B, G, Np)), ("kde_wxu", (B, G, Np)),
-            ("kde_wxv", (B, G, Np)),
+            ("kde_wx", (B, G, Np)), ("kde_wy", (B, G, Np)),
             ("robot_pos", (B, n, 2)), ("robot_vel", (B, n, 2)), ("robot_acc", (B, n, 2)),
             ("robot_theta", (B, n)), ("robot_eta", (B, n)),
             ("obs_center0", (B, L, 2)), ("obs_dir", (B, L, 2)),

@@ -176,7 +176,7 @@ def test_fast_kde(precision, seed):
     kf.estimate(s, ws)
     N, G = s.humans, s.grid
     assert ws.kde_wx.shape[2] % kf.KDE_CHUNK == 0 and ws.kde_wx.shape[2] >= N
-    for name in ("kde_wx", "kde_wy", "kde_wxu", "kde_wxv"):
+    for name in ("kde_wx", "kde_wy"):
         assert np.all(getattr(ws, name)[:, :, N:] == 0), f"{name}: padded tail not zero"
     wx = np.zeros((ws.batch, N, G), ws.dtype)
     wy = np.zeros_like(wx)

@@ -116,6 +116,26 @@ def kde_fields_kernel(
         u[b, i, k, 1] = uu[1]
 
 
+FAR = 1.0e6  # where padding humans j >= N sit: their Gaussian weights and pair forces are exactly 0
+
+
+@ti.func
+def soa_humans(human_pos: ti.template(), human_vel: ti.template(), human_x: ti.template(),
+               human_y: ti.template(), human_vx: ti.template(), human_vy: ti.template()):
+    """Structure-of-arrays copies (B, N_pad) of positions and velocities, padded with humans at
+    FAR at rest, so that loops over humans run over N_pad (a multiple of the vector width) with no
+    scalar remainder and no bounds test: every term of a padding human is an exact 0 (exp_neg
+    returns 0 below its x_min)."""
+    N = human_pos.shape[1]
+    for b, j in ti.ndrange(human_x.shape[0], human_x.shape[1]):
+        inside = j < N
+        jj = ti.min(j, N - 1)
+        human_x[b, j] = ti.select(inside, human_pos[b, jj, 0], FAR)
+        human_y[b, j] = ti.select(inside, human_pos[b, jj, 1], FAR)
+        human_vx[b, j] = ti.select(inside, human_vel[b, jj, 0], 0.0)
+        human_vy[b, j] = ti.select(inside, human_vel[b, jj, 1], 0.0)
+
+
 KDE_CHUNK = 16  # humans per weight chunk = f32 lanes of AVX-512; N_pad is a multiple of it
 KDE_TILE = (2, 3)  # cells per thread in the density sums (18 accumulators fit the registers)
 
@@ -133,51 +153,40 @@ def kde_kernel(
     eps: float,
     # outputs
     human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: positions and velocities as
-    human_y: ti.types.ndarray(ndim=2),  # (B, N_pad)   structure of arrays (tails unused)
+    human_y: ti.types.ndarray(ndim=2),  # (B, N_pad)   structure of arrays (soa_humans)
     human_vx: ti.types.ndarray(ndim=2),  # (B, N_pad)
     human_vy: ti.types.ndarray(ndim=2),  # (B, N_pad)
-    wx: ti.types.ndarray(ndim=3),  # (B, G, N_pad) e^{-(x_i - x_j)²/2h²}; tail j >= N stays 0
+    wx: ti.types.ndarray(ndim=3),  # (B, G, N_pad) e^{-(x_i - x_j)²/2h²}; 0 for the padding
     wy: ti.types.ndarray(ndim=3),  # (B, G, N_pad) e^{-(y_k - y_j)²/2h²}
-    wxu: ti.types.ndarray(ndim=3),  # (B, G, N_pad) wx v_j,x
-    wxv: ti.types.ndarray(ndim=3),  # (B, G, N_pad) wx v_j,y
     rho: ti.types.ndarray(ndim=3),  # (B, G, G) eq:KDE
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2) [S-15]
 ):
     B, N = human_pos.shape[0], human_pos.shape[1]
     G, Np = wx.shape[1], wx.shape[2]
-    for b, j in ti.ndrange(B, N):
-        human_x[b, j] = human_pos[b, j, 0]
-        human_y[b, j] = human_pos[b, j, 1]
-        human_vx[b, j] = human_vel[b, j, 0]
-        human_vy[b, j] = human_vel[b, j, 1]
-    # 1-D weights, a chunk of humans per thread: computed into local vectors (a loop that
-    # vectorises), then copied out
-    for b, i, c in ti.ndrange(B, G, Np // KDE_CHUNK):
-        cx = ti.Vector.zero(float, KDE_CHUNK)
-        cy = ti.Vector.zero(float, KDE_CHUNK)
-        cu = ti.Vector.zero(float, KDE_CHUNK)
-        cv = ti.Vector.zero(float, KDE_CHUNK)
+    soa_humans(human_pos, human_vel, human_x, human_y, human_vx, human_vy)
+    # 1-D weights, one grid row (b, i) per thread, a chunk of humans at a time: computed into
+    # local vectors (a loop that vectorises: loads only), then stored; the padding humans sit at
+    # FAR, so their weights are exactly 0
+    for b, i in ti.ndrange(B, G):
         xc = (i + 0.5) / G
-        for jj in range(KDE_CHUNK):
-            j = c * KDE_CHUNK + jj  # j >= N reads the padding; not stored below
-            dx = (xc - human_x[b, j]) / h
-            dy = (xc - human_y[b, j]) / h
-            w = exp_neg(-0.5 * dx * dx)  # gaussian_1d, eq:KDE
-            cx[jj] = w
-            cy[jj] = exp_neg(-0.5 * dy * dy)
-            cu[jj] = w * human_vx[b, j]
-            cv[jj] = w * human_vy[b, j]
-        for jj in range(KDE_CHUNK):
-            j = c * KDE_CHUNK + jj
-            if j < N:
+        for c in range(Np // KDE_CHUNK):
+            cx = ti.Vector.zero(float, KDE_CHUNK)
+            cy = ti.Vector.zero(float, KDE_CHUNK)
+            for jj in range(KDE_CHUNK):
+                j = c * KDE_CHUNK + jj
+                dx = (xc - human_x[b, j]) / h
+                dy = (xc - human_y[b, j]) / h
+                cx[jj] = exp_neg(-0.5 * dx * dx)  # gaussian_1d, eq:KDE
+                cy[jj] = exp_neg(-0.5 * dy * dy)
+            for jj in range(KDE_CHUNK):  # stores to an ndarray do not vectorise: keep them few
+                j = c * KDE_CHUNK + jj
                 wx[b, i, j] = cx[jj]
                 wy[b, i, j] = cy[jj]
-                wxu[b, i, j] = cu[jj]
-                wxv[b, i, j] = cv[jj]
     norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
     # a tile of KDE_TILE[0] × KDE_TILE[1] cells per thread: each weight row loaded serves several
     # cells (register reuse, as in a matrix product); the sum over humans is a contiguous,
-    # store-free loop that vectorises; the zero tail j >= N adds exact zeros
+    # store-free loop that vectorises; the padding adds exact zeros. The momentum sums reuse the
+    # product wx·wy: Σ_j (wx wy) v_j
     TI = ti.static(KDE_TILE[0])
     TK = ti.static(KDE_TILE[1])
     for b, ti_, tk in ti.ndrange(B, (G + TI - 1) // TI, (G + TK - 1) // TK):
@@ -187,13 +196,14 @@ def kde_kernel(
         rows = ti.Vector([ti.min(ti_ * TI + a, G - 1) for a in ti.static(range(TI))])
         cols = ti.Vector([ti.min(tk * TK + c, G - 1) for c in ti.static(range(TK))])
         for j in range(Np):
+            vx, vy = human_vx[b, j], human_vy[b, j]
             for a in ti.static(range(TI)):
-                x, xu, xv = wx[b, rows[a], j], wxu[b, rows[a], j], wxv[b, rows[a], j]
+                x = wx[b, rows[a], j]
                 for c in ti.static(range(TK)):
-                    w = wy[b, cols[c], j]
-                    r[a, c] += x * w
-                    m0[a, c] += xu * w
-                    m1[a, c] += xv * w
+                    w = x * wy[b, cols[c], j]
+                    r[a, c] += w
+                    m0[a, c] += w * vx
+                    m1[a, c] += w * vy
         for a in ti.static(range(TI)):
             for c in ti.static(range(TK)):
                 i, k = ti_ * TI + a, tk * TK + c
@@ -288,4 +298,4 @@ def estimate(scenario, ws) -> None:
     est = scenario.estimator
     kde_kernel(ws.human_pos, ws.human_vel, est.bandwidth, est.velocity_eps,
                ws.human_x, ws.human_y, ws.human_vx, ws.human_vy,
-               ws.kde_wx, ws.kde_wy, ws.kde_wxu, ws.kde_wxv, ws.rho, ws.u)
+               ws.kde_wx, ws.kde_wy, ws.rho, ws.u)

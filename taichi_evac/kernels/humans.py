@@ -8,7 +8,7 @@ reassociated into SIMD lanes, the same way for every thread, run and batch.
 """
 import taichi as ti
 
-from .fields import exp_neg
+from .fields import FAR, exp_neg
 from .obstacles import g2_force
 from .robots import navigation_force_e, robot_arrows
 
@@ -70,6 +70,19 @@ def pair_sum(x, human_x: ti.template(), human_y: ti.template(), b, N, C_r, sigma
 
 
 @ti.func
+def soa_positions(human_pos: ti.template(), human_x: ti.template(), human_y: ti.template()):
+    """Structure-of-arrays copies of the positions, padded to N_pad with humans at FAR, whose pair
+    force is exactly 0 (exp_neg returns 0 below its x_min), so that the pair loop runs over N_pad,
+    a multiple of the vector width, with no scalar remainder."""
+    N = human_pos.shape[1]
+    for b, j in ti.ndrange(human_x.shape[0], human_x.shape[1]):
+        inside = j < N
+        jj = ti.min(j, N - 1)
+        human_x[b, j] = ti.select(inside, human_pos[b, jj, 0], FAR)
+        human_y[b, j] = ti.select(inside, human_pos[b, jj, 1], FAR)
+
+
+@ti.func
 def g1_force(t, amplitude, omega):
     """G1(x,t) = -a sin(ω t) [1, 1] (Simulation study, No obstacle)."""
     g = -amplitude * ti.sin(omega * t)
@@ -91,6 +104,7 @@ def _make_accel_kernel(one_exp: bool):
         g1_amp: float, g1_omega: float,
         half: float, g2_strength: float, g2_range: float, g2_floor: float,
         nav_on: int, K_amp: float, K_width: float, K_radius: float,
+        n_loop: int,  # humans the pair loop visits: N_pad (padding at FAR), or N (see _pair_loop)
         # outputs
         human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: x-coordinates (structure of arrays)
         human_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: y-coordinates
@@ -98,15 +112,13 @@ def _make_accel_kernel(one_exp: bool):
         human_acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
-        for b, j in ti.ndrange(B, N):
-            human_x[b, j] = human_pos[b, j, 0]
-            human_y[b, j] = human_pos[b, j, 1]
+        soa_positions(human_pos, human_x, human_y)
         for b, i in ti.ndrange(B, robot_theta.shape[1]):
             robot_arrows(robot_theta, robot_e, b, i)
         inv_n = 1.0 / N
         for b, j in ti.ndrange(B, N):
             x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
-            pair = pair_sum(x, human_x, human_y, b, N, C_r, sigma_r, C_a, sigma_a, one_exp)
+            pair = pair_sum(x, human_x, human_y, b, n_loop, C_r, sigma_r, C_a, sigma_a, one_exp)
             a = inv_n * pair + g1_force(t, g1_amp, g1_omega)  # eq:human model
             for l in range(n_obs):
                 a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half,
@@ -122,18 +134,17 @@ def _make_accel_kernel(one_exp: bool):
     def pair_accel_fast_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
         C_r: float, sigma_r: float, C_a: float, sigma_a: float,
+        n_loop: int,  # as in human_accel_kernel
         # outputs
         human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
         human_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
         out: ti.types.ndarray(ndim=3),  # (B, N, 2) -(1/N) Σ_k ∇U(x_j - x_k)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
-        for b, j in ti.ndrange(B, N):
-            human_x[b, j] = human_pos[b, j, 0]
-            human_y[b, j] = human_pos[b, j, 1]
+        soa_positions(human_pos, human_x, human_y)
         for b, j in ti.ndrange(B, N):
             x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
-            pair = pair_sum(x, human_x, human_y, b, N, C_r, sigma_r, C_a, sigma_a, one_exp)
+            pair = pair_sum(x, human_x, human_y, b, n_loop, C_r, sigma_r, C_a, sigma_a, one_exp)
             out[b, j, 0] = pair[0] / N
             out[b, j, 1] = pair[1] / N
 
@@ -142,6 +153,13 @@ def _make_accel_kernel(one_exp: bool):
 
 def _one_exp(hp) -> bool:
     return abs(hp.sigma_a - 2.0 * hp.sigma_r) <= 1e-15 * hp.sigma_a
+
+
+def _pair_loop(hp, ws) -> int:
+    """N_pad when a padding human at FAR contributes exactly 0 (FAR/σ beyond exp_neg's x_min, with
+    a margin), else N: the pair loop then has a scalar remainder but the same sum."""
+    N, Np = ws.human_pos.shape[1], ws.human_x.shape[1]
+    return Np if FAR / max(hp.sigma_r, hp.sigma_a) > 1000.0 else N
 
 
 _accel_kernels = {True: _make_accel_kernel(True), False: _make_accel_kernel(False)}
@@ -154,7 +172,7 @@ def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, ws.n_obstacles, t,
         hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a, hp.friction, hp.g1_amplitude, hp.g1_omega,
         op.side / 2, op.g2_strength, op.g2_range, op.g2_floor,
-        int(nav_on), rp.K_amplitude, rp.K_width, rp.K_radius,
+        int(nav_on), rp.K_amplitude, rp.K_width, rp.K_radius, _pair_loop(hp, ws),
         ws.human_x, ws.human_y, ws.robot_e, ws.human_acc)
 
 
@@ -163,7 +181,7 @@ def pair_accel(scenario, ws, out) -> None:
     vectorised gather as :func:`human_accel` (for tests and benchmarks)."""
     hp = scenario.human
     _accel_kernels[_one_exp(hp)][1](ws.human_pos, hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a,
-                                    ws.human_x, ws.human_y, out)
+                                    _pair_loop(hp, ws), ws.human_x, ws.human_y, out)
 
 
 @ti.kernel
