@@ -31,6 +31,15 @@ class RuntimeConfig:
 
 _current: Optional[RuntimeConfig] = None
 
+# Read by the kernels at compile time (``ti.loop_config(serialize=runtime.SERIAL)``); set by
+# :func:`ensure` before ``ti.init``, and ``ti.reset`` makes every kernel compile again when they
+# change. A parallel loop on the CPU is a hand-off to Taichi's thread pool and back (condition
+# variables), measured at 100-150 µs per loop on a 2-core VM whatever the loop's size: 24 loops a
+# step cost more than the step's arithmetic at small batches. Serial and parallel loops compute
+# every item the same way, so results do not depend on these flags.
+SERIAL = False  # every loop serial: the CPU with one thread (no hand-off at all)
+SERIAL_SMALL = False  # loops over a few thousand cheap items serial: the CPU, any thread count
+
 
 def numpy_dtype(precision: str) -> type:
     return np.float32 if precision == "f32" else np.float64
@@ -72,6 +81,9 @@ def ensure(arch: str = "cpu", precision: str = "f64", threads: Optional[int] = N
         kwargs["offline_cache_file_path"] = cache
     if arch == "cpu" and want.threads is not None:
         kwargs["cpu_max_num_threads"] = want.threads
+    global SERIAL, SERIAL_SMALL
+    SERIAL = arch == "cpu" and (want.threads or os.cpu_count() or 1) == 1
+    SERIAL_SMALL = arch == "cpu"
     with contextlib.redirect_stdout(sys.stderr):
         ti.init(**kwargs)
     _current = want

@@ -4,6 +4,7 @@ import math
 
 import taichi as ti
 
+from .. import runtime as rt
 from .fields import conv_gradU_at, row_neighbours
 from .robots import kbar, robot_arrows
 
@@ -61,6 +62,7 @@ def desired_velocity_kernel(
     dx = 1.0 / G
     # one thread per grid row (b, i); the row's interior is a branch-free loop with affine
     # neighbours (it vectorises), its two edge cells are peeled off
+    ti.loop_config(serialize=rt.SERIAL)
     for b, i in ti.ndrange(rho.shape[0], G):
         im, ip, den_i = row_neighbours(i, G, dx)
         for k in range(1, G - 1):
@@ -91,12 +93,14 @@ def update_weights_kernel(
     1-D contractions (L G² + L² G products each instead of L² G²)."""
     B, G = ut_flat.shape[0], rbf_e.shape[1]
     dx2 = 1.0 / (G * G)
+    ti.loop_config(serialize=rt.SERIAL)
     for b, c, i in ti.ndrange(B, 2, G):
         for q in ti.static(range(L)):
             s = 0.0
             for k in range(G):
                 s += rbf_e[q, k] * ut_flat[b, c, i * G + k]
             rbf_t[b, c, i, q] = s
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, c in ti.ndrange(B, 2):
         for p, q in ti.static(ti.ndrange(L, L)):
             s = 0.0  # ∫ φ_m ũ_c dx, m = p L + q
@@ -110,6 +114,7 @@ def update_weights_kernel(
                 for q in ti.static(range(L)):
                     v += w_hat[b, c, p * L + q] * rbf_e[q, k]
                 rbf_v[b, c, p, k] = v
+    ti.loop_config(serialize=rt.SERIAL)
     for b, c, i in ti.ndrange(B, 2, G):
         for k in range(G):
             g = 0.0  # φᵀŵ (eq:ANN)
@@ -185,11 +190,13 @@ def desired_force_kernel(
     G = rho.shape[1]
     dx = 1.0 / G
     n_rob = robot_pos.shape[1]
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, r in ti.ndrange(rho.shape[0], n_rob):
         robot_arrows(robot_theta, robot_e, b, r)
     # F (eq:navigation force) and Σ_k F_ξ^k ṙ_k on the grid, ∇K̄ = -(2ξ/w) K̄: one thread per run
     # visits each robot's support box only, adding in robot order, so every cell gets the same
     # sequence of additions as a gather over all robots would (and no atomics)
+    ti.loop_config(serialize=rt.SERIAL)
     for b in range(rho.shape[0]):
         for i, k in ti.ndrange(G, G):
             for c in ti.static(range(2)):
@@ -212,6 +219,7 @@ def desired_force_kernel(
                             nav_S[b, i, k, c] += sv[c]
     # the per-cell terms, one thread per grid row (b, i): the interior is a branch-free loop with
     # affine neighbours, the two edge cells are peeled off
+    ti.loop_config(serialize=rt.SERIAL)
     for b, i in ti.ndrange(rho.shape[0], G):
         im, ip, den_i = row_neighbours(i, G, dx)
         sa = 0.0
@@ -255,6 +263,7 @@ def direction_rates_kernel(
     dx = 1.0 / G
     dx2 = dx * dx
     n_rob = robot_pos.shape[1]
+    ti.loop_config(serialize=rt.SERIAL)
     for b in range(Ft.shape[0]):
         A = 0.0
         Bv = 0.0
@@ -313,6 +322,7 @@ def naive_theta_kernel(
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n), zeroed
 ):
     two_pi = 2.0 * math.pi
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, r in ti.ndrange(robot_pos.shape[0], robot_pos.shape[1]):
         p = vec2(robot_pos[b, r, 0], robot_pos[b, r, 1])
         best = vec2(safe[0, 0], safe[0, 1]) - p

@@ -45,6 +45,8 @@ from functools import lru_cache
 import numpy as np
 import taichi as ti
 
+from .. import runtime as rt
+
 
 def fft_size(G: int) -> int:
     """P: the smallest power of two ≥ 2G - 1 (linear convolution without wrap-around)."""
@@ -161,6 +163,7 @@ def conv_gradU_fft_kernel(
     # 1. rows i < G in pairs: one complex transform of z = ρ[i] + i ρ[i+1] (both real) yields both
     #    row spectra, X_i[v] = (Z[v] + conj Z[-v])/2 and X_{i+1}[v] = (Z[v] - conj Z[-v])/2i; only
     #    v ≤ P/2 is kept (ρ is real: the rest follows by Hermitian symmetry, used in pass 2)
+    ti.loop_config(serialize=rt.SERIAL)
     for b, i2 in ti.ndrange(B, (G + 1) // 2):
         i = 2 * i2
         two = i + 1 < G  # an odd G leaves the last row alone (imaginary part 0)
@@ -182,6 +185,7 @@ def conv_gradU_fft_kernel(
     # 2. columns v ≤ P/2: forward transform (rows ≥ G are zero); column P - v of the spectrum of
     #    the real ρ is its mirror, Y[u, P-v] = conj Y[-u, v]; each column then × FFT(K), inverse
     #    transform, rows a < G kept. A thread writes only columns v and P - v, read by no other.
+    ti.loop_config(serialize=rt.SERIAL)
     for b, v in ti.ndrange(B, H + 1):
         yr = ti.Vector.zero(float, P)
         yi = ti.Vector.zero(float, P)
@@ -207,6 +211,7 @@ def conv_gradU_fft_kernel(
                     work[b, a, col, 0] = xr[a]
                     work[b, a, col, 1] = xi[a]
     # 3. rows a < G: inverse transform, k < G kept; (∂₁U∗ρ) + i(∂₂U∗ρ)
+    ti.loop_config(serialize=rt.SERIAL)
     for b, a in ti.ndrange(B, G):
         xr = ti.Vector.zero(float, P)
         xi = ti.Vector.zero(float, P)

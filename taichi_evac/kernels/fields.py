@@ -15,6 +15,9 @@ import math
 import taichi as ti
 from taichi.lang import impl
 
+from .. import runtime as rt
+
+
 vec2 = ti.math.vec2
 
 
@@ -65,6 +68,7 @@ def exp_neg_kernel(
     # outputs
     y: ti.types.ndarray(ndim=1),  # (K,) e^x
 ):
+    ti.loop_config(serialize=rt.SERIAL)
     for i in range(x.shape[0]):
         y[i] = exp_neg(x[i])
 
@@ -84,6 +88,7 @@ def kde_weights_kernel(
     wy: ti.types.ndarray(ndim=3),  # (B, N, G)
 ):
     G = wx.shape[2]
+    ti.loop_config(serialize=rt.SERIAL)
     for b, j, i in ti.ndrange(human_pos.shape[0], human_pos.shape[1], G):
         xc = (i + 0.5) / G
         wx[b, j, i] = gaussian_1d(xc - human_pos[b, j, 0], h)
@@ -103,6 +108,7 @@ def kde_fields_kernel(
 ):
     N, G = wx.shape[1], wx.shape[2]
     norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
+    ti.loop_config(serialize=rt.SERIAL)
     for b, i, k in ti.ndrange(wx.shape[0], G, G):
         r = 0.0
         m = vec2(0.0, 0.0)
@@ -127,6 +133,7 @@ def soa_humans(human_pos: ti.template(), human_vel: ti.template(), human_x: ti.t
     scalar remainder and no bounds test: every term of a padding human is an exact 0 (exp_neg
     returns 0 below its x_min)."""
     N = human_pos.shape[1]
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, j in ti.ndrange(human_x.shape[0], human_x.shape[1]):
         inside = j < N
         jj = ti.min(j, N - 1)
@@ -167,6 +174,7 @@ def kde_kernel(
     # 1-D weights, one grid row (b, i) per thread, a chunk of humans at a time: computed into
     # local vectors (a loop that vectorises: loads only), then stored; the padding humans sit at
     # FAR, so their weights are exactly 0
+    ti.loop_config(serialize=rt.SERIAL)
     for b, i in ti.ndrange(B, G):
         xc = (i + 0.5) / G
         for c in range(Np // KDE_CHUNK):
@@ -189,6 +197,7 @@ def kde_kernel(
     # product wx·wy: Σ_j (wx wy) v_j
     TI = ti.static(KDE_TILE[0])
     TK = ti.static(KDE_TILE[1])
+    ti.loop_config(serialize=rt.SERIAL)
     for b, ti_, tk in ti.ndrange(B, (G + TI - 1) // TI, (G + TK - 1) // TK):
         r = ti.Matrix.zero(float, TI, TK)
         m0 = ti.Matrix.zero(float, TI, TK)
@@ -245,6 +254,7 @@ def gradient_kernel(
 ):
     G = f.shape[1]
     dx = 1.0 / G
+    ti.loop_config(serialize=rt.SERIAL)
     for b, i, k in ti.ndrange(f.shape[0], G, G):
         grad[b, i, k, 0] = grid_diff_scalar(f, b, i, k, 0, G, dx)
         grad[b, i, k, 1] = grid_diff_scalar(f, b, i, k, 1, G, dx)
@@ -269,6 +279,7 @@ def conv_gradU_kernel(
 ):
     G = rho.shape[1]
     dx = 1.0 / G
+    ti.loop_config(serialize=rt.SERIAL)
     for b, i, k in ti.ndrange(rho.shape[0], G, G):
         c = conv_gradU_at(rho, tab, b, i, k, G, dx)
         out[b, i, k, 0] = c[0]
@@ -285,6 +296,7 @@ def l2_error_kernel(
 ):
     G = rho.shape[1]
     dx = 1.0 / G
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b in range(rho.shape[0]):
         s = 0.0
         for i, k in ti.ndrange(G, G):

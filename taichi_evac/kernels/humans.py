@@ -8,9 +8,11 @@ reassociated into SIMD lanes, the same way for every thread, run and batch.
 """
 import taichi as ti
 
+from .. import runtime as rt
 from .fields import FAR, exp_neg
 from .obstacles import g2_force
 from .robots import navigation_force_e, robot_arrows
+
 
 vec2 = ti.math.vec2
 
@@ -75,6 +77,7 @@ def soa_positions(human_pos: ti.template(), human_x: ti.template(), human_y: ti.
     force is exactly 0 (exp_neg returns 0 below its x_min), so that the pair loop runs over N_pad,
     a multiple of the vector width, with no scalar remainder."""
     N = human_pos.shape[1]
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, j in ti.ndrange(human_x.shape[0], human_x.shape[1]):
         inside = j < N
         jj = ti.min(j, N - 1)
@@ -113,9 +116,11 @@ def _make_accel_kernel(one_exp: bool):
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
         soa_positions(human_pos, human_x, human_y)
+        ti.loop_config(serialize=rt.SERIAL_SMALL)
         for b, i in ti.ndrange(B, robot_theta.shape[1]):
             robot_arrows(robot_theta, robot_e, b, i)
         inv_n = 1.0 / N
+        ti.loop_config(serialize=rt.SERIAL)
         for b, j in ti.ndrange(B, N):
             x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
             pair = pair_sum(x, human_x, human_y, b, n_loop, C_r, sigma_r, C_a, sigma_a, one_exp)
@@ -142,6 +147,7 @@ def _make_accel_kernel(one_exp: bool):
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
         soa_positions(human_pos, human_x, human_y)
+        ti.loop_config(serialize=rt.SERIAL)
         for b, j in ti.ndrange(B, N):
             x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
             pair = pair_sum(x, human_x, human_y, b, n_loop, C_r, sigma_r, C_a, sigma_a, one_exp)
@@ -194,6 +200,7 @@ def pair_accel_kernel(
     """The pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), two libm exps per pair, not vectorised: the
     plain reading of the equation, kept as the Taichi-side reference of :func:`pair_accel`."""
     N = human_pos.shape[1]
+    ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(human_pos.shape[0], N):
         x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
         pair = vec2(0.0, 0.0)

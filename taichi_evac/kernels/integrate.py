@@ -3,7 +3,9 @@ import math
 
 import taichi as ti
 
+from .. import runtime as rt
 from .obstacles import push_out_of_square
+
 
 vec2 = ti.math.vec2
 
@@ -35,6 +37,7 @@ def integrate_points_kernel(
     # outputs (pos, vel updated in place)
     events: ti.types.ndarray(ndim=2),  # (B, P) int32 running count of safeguard events
 ):
+    ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
         v = vec2(vel[b, j, 0], vel[b, j, 1]) + dt * vec2(acc[b, j, 0], acc[b, j, 1])  # [S-13]
         p = vec2(pos[b, j, 0], pos[b, j, 1]) + dt * v
@@ -57,6 +60,7 @@ def integrate_theta_kernel(
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n), updated in place, kept in [0, 2π)
 ):
     two_pi = 2.0 * math.pi
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(robot_theta.shape[0], robot_theta.shape[1]):
         th = robot_theta[b, i] + dt * robot_eta[b, i]  # eq:robot model, θ̇ = η
         th -= two_pi * ti.floor(th / two_pi)

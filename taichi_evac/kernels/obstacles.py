@@ -1,7 +1,9 @@
 """Obstacles: moving squares, the repulsive force G2 and the safeguard (SPEC §3)."""
 import taichi as ti
 
+from .. import runtime as rt
 from .fields import _f64
+
 
 vec2 = ti.math.vec2
 
@@ -94,6 +96,7 @@ def obstacle_centers_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2)
 ):
     s = amplitude * ti.sin(omega * t)
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, l in ti.ndrange(obs_center0.shape[0], obs_center0.shape[1]):
         for c in ti.static(range(2)):
             # dynamic: c(t) = c(0) ± 0.1 sin(0.2 t) e_axis (Simulation study, Dynamic obstacle)

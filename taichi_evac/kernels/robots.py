@@ -1,7 +1,9 @@
 """Robots: the navigation kernel K̄ and the coverage (position) controller (SPEC §5-6)."""
 import taichi as ti
 
+from .. import runtime as rt
 from .obstacles import nearest_point_on_square
+
 
 vec2 = ti.math.vec2
 
@@ -74,6 +76,7 @@ def robot_accel_kernel(
     robot_acc: ti.types.ndarray(ndim=3),  # (B, n, 2)
 ):
     n_rob = robot_pos.shape[1]
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(robot_pos.shape[0], n_rob):
         r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
         f = vec2(0.0, 0.0)
@@ -112,6 +115,7 @@ def grid_navigation_force_kernel(
     grid_F: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
 ):
     G = grid_F.shape[1]
+    ti.loop_config(serialize=rt.SERIAL)
     for b, i, k in ti.ndrange(grid_F.shape[0], G, G):
         x = vec2((i + 0.5) / G, (k + 0.5) / G)
         f = navigation_force(x, robot_pos, robot_theta, b, robot_pos.shape[1], amp, width, radius)
