@@ -39,25 +39,28 @@ def social_force(xi, C_r, sigma_r, C_a, sigma_a, one_exp: ti.template()):
 
 
 @ti.func
-def social_coef(r2, C_r, sigma_r, C_a, sigma_a, one_exp: ti.template()):
+def social_coef(r2, cr, inv_sr, ca, inv_sa, one_exp: ti.template()):
     """c(r²) with -∇U(ξ) = c ξ: c = -U'(r)/r, U'(r) = -(C_r/σ_r) e^{-r/σ_r} + (C_a/σ_a) e^{-r/σ_a}
-    (eq:human social force); c = 0 at ξ = 0. One exp when σ_a = 2σ_r (e^{-r/σ_r} = (e^{-r/σ_a})²);
-    exp_neg's error bound (4 + 2 r/σ) u, u the unit roundoff, applies to each exponential."""
+    (eq:human social force); c = 0 at ξ = 0. The constants come divided on the host
+    (:func:`pair_coefficients`: cr = C_r/σ_r, ca = C_a/σ_a, inv_s = 1/σ), so the loop holds one
+    division, by r (written in the loop, LLVM's reassociation turned (C/σ) e into (C e)/σ: four
+    divisions a pair). One exp when σ_a = 2σ_r (e^{-r/σ_r} = (e^{-r/σ_a})²); exp_neg's error
+    bound (4 + 2 r/σ) u, u the unit roundoff, applies to each exponential."""
     # no 0/0 in the lane that the select below discards; for 0 < |ξ| < 1e-15 the force is then
     # |ξ|/1e-15 of its (bounded) value: humans that close are coincident for every purpose here
     r = ti.sqrt(ti.max(r2, 1e-30))
-    ea = exp_neg(-r * (1.0 / sigma_a))
+    ea = exp_neg(-r * inv_sa)
     er = 0.0
     if ti.static(one_exp):
         er = ea * ea
     else:
-        er = exp_neg(-r * (1.0 / sigma_r))
-    c = ((C_r / sigma_r) * er - (C_a / sigma_a) * ea) / r
+        er = exp_neg(-r * inv_sr)
+    c = (cr * er - ca * ea) / r
     return ti.select(r2 > 0.0, c, 0.0)
 
 
 @ti.func
-def pair_sum(x, human_x: ti.template(), human_y: ti.template(), b, N, C_r, sigma_r, C_a, sigma_a,
+def pair_sum(x, human_x: ti.template(), human_y: ti.template(), b, N, cr, inv_sr, ca, inv_sa,
              one_exp: ti.template()):
     """Σ_k -∇U(x - x_k) over all humans k of run b (eq:human model; the k = j term is 0)."""
     sx = 0.0
@@ -65,10 +68,15 @@ def pair_sum(x, human_x: ti.template(), human_y: ti.template(), b, N, C_r, sigma
     for k in range(N):
         dx = x[0] - human_x[b, k]
         dy = x[1] - human_y[b, k]
-        c = social_coef(dx * dx + dy * dy, C_r, sigma_r, C_a, sigma_a, one_exp)
+        c = social_coef(dx * dx + dy * dy, cr, inv_sr, ca, inv_sa, one_exp)
         sx += c * dx
         sy += c * dy
     return vec2(sx, sy)
+
+
+def pair_coefficients(hp) -> tuple:
+    """(C_r/σ_r, 1/σ_r, C_a/σ_a, 1/σ_a), divided once in double precision."""
+    return (hp.C_r / hp.sigma_r, 1.0 / hp.sigma_r, hp.C_a / hp.sigma_a, 1.0 / hp.sigma_a)
 
 
 @ti.func
@@ -102,7 +110,7 @@ def _make_accel_kernel(one_exp: bool):
         obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
         n_obs: int,
         t: float,
-        C_r: float, sigma_r: float, C_a: float, sigma_a: float,
+        cr: float, inv_sr: float, ca: float, inv_sa: float,  # pair_coefficients
         friction: float,
         g1_amp: float, g1_omega: float,
         half: float, g2_strength: float, g2_range: float, g2_floor: float,
@@ -123,7 +131,7 @@ def _make_accel_kernel(one_exp: bool):
         ti.loop_config(serialize=rt.SERIAL)
         for b, j in ti.ndrange(B, N):
             x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
-            pair = pair_sum(x, human_x, human_y, b, n_loop, C_r, sigma_r, C_a, sigma_a, one_exp)
+            pair = pair_sum(x, human_x, human_y, b, n_loop, cr, inv_sr, ca, inv_sa, one_exp)
             a = inv_n * pair + g1_force(t, g1_amp, g1_omega)  # eq:human model
             for l in range(n_obs):
                 a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half,
@@ -138,7 +146,7 @@ def _make_accel_kernel(one_exp: bool):
     @ti.kernel
     def pair_accel_fast_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
-        C_r: float, sigma_r: float, C_a: float, sigma_a: float,
+        cr: float, inv_sr: float, ca: float, inv_sa: float,  # pair_coefficients
         n_loop: int,  # as in human_accel_kernel
         # outputs
         human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
@@ -150,7 +158,7 @@ def _make_accel_kernel(one_exp: bool):
         ti.loop_config(serialize=rt.SERIAL)
         for b, j in ti.ndrange(B, N):
             x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
-            pair = pair_sum(x, human_x, human_y, b, n_loop, C_r, sigma_r, C_a, sigma_a, one_exp)
+            pair = pair_sum(x, human_x, human_y, b, n_loop, cr, inv_sr, ca, inv_sa, one_exp)
             out[b, j, 0] = pair[0] / N
             out[b, j, 1] = pair[1] / N
 
@@ -176,7 +184,7 @@ def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
     hp, op, rp = scenario.human, scenario.obstacle, scenario.robot
     _accel_kernels[_one_exp(hp)][0](
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, ws.n_obstacles, t,
-        hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a, hp.friction, hp.g1_amplitude, hp.g1_omega,
+        *pair_coefficients(hp), hp.friction, hp.g1_amplitude, hp.g1_omega,
         op.side / 2, op.g2_strength, op.g2_range, op.g2_floor,
         int(nav_on), rp.K_amplitude, rp.K_width, rp.K_radius, _pair_loop(hp, ws),
         ws.human_x, ws.human_y, ws.robot_e, ws.human_acc)
@@ -186,7 +194,7 @@ def pair_accel(scenario, ws, out) -> None:
     """Launcher: the pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), into out (B, N, 2), by the same
     vectorised gather as :func:`human_accel` (for tests and benchmarks)."""
     hp = scenario.human
-    _accel_kernels[_one_exp(hp)][1](ws.human_pos, hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a,
+    _accel_kernels[_one_exp(hp)][1](ws.human_pos, *pair_coefficients(hp),
                                     _pair_loop(hp, ws), ws.human_x, ws.human_y, out)
 
 
