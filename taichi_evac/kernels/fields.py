@@ -175,6 +175,7 @@ def kde_kernel(
     # local vectors (a loop that vectorises: loads only), then stored; the padding humans sit at
     # FAR, so their weights are exactly 0
     ti.loop_config(serialize=rt.SERIAL)
+    c2 = -0.5 / (h * h)  # once: a division in the loop costs as much as the rest of it
     for b, i in ti.ndrange(B, G):
         xc = (i + 0.5) / G
         for c in range(Np // KDE_CHUNK):
@@ -182,10 +183,10 @@ def kde_kernel(
             cy = ti.Vector.zero(float, KDE_CHUNK)
             for jj in range(KDE_CHUNK):
                 j = c * KDE_CHUNK + jj
-                dx = (xc - human_x[b, j]) / h
-                dy = (xc - human_y[b, j]) / h
-                cx[jj] = exp_neg(-0.5 * dx * dx)  # gaussian_1d, eq:KDE
-                cy[jj] = exp_neg(-0.5 * dy * dy)
+                dx = xc - human_x[b, j]
+                dy = xc - human_y[b, j]
+                cx[jj] = exp_neg(c2 * dx * dx)  # gaussian_1d, eq:KDE
+                cy[jj] = exp_neg(c2 * dy * dy)
             for jj in range(KDE_CHUNK):  # stores to an ndarray do not vectorise: keep them few
                 j = c * KDE_CHUNK + jj
                 wx[b, i, j] = cx[jj]
