@@ -119,6 +119,23 @@ def test_direction_controller(precision, seed, controller):
     _check_direction_controller(precision, seed, controller)
 
 
+@pytest.mark.parametrize("controller", ["paper", "paper-nonadaptive"])
+def test_fused_controller_equals_stages(controller):
+    """paper_controller_kernel (one launch, one thread per run) = the stage kernels, bit for bit,
+    over three iterations (f64 only: the stage kernels are compiled for this test alone)."""
+    sims = [_sim("f64", humans=90, robots=7, controller=controller) for _ in range(2)]
+    names = ("ud", "w_hat", "Fd", "Ft", "robot_D", "robot_active", "robot_eta", "eta_max_raw",
+             "conv", "g_est")
+    for it in range(3):
+        for sim, staged in zip(sims, (False, True)):
+            _random_state(sim, 40 + it)
+            kf.estimate(sim.scenario, sim.ws)
+            (sim.controller.update_staged if staged else sim.controller.update)(sim, it == 0)
+        for name in names:
+            a, b = getattr(sims[0].ws, name), getattr(sims[1].ws, name)
+            assert np.array_equal(a, b), f"{name} differs at iteration {it}"
+
+
 def test_direction_controller_other_lattice(precision):
     """The separable RBF contractions index ŵ as the reference does for another lattice."""
     from taichi_evac.params import ControllerGains

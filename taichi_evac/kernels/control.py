@@ -43,6 +43,26 @@ def ud_cell(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), 
         ut_flat[b, c, i * G + k] = u[b, i, k, c] - d[c]
 
 
+@ti.func
+def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), k_rho,
+                         grad_floor, dt, first, grad_rt: ti.template(), ud: ti.template(),
+                         dt_ud: ti.template(), ut_flat: ti.template(), b):
+    """∇ρ̃, u_d, ∂t u_d and ũ of run b (eq:ud). Row by row: the interior of a row is a
+    branch-free loop with affine neighbours, its two edge cells are peeled off."""
+    G = rho.shape[1]
+    dx = 1.0 / G
+    for i in range(G):
+        im, ip, den_i = row_neighbours(i, G, dx)
+        for k in range(1, G - 1):
+            ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
+                    ut_flat, b, i, k, im, ip, den_i, k - 1, k + 1, 2.0 * dx, G)
+        for e in range(2):
+            k = e * (G - 1)
+            km, kp, den_k = row_neighbours(k, G, dx)
+            ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
+                    ut_flat, b, i, k, im, ip, den_i, km, kp, den_k, G)
+
+
 @ti.kernel
 def desired_velocity_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
@@ -58,21 +78,46 @@ def desired_velocity_kernel(
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d [S-3]
     ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ = u - u_d, component-major, cell a = i G + k
 ):
-    G = rho.shape[1]
-    dx = 1.0 / G
-    # one thread per grid row (b, i); the row's interior is a branch-free loop with affine
-    # neighbours (it vectorises), its two edge cells are peeled off
     ti.loop_config(serialize=rt.SERIAL)
-    for b, i in ti.ndrange(rho.shape[0], G):
-        im, ip, den_i = row_neighbours(i, G, dx)
-        for k in range(1, G - 1):
-            ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                    ut_flat, b, i, k, im, ip, den_i, k - 1, k + 1, 2.0 * dx, G)
-        for e in range(2):
-            k = e * (G - 1)
-            km, kp, den_k = row_neighbours(k, G, dx)
-            ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                    ut_flat, b, i, k, im, ip, den_i, km, kp, den_k, G)
+    for b in range(rho.shape[0]):  # one thread per run (see paper_controller_kernel)
+        desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
+                             dt_ud, ut_flat, b)
+
+
+@ti.func
+def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.template(), Gamma, k_w,
+                       dt, rbf_t: ti.template(), rbf_v: ti.template(), w_hat: ti.template(),
+                       g_est: ti.template(), b):
+    """ŵ of run b one step on (eq:update law), then φᵀŵ on the grid (eq:ANN). The Gaussian RBFs
+    factorise in x and y, so both grid sums ∫ φ_m ũ and φᵀŵ are two short 1-D contractions
+    (L G² + L² G products each instead of L² G²)."""
+    G = rbf_e.shape[1]
+    dx2 = 1.0 / (G * G)
+    for c, i in ti.ndrange(2, G):
+        for q in ti.static(range(L)):
+            s = 0.0
+            for k in range(G):
+                s += rbf_e[q, k] * ut_flat[b, c, i * G + k]
+            rbf_t[b, c, i, q] = s
+    for c in range(2):
+        for p, q in ti.static(ti.ndrange(L, L)):
+            s = 0.0  # ∫ φ_m ũ_c dx, m = p L + q
+            for i in range(G):
+                s += rbf_e[p, i] * rbf_t[b, c, i, q]
+            w = w_hat[b, c, p * L + q]
+            w_hat[b, c, p * L + q] = w + dt * Gamma * (s * dx2 - k_w * w)  # eq:update law, explicit Euler
+        for p in ti.static(range(L)):
+            for k in range(G):
+                v = 0.0
+                for q in ti.static(range(L)):
+                    v += w_hat[b, c, p * L + q] * rbf_e[q, k]
+                rbf_v[b, c, p, k] = v
+    for c, i in ti.ndrange(2, G):
+        for k in range(G):
+            g = 0.0  # φᵀŵ (eq:ANN)
+            for p in ti.static(range(L)):
+                g += rbf_e[p, i] * rbf_v[b, c, p, k]
+            g_est[b, c, i * G + k] = g
 
 
 @ti.kernel
@@ -89,38 +134,9 @@ def update_weights_kernel(
     w_hat: ti.types.ndarray(ndim=3),  # (B, 2, L*L), updated in place
     g_est: ti.types.ndarray(ndim=3),  # (B, 2, G*G) φᵀŵ on the grid (eq:ANN), with the new ŵ
 ):
-    """The Gaussian RBFs factorise in x and y, so both grid sums ∫ φ_m ũ and φᵀŵ are two short
-    1-D contractions (L G² + L² G products each instead of L² G²)."""
-    B, G = ut_flat.shape[0], rbf_e.shape[1]
-    dx2 = 1.0 / (G * G)
     ti.loop_config(serialize=rt.SERIAL)
-    for b, c, i in ti.ndrange(B, 2, G):
-        for q in ti.static(range(L)):
-            s = 0.0
-            for k in range(G):
-                s += rbf_e[q, k] * ut_flat[b, c, i * G + k]
-            rbf_t[b, c, i, q] = s
-    ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b, c in ti.ndrange(B, 2):
-        for p, q in ti.static(ti.ndrange(L, L)):
-            s = 0.0  # ∫ φ_m ũ_c dx, m = p L + q
-            for i in range(G):
-                s += rbf_e[p, i] * rbf_t[b, c, i, q]
-            w = w_hat[b, c, p * L + q]
-            w_hat[b, c, p * L + q] = w + dt * Gamma * (s * dx2 - k_w * w)  # eq:update law, explicit Euler
-        for p in ti.static(range(L)):
-            for k in range(G):
-                v = 0.0
-                for q in ti.static(range(L)):
-                    v += w_hat[b, c, p * L + q] * rbf_e[q, k]
-                rbf_v[b, c, p, k] = v
-    ti.loop_config(serialize=rt.SERIAL)
-    for b, c, i in ti.ndrange(B, 2, G):
-        for k in range(G):
-            g = 0.0  # φᵀŵ (eq:ANN)
-            for p in ti.static(range(L)):
-                g += rbf_e[p, i] * rbf_v[b, c, p, k]
-            g_est[b, c, i * G + k] = g
+    for b in range(ut_flat.shape[0]):
+        update_weights_run(ut_flat, rbf_e, L, Gamma, k_w, dt, rbf_t, rbf_v, w_hat, g_est, b)
 
 
 @ti.func
@@ -160,6 +176,60 @@ def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_r
     return ft.dot(utv - dt_fd - S), ft.dot(ft)
 
 
+@ti.func
+def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(), dt_ud: ti.template(), g_est: ti.template(), gradU_tab: ti.template(), conv: ti.template(), conv_inline, robot_pos: ti.template(), robot_vel: ti.template(), robot_theta: ti.template(), k_u, K_amp, K_width, K_radius, dt, first, robot_e: ti.template(), nav_F: ti.template(), nav_S: ti.template(), Fd: ti.template(), Ft: ti.template(), a_row: ti.template(), b_row: ti.template(), b):
+    """F_d and F̃ of run b on the grid (eq:Fd), and the row sums of the integrands of A and B."""
+    G = rho.shape[1]
+    dx = 1.0 / G
+    n_rob = robot_pos.shape[1]
+    for r in range(n_rob):
+        robot_arrows(robot_theta, robot_e, b, r)
+    # F (eq:navigation force) and Σ_k F_ξ^k ṙ_k on the grid, ∇K̄ = -(2ξ/w) K̄: each robot's
+    # support box only, adding in robot order, so every cell gets the same sequence of additions
+    # as a gather over all robots would (and no atomics)
+    for i, k in ti.ndrange(G, G):
+        for c in ti.static(range(2)):
+            nav_F[b, i, k, c] = 0.0
+            nav_S[b, i, k, c] = 0.0
+    for r in range(n_rob):
+        rx, ry = robot_pos[b, r, 0], robot_pos[b, r, 1]
+        e = vec2(robot_e[b, r, 0], robot_e[b, r, 1])
+        rv = vec2(robot_vel[b, r, 0], robot_vel[b, r, 1])
+        i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
+        for i in range(i0, i1 + 1):
+            for k in range(k0, k1 + 1):
+                xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
+                kb = kbar(xi, K_amp, K_width, K_radius)
+                if kb != 0.0:
+                    f = kb * e
+                    sv = ((-2.0 / K_width) * kb * xi).dot(rv) * e
+                    for c in ti.static(range(2)):
+                        nav_F[b, i, k, c] += f[c]
+                        nav_S[b, i, k, c] += sv[c]
+    # the per-cell terms row by row: the interior is a branch-free loop with affine neighbours,
+    # the two edge cells are peeled off
+    for i in range(G):
+        im, ip, den_i = row_neighbours(i, G, dx)
+        sa = 0.0
+        sb = 0.0
+        for k in range(1, G - 1):
+            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
+                             k_u, dt, first, nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, k - 1,
+                             k + 1, 2.0 * dx, G, dx)
+            sa += ca
+            sb += cb
+        for e in range(2):
+            k = e * (G - 1)
+            km, kp, den_k = row_neighbours(k, G, dx)
+            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
+                             k_u, dt, first, nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp,
+                             den_k, G, dx)
+            sa += ca
+            sb += cb
+        a_row[b, i] = sa
+        b_row[b, i] = sb
+
+
 @ti.kernel
 def desired_force_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
@@ -187,59 +257,65 @@ def desired_force_kernel(
     a_row: ti.types.ndarray(ndim=2),  # (B, G) Σ_k of the integrand of A over row i
     b_row: ti.types.ndarray(ndim=2),  # (B, G) Σ_k of the integrand of B over row i
 ):
-    G = rho.shape[1]
-    dx = 1.0 / G
-    n_rob = robot_pos.shape[1]
-    ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b, r in ti.ndrange(rho.shape[0], n_rob):
-        robot_arrows(robot_theta, robot_e, b, r)
-    # F (eq:navigation force) and Σ_k F_ξ^k ṙ_k on the grid, ∇K̄ = -(2ξ/w) K̄: one thread per run
-    # visits each robot's support box only, adding in robot order, so every cell gets the same
-    # sequence of additions as a gather over all robots would (and no atomics)
     ti.loop_config(serialize=rt.SERIAL)
     for b in range(rho.shape[0]):
-        for i, k in ti.ndrange(G, G):
-            for c in ti.static(range(2)):
-                nav_F[b, i, k, c] = 0.0
-                nav_S[b, i, k, c] = 0.0
-        for r in range(n_rob):
-            rx, ry = robot_pos[b, r, 0], robot_pos[b, r, 1]
-            e = vec2(robot_e[b, r, 0], robot_e[b, r, 1])
-            rv = vec2(robot_vel[b, r, 0], robot_vel[b, r, 1])
-            i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
-            for i in range(i0, i1 + 1):
-                for k in range(k0, k1 + 1):
-                    xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
+        desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline, robot_pos, robot_vel, robot_theta, k_u, K_amp, K_width, K_radius, dt, first, robot_e, nav_F, nav_S, Fd, Ft, a_row, b_row, b)
+
+
+@ti.func
+def direction_rates_run(Ft: ti.template(), a_row: ti.template(), b_row: ti.template(), robot_pos: ti.template(), robot_theta: ti.template(), K_amp, K_width, K_radius, k_eta, active_tol, eta_max, robot_D: ti.template(), robot_active: ti.template(), robot_eta: ti.template(), eta_max_raw: ti.template(), b):
+    """A, B, D_i, the controllable robots and η of run b (eq:controllability,
+    eq:direction controller)."""
+    G = Ft.shape[1]
+    dx = 1.0 / G
+    dx2 = dx * dx
+    n_rob = robot_pos.shape[1]
+    A = 0.0
+    Bv = 0.0
+    for i in range(G):
+        A += a_row[b, i]
+        Bv += b_row[b, i]
+    A *= dx2
+    Bv *= dx2
+    n_act = 0
+    for r in range(n_rob):
+        rx, ry = robot_pos[b, r, 0], robot_pos[b, r, 1]
+        th = robot_theta[b, r]
+        e_th = vec2(-ti.sin(th), ti.cos(th))
+        # only cells near the robot can lie in the support Ω_i: skipping exact zeros keeps
+        # the sum bit-identical to the full-grid sum
+        i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
+        D = 0.0
+        nf2 = 0.0
+        nk2 = 0.0
+        for i in range(i0, i1 + 1):
+            for k in range(k0, k1 + 1):
+                xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
+                if xi.dot(xi) < K_radius * K_radius:  # x_a in Ω_i
                     kb = kbar(xi, K_amp, K_width, K_radius)
-                    if kb != 0.0:
-                        f = kb * e
-                        sv = ((-2.0 / K_width) * kb * xi).dot(rv) * e
-                        for c in ti.static(range(2)):
-                            nav_F[b, i, k, c] += f[c]
-                            nav_S[b, i, k, c] += sv[c]
-    # the per-cell terms, one thread per grid row (b, i): the interior is a branch-free loop with
-    # affine neighbours, the two edge cells are peeled off
-    ti.loop_config(serialize=rt.SERIAL)
-    for b, i in ti.ndrange(rho.shape[0], G):
-        im, ip, den_i = row_neighbours(i, G, dx)
-        sa = 0.0
-        sb = 0.0
-        for k in range(1, G - 1):
-            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
-                             k_u, dt, first, nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, k - 1,
-                             k + 1, 2.0 * dx, G, dx)
-            sa += ca
-            sb += cb
-        for e in range(2):
-            k = e * (G - 1)
-            km, kp, den_k = row_neighbours(k, G, dx)
-            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
-                             k_u, dt, first, nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp,
-                             den_k, G, dx)
-            sa += ca
-            sb += cb
-        a_row[b, i] = sa
-        b_row[b, i] = sb
+                    ft = vec2(Ft[b, i, k, 0], Ft[b, i, k, 1])
+                    D += kb * ft.dot(e_th)
+                    nf2 += ft.dot(ft)
+                    nk2 += kb * kb
+        D *= dx2
+        robot_D[b, r] = D
+        # [S-20] controllable when |D_i| > tol ‖F̃‖_{L²(Ω_i)} ‖F_θ^i‖_{L²} (eq:controllability)
+        act = 0
+        if ti.abs(D) > active_tol * ti.sqrt(nf2 * dx2) * ti.sqrt(nk2 * dx2) and D != 0.0:
+            act = 1
+        robot_active[b, r] = act
+        n_act += act
+    m = eta_max_raw[b]
+    for r in range(n_rob):
+        eta = 0.0
+        if robot_active[b, r] != 0:
+            beta = 1.0 / n_act
+            raw = -(beta * A + k_eta * Bv) / robot_D[b, r]  # eq:direction controller
+            if ti.abs(raw) > m or raw != raw:
+                m = ti.abs(raw)
+            eta = ti.math.clamp(raw, -eta_max, eta_max)  # [S-21] not in the paper
+        robot_eta[b, r] = eta
+    eta_max_raw[b] = m
 
 
 @ti.kernel
@@ -259,58 +335,62 @@ def direction_rates_kernel(
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n) clipped η
     eta_max_raw: ti.types.ndarray(ndim=1),  # (B,) running max |η| before the clip
 ):
-    G = Ft.shape[1]
-    dx = 1.0 / G
-    dx2 = dx * dx
-    n_rob = robot_pos.shape[1]
     ti.loop_config(serialize=rt.SERIAL)
     for b in range(Ft.shape[0]):
-        A = 0.0
-        Bv = 0.0
-        for i in range(G):
-            A += a_row[b, i]
-            Bv += b_row[b, i]
-        A *= dx2
-        Bv *= dx2
-        n_act = 0
-        for r in range(n_rob):
-            rx, ry = robot_pos[b, r, 0], robot_pos[b, r, 1]
-            th = robot_theta[b, r]
-            e_th = vec2(-ti.sin(th), ti.cos(th))
-            # only cells near the robot can lie in the support Ω_i: skipping exact zeros keeps
-            # the sum bit-identical to the full-grid sum
-            i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
-            D = 0.0
-            nf2 = 0.0
-            nk2 = 0.0
-            for i in range(i0, i1 + 1):
-                for k in range(k0, k1 + 1):
-                    xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
-                    if xi.dot(xi) < K_radius * K_radius:  # x_a in Ω_i
-                        kb = kbar(xi, K_amp, K_width, K_radius)
-                        ft = vec2(Ft[b, i, k, 0], Ft[b, i, k, 1])
-                        D += kb * ft.dot(e_th)
-                        nf2 += ft.dot(ft)
-                        nk2 += kb * kb
-            D *= dx2
-            robot_D[b, r] = D
-            # [S-20] controllable when |D_i| > tol ‖F̃‖_{L²(Ω_i)} ‖F_θ^i‖_{L²} (eq:controllability)
-            act = 0
-            if ti.abs(D) > active_tol * ti.sqrt(nf2 * dx2) * ti.sqrt(nk2 * dx2) and D != 0.0:
-                act = 1
-            robot_active[b, r] = act
-            n_act += act
-        m = eta_max_raw[b]
-        for r in range(n_rob):
-            eta = 0.0
-            if robot_active[b, r] != 0:
-                beta = 1.0 / n_act
-                raw = -(beta * A + k_eta * Bv) / robot_D[b, r]  # eq:direction controller
-                if ti.abs(raw) > m or raw != raw:
-                    m = ti.abs(raw)
-                eta = ti.math.clamp(raw, -eta_max, eta_max)  # [S-21] not in the paper
-            robot_eta[b, r] = eta
-        eta_max_raw[b] = m
+        direction_rates_run(Ft, a_row, b_row, robot_pos, robot_theta, K_amp, K_width, K_radius, k_eta, active_tol, eta_max, robot_D, robot_active, robot_eta, eta_max_raw, b)
+
+
+@ti.kernel
+def paper_controller_kernel(
+    rho: ti.types.ndarray(ndim=3),  # (B, G, G)
+    u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
+    grad_rho_star: ti.types.ndarray(ndim=3),  # (G, G, 2)
+    rbf_e: ti.types.ndarray(ndim=2),  # (L, G) RBF factors
+    conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU_fft, before)
+    gradU_tab: ti.types.ndarray(ndim=3),  # (2G-1, 2G-1, 2), unused (∇U∗ρ is given)
+    robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
+    adaptive: ti.template(),  # update ŵ (paper) or keep ŵ ≡ 0 (paper-nonadaptive)
+    L: ti.template(),
+    k_rho: float, grad_floor: float, Gamma: float, k_w: float, k_u: float,
+    K_amp: float, K_width: float, K_radius: float,
+    k_eta: float, active_tol: float, eta_max: float,
+    dt: float,
+    first: int,
+    # state, updated in place
+    ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) u_d(t - dt) → u_d(t)
+    w_hat: ti.types.ndarray(ndim=3),  # (B, 2, L*L)
+    Fd: ti.types.ndarray(ndim=4),  # (B, G, G, 2) F_d(t - dt) → F_d(t)
+    eta_max_raw: ti.types.ndarray(ndim=1),  # (B,)
+    # outputs and per-run scratch, as in the kernels above
+    grad_rt: ti.types.ndarray(ndim=4), dt_ud: ti.types.ndarray(ndim=4),
+    ut_flat: ti.types.ndarray(ndim=3), rbf_t: ti.types.ndarray(ndim=4),
+    rbf_v: ti.types.ndarray(ndim=4), g_est: ti.types.ndarray(ndim=3),
+    robot_e: ti.types.ndarray(ndim=3), nav_F: ti.types.ndarray(ndim=4),
+    nav_S: ti.types.ndarray(ndim=4), Ft: ti.types.ndarray(ndim=4),
+    a_row: ti.types.ndarray(ndim=2), b_row: ti.types.ndarray(ndim=2),
+    robot_D: ti.types.ndarray(ndim=2), robot_active: ti.types.ndarray(ndim=2),
+    robot_eta: ti.types.ndarray(ndim=2),
+):
+    """The direction controller after ∇U∗ρ (order [S-18]) in one launch: one thread per run does
+    desired_velocity_run → update_weights_run → desired_force_run → direction_rates_run, the same
+    functions the stage kernels above call, so the results are the same bit for bit. One parallel
+    loop instead of four (a thread-pool hand-off each), and a run's grids stay in the core's
+    cache from one stage to the next. ∇U∗ρ, which needs only ρ, is a kernel of its own: its
+    unrolled transforms take most of the compile time, and the stage path shares it."""
+    ti.loop_config(serialize=rt.SERIAL)
+    for b in range(rho.shape[0]):
+        desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
+                             dt_ud, ut_flat, b)
+        if ti.static(adaptive):
+            update_weights_run(ut_flat, rbf_e, L, Gamma, k_w, dt, rbf_t, rbf_v, w_hat, g_est, b)
+        desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, 0, robot_pos,
+                          robot_vel, robot_theta, k_u, K_amp, K_width, K_radius, dt, first,
+                          robot_e, nav_F, nav_S, Fd, Ft, a_row, b_row, b)
+        direction_rates_run(Ft, a_row, b_row, robot_pos, robot_theta, K_amp, K_width, K_radius,
+                            k_eta, active_tol, eta_max, robot_D, robot_active, robot_eta,
+                            eta_max_raw, b)
 
 
 @ti.kernel

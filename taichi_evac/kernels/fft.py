@@ -145,26 +145,16 @@ def fft_line(xr, xi, tw: ti.template(), P: ti.template(), R1: ti.template(), R2:
     return xr, xi
 
 
-@ti.kernel
-def conv_gradU_fft_kernel(
-    rho: ti.types.ndarray(ndim=3),  # (B, G, G)
-    khat: ti.types.ndarray(ndim=3),  # (P, P, 2) FFT(∂₁U + i∂₂U) Δx²/P², from gradU_spectrum
-    tw: ti.types.ndarray(ndim=2),  # (P, 2) cos, sin of 2πm/P
-    G: ti.template(),
-    P: ti.template(),
-    R1: ti.template(),
-    R2: ti.template(),
-    # outputs
-    work: ti.types.ndarray(ndim=4),  # (B, G, P, 2) scratch: row spectra, then column results
-    out: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17]
-):
-    B = rho.shape[0]
+@ti.func
+def conv_gradU_fft_run(rho: ti.template(), khat: ti.template(), tw: ti.template(), G: ti.template(),
+                       P: ti.template(), R1: ti.template(), R2: ti.template(),
+                       work: ti.template(), out: ti.template(), b):
+    """∇U∗ρ of run b [S-17]: three passes of length-P transforms over its (G, P) scratch."""
     H = P // 2
     # 1. rows i < G in pairs: one complex transform of z = ρ[i] + i ρ[i+1] (both real) yields both
     #    row spectra, X_i[v] = (Z[v] + conj Z[-v])/2 and X_{i+1}[v] = (Z[v] - conj Z[-v])/2i; only
     #    v ≤ P/2 is kept (ρ is real: the rest follows by Hermitian symmetry, used in pass 2)
-    ti.loop_config(serialize=rt.SERIAL)
-    for b, i2 in ti.ndrange(B, (G + 1) // 2):
+    for i2 in range((G + 1) // 2):
         i = 2 * i2
         two = i + 1 < G  # an odd G leaves the last row alone (imaginary part 0)
         xr = ti.Vector.zero(float, P)
@@ -184,9 +174,9 @@ def conv_gradU_fft_kernel(
                 work[b, i + 1, v, 1] = -0.5 * (zr - cr)
     # 2. columns v ≤ P/2: forward transform (rows ≥ G are zero); column P - v of the spectrum of
     #    the real ρ is its mirror, Y[u, P-v] = conj Y[-u, v]; each column then × FFT(K), inverse
-    #    transform, rows a < G kept. A thread writes only columns v and P - v, read by no other.
-    ti.loop_config(serialize=rt.SERIAL)
-    for b, v in ti.ndrange(B, H + 1):
+    #    transform, rows a < G kept. Column v's turn writes only columns v and P - v, which no
+    #    later turn reads.
+    for v in range(H + 1):
         yr = ti.Vector.zero(float, P)
         yi = ti.Vector.zero(float, P)
         for i in range(G):
@@ -211,8 +201,7 @@ def conv_gradU_fft_kernel(
                     work[b, a, col, 0] = xr[a]
                     work[b, a, col, 1] = xi[a]
     # 3. rows a < G: inverse transform, k < G kept; (∂₁U∗ρ) + i(∂₂U∗ρ)
-    ti.loop_config(serialize=rt.SERIAL)
-    for b, a in ti.ndrange(B, G):
+    for a in range(G):
         xr = ti.Vector.zero(float, P)
         xi = ti.Vector.zero(float, P)
         for v in range(P):
@@ -222,6 +211,24 @@ def conv_gradU_fft_kernel(
         for k in range(G):
             out[b, a, k, 0] = xr[k]
             out[b, a, k, 1] = xi[k]
+
+
+@ti.kernel
+def conv_gradU_fft_kernel(
+    rho: ti.types.ndarray(ndim=3),  # (B, G, G)
+    khat: ti.types.ndarray(ndim=3),  # (P, P, 2) FFT(∂₁U + i∂₂U) Δx²/P², from gradU_spectrum
+    tw: ti.types.ndarray(ndim=2),  # (P, 2) cos, sin of 2πm/P
+    G: ti.template(),
+    P: ti.template(),
+    R1: ti.template(),
+    R2: ti.template(),
+    # outputs
+    work: ti.types.ndarray(ndim=4),  # (B, G, P, 2) scratch: row spectra, then column results
+    out: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17]
+):
+    ti.loop_config(serialize=rt.SERIAL)
+    for b in range(rho.shape[0]):  # one thread per run: its scratch stays in cache
+        conv_gradU_fft_run(rho, khat, tw, G, P, R1, R2, work, out, b)
 
 
 def conv_gradU_fft(rho, khat, tw, work, out) -> None:
