@@ -39,6 +39,11 @@ _current: Optional[RuntimeConfig] = None
 # every item the same way, so results do not depend on these flags.
 SERIAL = False  # every loop serial: the CPU with one thread (no hand-off at all)
 SERIAL_SMALL = False  # loops over a few thousand cheap items serial: the CPU, any thread count
+# PER_RUN. A loop with one heavy item per run (`for b in range(B)`) sets block_dim=1, and
+# ensure() turns off Taichi's make_cpu_multithreading_loop pass: with it, Taichi 1.7.4 cuts a
+# loop into one chunk per thread, then its adaptive block size (>= 512 items) puts all the chunks
+# of a loop of fewer than 1024 items into one block, run by one thread (measured: a loop of 128
+# heavy items took as long on two threads as on one; without the pass, half as long).
 
 
 def numpy_dtype(precision: str) -> type:
@@ -81,6 +86,8 @@ def ensure(arch: str = "cpu", precision: str = "f64", threads: Optional[int] = N
         kwargs["offline_cache_file_path"] = cache
     if arch == "cpu" and want.threads is not None:
         kwargs["cpu_max_num_threads"] = want.threads
+    if arch == "cpu":
+        kwargs["make_cpu_multithreading_loop"] = False  # see PER_RUN above
     global SERIAL, SERIAL_SMALL
     SERIAL = arch == "cpu" and (want.threads or os.cpu_count() or 1) == 1
     SERIAL_SMALL = arch == "cpu"

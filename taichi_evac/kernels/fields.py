@@ -171,57 +171,59 @@ def kde_kernel(
     B, N = human_pos.shape[0], human_pos.shape[1]
     G, Np = wx.shape[1], wx.shape[2]
     soa_humans(human_pos, human_vel, human_x, human_y, human_vx, human_vy)
-    # 1-D weights, one grid row (b, i) per thread, a chunk of humans at a time: computed into
-    # local vectors (a loop that vectorises: loads only), then stored; the padding humans sit at
-    # FAR, so their weights are exactly 0
-    ti.loop_config(serialize=rt.SERIAL)
-    c2 = -0.5 / (h * h)  # once: a division in the loop costs as much as the rest of it
-    for b, i in ti.ndrange(B, G):
-        xc = (i + 0.5) / G
-        for c in range(Np // KDE_CHUNK):
-            cx = ti.Vector.zero(float, KDE_CHUNK)
-            cy = ti.Vector.zero(float, KDE_CHUNK)
-            for jj in range(KDE_CHUNK):
-                j = c * KDE_CHUNK + jj
-                dx = xc - human_x[b, j]
-                dy = xc - human_y[b, j]
-                cx[jj] = exp_neg(c2 * dx * dx)  # gaussian_1d, eq:KDE
-                cy[jj] = exp_neg(c2 * dy * dy)
-            for jj in range(KDE_CHUNK):  # stores to an ndarray do not vectorise: keep them few
-                j = c * KDE_CHUNK + jj
-                wx[b, i, j] = cx[jj]
-                wy[b, i, j] = cy[jj]
     norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
-    # a tile of KDE_TILE[0] × KDE_TILE[1] cells per thread: each weight row loaded serves several
-    # cells (register reuse, as in a matrix product); the sum over humans is a contiguous,
-    # store-free loop that vectorises; the padding adds exact zeros. The momentum sums reuse the
-    # product wx·wy: Σ_j (wx wy) v_j
+    c2 = -0.5 / (h * h)  # once: a division in the loop costs as much as the rest of it
     TI = ti.static(KDE_TILE[0])
     TK = ti.static(KDE_TILE[1])
-    ti.loop_config(serialize=rt.SERIAL)
-    for b, ti_, tk in ti.ndrange(B, (G + TI - 1) // TI, (G + TK - 1) // TK):
-        r = ti.Matrix.zero(float, TI, TK)
-        m0 = ti.Matrix.zero(float, TI, TK)
-        m1 = ti.Matrix.zero(float, TI, TK)
-        rows = ti.Vector([ti.min(ti_ * TI + a, G - 1) for a in ti.static(range(TI))])
-        cols = ti.Vector([ti.min(tk * TK + c, G - 1) for c in ti.static(range(TK))])
-        for j in range(Np):
-            vx, vy = human_vx[b, j], human_vy[b, j]
+    # one thread per run: its weight rows (2 G N_pad numbers) stay in the core's cache between
+    # the two phases
+    ti.loop_config(serialize=rt.SERIAL, block_dim=1)
+    for b in range(B):
+        # 1-D weights, a chunk of humans at a time: computed into local vectors (a loop that
+        # vectorises: loads only), then stored; the padding humans sit at FAR, so their weights
+        # are exactly 0
+        for i in range(G):
+            xc = (i + 0.5) / G
+            for c in range(Np // KDE_CHUNK):
+                cx = ti.Vector.zero(float, KDE_CHUNK)
+                cy = ti.Vector.zero(float, KDE_CHUNK)
+                for jj in range(KDE_CHUNK):
+                    j = c * KDE_CHUNK + jj
+                    dx = xc - human_x[b, j]
+                    dy = xc - human_y[b, j]
+                    cx[jj] = exp_neg(c2 * dx * dx)  # gaussian_1d, eq:KDE
+                    cy[jj] = exp_neg(c2 * dy * dy)
+                for jj in range(KDE_CHUNK):  # stores to an ndarray do not vectorise: keep them few
+                    j = c * KDE_CHUNK + jj
+                    wx[b, i, j] = cx[jj]
+                    wy[b, i, j] = cy[jj]
+        # the sums, a tile of KDE_TILE[0] × KDE_TILE[1] cells at a time: each weight row loaded
+        # serves several cells (register reuse, as in a matrix product); the sum over humans is a
+        # contiguous, store-free loop that vectorises; the padding adds exact zeros. The momentum
+        # sums reuse the product wx·wy: Σ_j (wx wy) v_j
+        for ti_, tk in ti.ndrange((G + TI - 1) // TI, (G + TK - 1) // TK):
+            r = ti.Matrix.zero(float, TI, TK)
+            m0 = ti.Matrix.zero(float, TI, TK)
+            m1 = ti.Matrix.zero(float, TI, TK)
+            rows = ti.Vector([ti.min(ti_ * TI + a, G - 1) for a in ti.static(range(TI))])
+            cols = ti.Vector([ti.min(tk * TK + c, G - 1) for c in ti.static(range(TK))])
+            for j in range(Np):
+                vx, vy = human_vx[b, j], human_vy[b, j]
+                for a in ti.static(range(TI)):
+                    x = wx[b, rows[a], j]
+                    for c in ti.static(range(TK)):
+                        w = x * wy[b, cols[c], j]
+                        r[a, c] += w
+                        m0[a, c] += w * vx
+                        m1[a, c] += w * vy
             for a in ti.static(range(TI)):
-                x = wx[b, rows[a], j]
                 for c in ti.static(range(TK)):
-                    w = x * wy[b, cols[c], j]
-                    r[a, c] += w
-                    m0[a, c] += w * vx
-                    m1[a, c] += w * vy
-        for a in ti.static(range(TI)):
-            for c in ti.static(range(TK)):
-                i, k = ti_ * TI + a, tk * TK + c
-                if i < G and k < G:  # edge tiles repeat the last row/column: not stored
-                    rho[b, i, k] = norm * r[a, c]  # eq:KDE, not renormalised [S-14]
-                    d = norm * r[a, c] + eps
-                    u[b, i, k, 0] = (norm * m0[a, c]) / d  # Nadaraya-Watson u = m/(ρ + ε) [S-15]
-                    u[b, i, k, 1] = (norm * m1[a, c]) / d
+                    i, k = ti_ * TI + a, tk * TK + c
+                    if i < G and k < G:  # edge tiles repeat the last row/column: not stored
+                        rho[b, i, k] = norm * r[a, c]  # eq:KDE, not renormalised [S-14]
+                        d = norm * r[a, c] + eps
+                        u[b, i, k, 0] = (norm * m0[a, c]) / d  # Nadaraya-Watson u = m/(ρ + ε) [S-15]
+                        u[b, i, k, 1] = (norm * m1[a, c]) / d
 
 
 @ti.func
