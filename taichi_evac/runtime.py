@@ -46,6 +46,9 @@ SERIAL_SMALL = False  # loops over a few thousand cheap items serial: the CPU, a
 # heavy items took as long on two threads as on one; without the pass, half as long).
 
 
+CACHE_TAG = "taichi-evac-1"  # change with the compile options in ensure()
+
+
 def numpy_dtype(precision: str) -> type:
     return np.float32 if precision == "f32" else np.float64
 
@@ -81,9 +84,13 @@ def ensure(arch: str = "cpu", precision: str = "f64", threads: Optional[int] = N
         fast_math=True,
         log_level=ti.WARN,
     )
-    cache = os.environ.get("TAICHI_EVAC_CACHE")
-    if cache:
-        kwargs["offline_cache_file_path"] = cache
+    # Taichi's offline-cache key leaves out some compile options (make_cpu_multithreading_loop
+    # among them), so kernels cached under other options would be loaded as they are: ours live
+    # in a folder of their own, named after the options set here
+    from taichi._lib import core as _ti_core
+
+    root = os.environ.get("TAICHI_EVAC_CACHE") or _ti_core.CompileConfig().offline_cache_file_path
+    kwargs["offline_cache_file_path"] = os.path.join(root, CACHE_TAG)
     if arch == "cpu" and want.threads is not None:
         kwargs["cpu_max_num_threads"] = want.threads
     if arch == "cpu":
