@@ -39,14 +39,14 @@ _current: Optional[RuntimeConfig] = None
 # every item the same way, so results do not depend on these flags.
 SERIAL = False  # every loop serial: the CPU with one thread (no hand-off at all)
 SERIAL_SMALL = False  # loops over a few thousand cheap items serial: the CPU, any thread count
-# PER_RUN. A loop with one heavy item per run (`for b in range(B)`) sets block_dim=1, and
+# RUN_BLOCK. A loop with one heavy item per run (`for b in range(B)`) sets block_dim=1, and
 # ensure() turns off Taichi's make_cpu_multithreading_loop pass: with it, Taichi 1.7.4 cuts a
 # loop into one chunk per thread, then its adaptive block size (>= 512 items) puts all the chunks
 # of a loop of fewer than 1024 items into one block, run by one thread (measured: a loop of 128
-# heavy items took as long on two threads as on one; without the pass, half as long).
-
-
-CACHE_TAG = "taichi-evac-1"  # change with the compile options in ensure()
+# heavy items took as long on two threads as on one; without the pass, half as long). On a GPU
+# such a loop is B threads, far from filling the device: correct, not tuned (no GPU was at hand).
+RUN_BLOCK = None
+CACHE_TAG = "taichi-evac-1"  # our offline-cache folder: change it with the options in ensure()
 
 
 def numpy_dtype(precision: str) -> type:
@@ -55,7 +55,7 @@ def numpy_dtype(precision: str) -> type:
 
 def ensure(arch: str = "cpu", precision: str = "f64", threads: Optional[int] = None) -> RuntimeConfig:
     """Initialise Taichi for (arch, precision, threads) unless it already runs so."""
-    global _current
+    global _current, SERIAL, SERIAL_SMALL, RUN_BLOCK
     if arch not in ARCHES:
         raise ValueError(f"arch: unknown value {arch!r}; allowed: {', '.join(ARCHES)}")
     if precision not in PRECISIONS:
@@ -94,8 +94,8 @@ def ensure(arch: str = "cpu", precision: str = "f64", threads: Optional[int] = N
     if arch == "cpu" and want.threads is not None:
         kwargs["cpu_max_num_threads"] = want.threads
     if arch == "cpu":
-        kwargs["make_cpu_multithreading_loop"] = False  # see PER_RUN above
-    global SERIAL, SERIAL_SMALL
+        kwargs["make_cpu_multithreading_loop"] = False  # see RUN_BLOCK above
+    RUN_BLOCK = 1 if arch == "cpu" else None
     SERIAL = arch == "cpu" and (want.threads or os.cpu_count() or 1) == 1
     SERIAL_SMALL = arch == "cpu"
     with contextlib.redirect_stdout(sys.stderr):

@@ -78,7 +78,7 @@ def desired_velocity_kernel(
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d [S-3]
     ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ = u - u_d, component-major, cell a = i G + k
 ):
-    ti.loop_config(serialize=rt.SERIAL, block_dim=1)
+    ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):  # one thread per run (see paper_controller_kernel)
         desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
                              dt_ud, ut_flat, b)
@@ -134,7 +134,7 @@ def update_weights_kernel(
     w_hat: ti.types.ndarray(ndim=3),  # (B, 2, L*L), updated in place
     g_est: ti.types.ndarray(ndim=3),  # (B, 2, G*G) φᵀŵ on the grid (eq:ANN), with the new ŵ
 ):
-    ti.loop_config(serialize=rt.SERIAL, block_dim=1)
+    ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(ut_flat.shape[0]):
         update_weights_run(ut_flat, rbf_e, L, Gamma, k_w, dt, rbf_t, rbf_v, w_hat, g_est, b)
 
@@ -257,7 +257,7 @@ def desired_force_kernel(
     a_row: ti.types.ndarray(ndim=2),  # (B, G) Σ_k of the integrand of A over row i
     b_row: ti.types.ndarray(ndim=2),  # (B, G) Σ_k of the integrand of B over row i
 ):
-    ti.loop_config(serialize=rt.SERIAL, block_dim=1)
+    ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):
         desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline, robot_pos, robot_vel, robot_theta, k_u, K_amp, K_width, K_radius, dt, first, robot_e, nav_F, nav_S, Fd, Ft, a_row, b_row, b)
 
@@ -335,7 +335,7 @@ def direction_rates_kernel(
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n) clipped η
     eta_max_raw: ti.types.ndarray(ndim=1),  # (B,) running max |η| before the clip
 ):
-    ti.loop_config(serialize=rt.SERIAL, block_dim=1)
+    ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(Ft.shape[0]):
         direction_rates_run(Ft, a_row, b_row, robot_pos, robot_theta, K_amp, K_width, K_radius, k_eta, active_tol, eta_max, robot_D, robot_active, robot_eta, eta_max_raw, b)
 
@@ -379,7 +379,7 @@ def paper_controller_kernel(
     loop instead of four (a thread-pool hand-off each), and a run's grids stay in the core's
     cache from one stage to the next. ∇U∗ρ, which needs only ρ, is a kernel of its own: its
     unrolled transforms take most of the compile time, and the stage path shares it."""
-    ti.loop_config(serialize=rt.SERIAL, block_dim=1)
+    ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):
         desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
                              dt_ud, ut_flat, b)

@@ -226,7 +226,7 @@ def conv_gradU_fft_kernel(
     work: ti.types.ndarray(ndim=4),  # (B, G, P, 2) scratch: row spectra, then column results
     out: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17]
 ):
-    ti.loop_config(serialize=rt.SERIAL, block_dim=1)
+    ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):  # one thread per run: its scratch stays in cache
         conv_gradU_fft_run(rho, khat, tw, G, P, R1, R2, work, out, b)
 

@@ -177,7 +177,7 @@ def kde_kernel(
     TK = ti.static(KDE_TILE[1])
     # one thread per run: its weight rows (2 G N_pad numbers) stay in the core's cache between
     # the two phases
-    ti.loop_config(serialize=rt.SERIAL, block_dim=1)
+    ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(B):
         # 1-D weights, a chunk of humans at a time: computed into local vectors (a loop that
         # vectorises: loads only), then stored; the padding humans sit at FAR, so their weights
