@@ -1,5 +1,11 @@
 """The paper's direction controller on the grid (eq:ud, eq:update law, eq:Fd, eq:controllability,
-eq:direction controller; SPEC §8), and the naive baseline's arrows (SPEC §9)."""
+eq:direction controller; SPEC §8), and the naive baseline's arrows (SPEC §9).
+
+Each stage is a function of one run b (``*_run(..., b)``): a stage kernel loops over the runs with
+it, and :func:`paper_controller_kernel` chains the stages inside one loop over the runs, so that a
+step of the controller is one launch and one parallel loop, and a run's grids stay in cache from
+stage to stage. Within a run the grid work goes row by row, cells in a serial inner loop.
+"""
 import math
 
 import taichi as ti
@@ -105,7 +111,8 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
             for i in range(G):
                 s += rbf_e[p, i] * rbf_t[b, c, i, q]
             w = w_hat[b, c, p * L + q]
-            w_hat[b, c, p * L + q] = w + dt * Gamma * (s * dx2 - k_w * w)  # eq:update law, explicit Euler
+            # eq:update law, explicit Euler
+            w_hat[b, c, p * L + q] = w + dt * Gamma * (s * dx2 - k_w * w)
         for p in ti.static(range(L)):
             for k in range(G):
                 v = 0.0
@@ -177,7 +184,14 @@ def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_r
 
 
 @ti.func
-def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(), dt_ud: ti.template(), g_est: ti.template(), gradU_tab: ti.template(), conv: ti.template(), conv_inline, robot_pos: ti.template(), robot_vel: ti.template(), robot_theta: ti.template(), k_u, K_amp, K_width, K_radius, dt, first, robot_e: ti.template(), nav_F: ti.template(), nav_S: ti.template(), Fd: ti.template(), Ft: ti.template(), a_row: ti.template(), b_row: ti.template(), b):
+def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template(),
+                      grad_rt: ti.template(), dt_ud: ti.template(), g_est: ti.template(),
+                      gradU_tab: ti.template(), conv: ti.template(), conv_inline,
+                      robot_pos: ti.template(), robot_vel: ti.template(),
+                      robot_theta: ti.template(), k_u, K_amp, K_width, K_radius, dt, first,
+                      robot_e: ti.template(), nav_F: ti.template(), nav_S: ti.template(),
+                      Fd: ti.template(), Ft: ti.template(), a_row: ti.template(),
+                      b_row: ti.template(), b):
     """F_d and F̃ of run b on the grid (eq:Fd), and the row sums of the integrands of A and B."""
     G = rho.shape[1]
     dx = 1.0 / G
@@ -259,11 +273,17 @@ def desired_force_kernel(
 ):
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):
-        desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline, robot_pos, robot_vel, robot_theta, k_u, K_amp, K_width, K_radius, dt, first, robot_e, nav_F, nav_S, Fd, Ft, a_row, b_row, b)
+        desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
+                          robot_pos, robot_vel, robot_theta, k_u, K_amp, K_width, K_radius, dt,
+                          first, robot_e, nav_F, nav_S, Fd, Ft, a_row, b_row, b)
 
 
 @ti.func
-def direction_rates_run(Ft: ti.template(), a_row: ti.template(), b_row: ti.template(), robot_pos: ti.template(), robot_theta: ti.template(), K_amp, K_width, K_radius, k_eta, active_tol, eta_max, robot_D: ti.template(), robot_active: ti.template(), robot_eta: ti.template(), eta_max_raw: ti.template(), b):
+def direction_rates_run(Ft: ti.template(), a_row: ti.template(), b_row: ti.template(),
+                        robot_pos: ti.template(), robot_theta: ti.template(), K_amp, K_width,
+                        K_radius, k_eta, active_tol, eta_max, robot_D: ti.template(),
+                        robot_active: ti.template(), robot_eta: ti.template(),
+                        eta_max_raw: ti.template(), b):
     """A, B, D_i, the controllable robots and η of run b (eq:controllability,
     eq:direction controller)."""
     G = Ft.shape[1]
@@ -337,7 +357,9 @@ def direction_rates_kernel(
 ):
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(Ft.shape[0]):
-        direction_rates_run(Ft, a_row, b_row, robot_pos, robot_theta, K_amp, K_width, K_radius, k_eta, active_tol, eta_max, robot_D, robot_active, robot_eta, eta_max_raw, b)
+        direction_rates_run(Ft, a_row, b_row, robot_pos, robot_theta, K_amp, K_width, K_radius,
+                            k_eta, active_tol, eta_max, robot_D, robot_active, robot_eta,
+                            eta_max_raw, b)
 
 
 @ti.kernel

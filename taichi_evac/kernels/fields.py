@@ -4,9 +4,10 @@ integrals (eq:KDE; SPEC §1, §7).
 The Gaussian KDE factorises in x and y: exp(-|x_a - x_j|²/2h²) = wx[j, i] wy[j, k], so the weights
 are two rows of G numbers per human and the grid sum is a small product per cell (a gather).
 
-The simulator uses :func:`kde_kernel` (one launch): the weights are stored as (B, G, N_pad) rows,
-N_pad = N rounded up to KDE_CHUNK with zero tails, so that every cell's sum over humans is a
-contiguous, store-free inner loop that LLVM vectorises; the exponentials are :func:`exp_neg`.
+The simulator uses :func:`kde_kernel` (one launch, one thread per run): the weights are stored as
+(B, G, N_pad) rows, N_pad = N rounded up to KDE_CHUNK with padding humans far away (exact zero
+weights), so that every cell's sum over humans is a contiguous, store-free inner loop that LLVM
+vectorises; the exponentials are :func:`exp_neg`.
 :func:`kde_weights_kernel` and :func:`kde_fields_kernel` are the plain (B, N, G) version of the same
 sums (libm exp, scalar), kept as the Taichi-side reference.
 """
@@ -122,7 +123,7 @@ def kde_fields_kernel(
         u[b, i, k, 1] = uu[1]
 
 
-FAR = 1.0e6  # where padding humans j >= N sit: their Gaussian weights and pair forces are exactly 0
+FAR = 1.0e6  # where padding humans j >= N sit: their KDE weights and pair forces are exactly 0
 
 
 @ti.func
@@ -222,7 +223,8 @@ def kde_kernel(
                     if i < G and k < G:  # edge tiles repeat the last row/column: not stored
                         rho[b, i, k] = norm * r[a, c]  # eq:KDE, not renormalised [S-14]
                         d = norm * r[a, c] + eps
-                        u[b, i, k, 0] = (norm * m0[a, c]) / d  # Nadaraya-Watson u = m/(ρ + ε) [S-15]
+                        # Nadaraya-Watson u = m/(ρ + ε) [S-15]
+                        u[b, i, k, 0] = (norm * m0[a, c]) / d
                         u[b, i, k, 1] = (norm * m1[a, c]) / d
 
 
