@@ -8,9 +8,9 @@ one complex kernel K = ∂₁U + i ∂₂U: ρ is real, so one inverse transform
 (∂₁U∗ρ) + i (∂₂U∗ρ). FFT(K)·Δx²/P² is computed once on the host in float64
 (:func:`gradU_spectrum`).
 
-Per run, three passes (the top-level loops of one kernel: one launch), each thread owning one row or
-column of the run's spectrum (or a pair), computing it serially and writing it once (a gather: no
-atomics, so results do not depend on thread count or batch composition):
+Per run, three passes, all done by the run's own thread (one launch, one parallel loop over the
+runs: the run's (G, P) scratch stays in cache; no atomics, so results do not depend on thread count
+or batch composition), each row or column of the spectrum computed serially and written once:
 
 1. rows i < G, two at a time: ρ is real, so one complex FFT of ρ[i] + iρ[i+1] gives both zero-padded
    row spectra (rows ≥ G are zero, never stored); only columns v ≤ P/2 are kept;

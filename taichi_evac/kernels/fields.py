@@ -127,21 +127,18 @@ FAR = 1.0e6  # where padding humans j >= N sit: their KDE weights and pair force
 
 
 @ti.func
-def soa_humans(human_pos: ti.template(), human_vel: ti.template(), human_x: ti.template(),
-               human_y: ti.template(), human_vx: ti.template(), human_vy: ti.template()):
-    """Structure-of-arrays copies (B, N_pad) of positions and velocities, padded with humans at
-    FAR at rest, so that loops over humans run over N_pad (a multiple of the vector width) with no
-    scalar remainder and no bounds test: every term of a padding human is an exact 0 (exp_neg
-    returns 0 below its x_min)."""
-    N = human_pos.shape[1]
+def soa_padded(src: ti.template(), dst_x: ti.template(), dst_y: ti.template(), pad):
+    """Structure-of-arrays copies (B, N_pad) of the two components of src (B, N, 2), entries
+    j >= N set to `pad`. Positions are padded with FAR (humans at rest far away), so loops over
+    humans run over N_pad (a multiple of the vector width) with no scalar remainder and no bounds
+    test: every term of a padding human is an exact 0 (exp_neg returns 0 below its x_min)."""
+    N = src.shape[1]
     ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b, j in ti.ndrange(human_x.shape[0], human_x.shape[1]):
+    for b, j in ti.ndrange(dst_x.shape[0], dst_x.shape[1]):
         inside = j < N
         jj = ti.min(j, N - 1)
-        human_x[b, j] = ti.select(inside, human_pos[b, jj, 0], FAR)
-        human_y[b, j] = ti.select(inside, human_pos[b, jj, 1], FAR)
-        human_vx[b, j] = ti.select(inside, human_vel[b, jj, 0], 0.0)
-        human_vy[b, j] = ti.select(inside, human_vel[b, jj, 1], 0.0)
+        dst_x[b, j] = ti.select(inside, src[b, jj, 0], pad)
+        dst_y[b, j] = ti.select(inside, src[b, jj, 1], pad)
 
 
 KDE_CHUNK = 16  # humans per weight chunk = f32 lanes of AVX-512; N_pad is a multiple of it
@@ -161,7 +158,7 @@ def kde_kernel(
     eps: float,
     # outputs
     human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: positions and velocities as
-    human_y: ti.types.ndarray(ndim=2),  # (B, N_pad)   structure of arrays (soa_humans)
+    human_y: ti.types.ndarray(ndim=2),  # (B, N_pad)   structure of arrays (soa_padded)
     human_vx: ti.types.ndarray(ndim=2),  # (B, N_pad)
     human_vy: ti.types.ndarray(ndim=2),  # (B, N_pad)
     wx: ti.types.ndarray(ndim=3),  # (B, G, N_pad) e^{-(x_i - x_j)²/2h²}; 0 for the padding
@@ -171,7 +168,8 @@ def kde_kernel(
 ):
     B, N = human_pos.shape[0], human_pos.shape[1]
     G, Np = wx.shape[1], wx.shape[2]
-    soa_humans(human_pos, human_vel, human_x, human_y, human_vx, human_vy)
+    soa_padded(human_pos, human_x, human_y, FAR)
+    soa_padded(human_vel, human_vx, human_vy, 0.0)
     norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
     c2 = -0.5 / (h * h)  # once: a division in the loop costs as much as the rest of it
     TI = ti.static(KDE_TILE[0])

@@ -9,7 +9,7 @@ reassociated into SIMD lanes, the same way for every thread, run and batch.
 import taichi as ti
 
 from .. import runtime as rt
-from .fields import FAR, exp_neg
+from .fields import FAR, exp_neg, soa_padded
 from .obstacles import g2_force
 from .robots import navigation_force_e, robot_arrows
 
@@ -80,20 +80,6 @@ def pair_coefficients(hp) -> tuple:
 
 
 @ti.func
-def soa_positions(human_pos: ti.template(), human_x: ti.template(), human_y: ti.template()):
-    """Structure-of-arrays copies of the positions, padded to N_pad with humans at FAR, whose pair
-    force is exactly 0 (exp_neg returns 0 below its x_min), so that the pair loop runs over N_pad,
-    a multiple of the vector width, with no scalar remainder."""
-    N = human_pos.shape[1]
-    ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b, j in ti.ndrange(human_x.shape[0], human_x.shape[1]):
-        inside = j < N
-        jj = ti.min(j, N - 1)
-        human_x[b, j] = ti.select(inside, human_pos[b, jj, 0], FAR)
-        human_y[b, j] = ti.select(inside, human_pos[b, jj, 1], FAR)
-
-
-@ti.func
 def g1_force(t, amplitude, omega):
     """G1(x,t) = -a sin(ω t) [1, 1] (Simulation study, No obstacle)."""
     g = -amplitude * ti.sin(omega * t)
@@ -123,7 +109,7 @@ def _make_accel_kernel(one_exp: bool):
         human_acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
-        soa_positions(human_pos, human_x, human_y)
+        soa_padded(human_pos, human_x, human_y, FAR)
         ti.loop_config(serialize=rt.SERIAL_SMALL)
         for b, i in ti.ndrange(B, robot_theta.shape[1]):
             robot_arrows(robot_theta, robot_e, b, i)
@@ -154,7 +140,7 @@ def _make_accel_kernel(one_exp: bool):
         out: ti.types.ndarray(ndim=3),  # (B, N, 2) -(1/N) Σ_k ∇U(x_j - x_k)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
-        soa_positions(human_pos, human_x, human_y)
+        soa_padded(human_pos, human_x, human_y, FAR)
         ti.loop_config(serialize=rt.SERIAL)
         for b, j in ti.ndrange(B, N):
             x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
