@@ -16,14 +16,26 @@ Precision is process-wide in Taichi, so each precision runs in its own spawned p
 ``--json FILE`` writes a list: one ``record: "machine"`` entry (CPU, cores, threads, versions, load
 average), then one ``record: "timing"`` entry per line with kernel, impl (taichi | numpy), N, n, B,
 precision, median_s, iqr_s (seconds per call for the whole batch), per_run_s and, for the Taichi
-side, compile_s (null after the first size of a process).
+side, compile_s (null after the first size of a process). The machine record also names the SIMD
+width (f32 lanes, and the /proc/cpuinfo flag that decided it) and the package's git commit (short
+hash and whether the tree is dirty; null outside a git checkout).
+
+``--compare OLD.json`` measures as usual, then prints per kernel and configuration the ratio
+new/old of the median time (matched by kernel, impl, N, n, B, precision, arch, threads, setup);
+``--compare OLD.json NEW.json`` compares two files without measuring.
+
+``--peer jupedsim`` adds JuPedSim's SocialForceModel, one step of N agents in a square room
+(``record: "peer"``), beside taichi-evac's one-run step (B = 1, f32, setup "static",
+kernel ``step_static``); without JuPedSim installed it prints one line saying it is skipped.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
+import subprocess
 import sys
 import time
 from typing import List, Optional, Sequence
@@ -36,6 +48,16 @@ KERNELS = ("pair_forces", "kde_velocity", "conv_gradU", "conv_gradU_direct",
 # NumPy's all-pairs temporaries are (N, N, 2) arrays: above this N they take gigabytes
 NUMPY_MAX_PAIRS_N = 2000
 MIN_REPEAT_S = 2e-3  # a repeat runs the call enough times to last this long (at most 200 calls)
+# --compare matches records on these fields (a field a record lacks matches None)
+COMPARE_KEYS = ("record", "kernel", "impl", "N", "n", "B", "precision", "arch", "threads", "setup")
+# x86 flags (/proc/cpuinfo "flags") and Arm features ("Features"), widest first: f32 lanes
+SIMD_FLAGS = (("avx512f", 16), ("avx2", 8), ("avx", 8), ("sse2", 4), ("sse", 4), ("asimd", 4),
+              ("neon", 4))
+PEERS = ("jupedsim",)
+PEER_DT = 0.01  # s, JuPedSim's step
+PEER_MIN_SIDE = 10.0  # m: the room is max(10 m, sqrt(N / PEER_DENSITY)) on a side
+PEER_DENSITY = 1.0  # agents per m² above 100 agents (SFM radius 0.3 m, placed >= 0.65 m apart)
+PEER_MAX_STEPS = 200  # timed steps at most, so that no agent reaches the exit while timed
 
 
 # ----------------------------------------------------------------------------- command line
@@ -67,10 +89,24 @@ def add_commands(subparsers) -> None:
     p.add_argument("--cold-compile", action="store_true",
                    help="compile into an empty offline cache, so compile_s is the JIT compile "
                         "time (default: Taichi's offline cache, which may only load)")
+    p.add_argument("--compare", nargs="+", metavar="FILE", default=None,
+                   help="OLD.json [NEW.json]: print new/old median per kernel and configuration, "
+                        "against this run's records (or NEW.json's, without measuring)")
+    p.add_argument("--peer", choices=PEERS, default=None,
+                   help="also time JuPedSim's SocialForceModel per step (N agents, square room) "
+                        "beside taichi-evac's one-run step (B = 1); skipped if not installed")
     p.set_defaults(func=cmd_bench)
 
 
 def cmd_bench(args) -> int:
+    old = None
+    if args.compare:
+        if len(args.compare) > 2:
+            raise ValueError(f"--compare: OLD.json [NEW.json], got {len(args.compare)} files")
+        old = load_records(args.compare[0])
+        if len(args.compare) == 2:
+            print_compare(old, load_records(args.compare[1]), args.compare[0], args.compare[1])
+            return 0
     plan = dict(QUICK if args.quick else FULL)
     if args.humans:
         plan["humans"] = tuple(args.humans)
@@ -104,17 +140,35 @@ def cmd_bench(args) -> int:
         d = os.path.dirname(os.path.abspath(args.json))
         if not os.path.isdir(d):
             raise OSError(f"--json: directory {d} does not exist")
+    peer = None
+    if args.peer:
+        peer, why = peer_available(args.peer)
+        if peer is None:
+            print(f"peer {args.peer}: skipped ({why})")
     records: List[dict] = [machine_record(args.arch, args.threads)]
+    base = dict(plan, arch=args.arch, threads=args.threads, kernels=kernels,
+                numpy=not args.no_numpy, quick=args.quick, cold=args.cold_compile)
     for prec in precisions:
-        cfg = dict(plan, precision=prec, arch=args.arch, threads=args.threads, kernels=kernels,
-                   numpy=not args.no_numpy, quick=args.quick, cold=args.cold_compile)
+        cfg = dict(base, precision=prec)
+        if peer is not None and prec == "f32":
+            cfg["peer_humans"] = plan["humans"]
         recs = _in_spawned_process(cfg)
         records.extend(recs)
         print_table([r for r in recs if r["record"] == "timing"], prec)
+    if peer is not None:
+        if "f32" not in precisions:  # the B = 1 step beside the peer is f32
+            records.extend(_in_spawned_process(dict(base, precision="f32", humans=(),
+                                                    kernels=(), peer_humans=plan["humans"])))
+        peer_recs = measure_jupedsim(peer, plan["humans"], plan["repeats"])
+        join_peer(peer_recs, records)
+        records.extend(peer_recs)
+        print_peer(records)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(records, f, indent=1)
         print(f"wrote {len(records)} records to {args.json}")
+    if old is not None:
+        print_compare(old, records, args.compare[0], "this run")
     return 0
 
 
@@ -150,14 +204,68 @@ def machine_record(arch: str, threads: Optional[int]) -> dict:
         ti_version = version("taichi")
     except Exception:  # noqa: BLE001
         ti_version = None
+    lanes, flag = simd_width()
+    commit, dirty = git_revision()
     return {
         "record": "machine", "cpu": cpu, "cores": os.cpu_count(),
         "threads": threads or os.cpu_count(), "arch": arch, "platform": platform.platform(),
+        "simd_f32_lanes": lanes, "simd_flag": flag,
         "python": platform.python_version(), "numpy": numpy.__version__,
         "scipy": scipy.__version__, "taichi": ti_version, "taichi_evac": __version__,
+        "git_commit": commit, "git_dirty": dirty,
         "loadavg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
+
+
+def cpu_flags(path: str = "/proc/cpuinfo") -> Optional[set]:
+    """The first processor's flags (x86 "flags", Arm "Features") from /proc/cpuinfo; None if
+    there is no such file or line (not Linux)."""
+    try:
+        with open(path) as fh:
+            for line in fh:
+                key, _, value = line.partition(":")
+                if key.strip() in ("flags", "Features"):
+                    return set(value.split())
+    except OSError:
+        pass
+    return None
+
+
+def simd_width(flags: Optional[Sequence[str]] = None) -> tuple:
+    """(f32 lanes of the widest vector unit, the flag that decided it): avx512f -> 16, avx2 or
+    avx -> 8, sse2/sse/asimd/neon -> 4; (None, None) when the flags are unknown. ``flags``
+    defaults to /proc/cpuinfo's."""
+    have = set(flags) if flags is not None else cpu_flags()
+    if have:
+        for flag, lanes in SIMD_FLAGS:
+            if flag in have:
+                return lanes, flag
+    return None, None
+
+
+def git_revision(path: Optional[str] = None) -> tuple:
+    """(short commit hash, dirty) of the git checkout that holds this package (or ``path``);
+    (None, None) outside a git checkout, e.g. an installed copy, or without git. Dirty: a tracked
+    file differs from the commit (untracked files do not count). Reads only: no index refresh."""
+    d = os.path.abspath(path or os.path.dirname(__file__))
+
+    def git(*argv):
+        return subprocess.run(["git", "--no-optional-locks", "-C", d, *argv], capture_output=True,
+                              text=True, timeout=10, stdin=subprocess.DEVNULL)
+
+    try:
+        # the package's own files must be tracked: a copy in a venv inside a checkout is not it
+        if git("ls-files", "--error-unmatch", "--", ".").returncode != 0:
+            return None, None
+        head = git("rev-parse", "--short", "HEAD")
+        if head.returncode != 0:
+            return None, None
+        status = git("status", "--porcelain", "--untracked-files=no", "--ignore-submodules")
+        dirty = bool(status.stdout.strip()) if status.returncode == 0 else None
+        return head.stdout.strip(), dirty
+    except (OSError, subprocess.SubprocessError):
+        return None, None
 
 
 def _stats(samples: Sequence[float]) -> tuple:
@@ -330,7 +438,195 @@ def measure(cfg: dict) -> List[dict]:
                     sts = [{k: host[k][b] for k in ref.STATE_KEYS} for b in range(nb)]
                     numpy_line("step", lambda b: ref.step(sts[b], it, s, {}))
             del sim, ws
+    # --peer: the whole step of one run (B = 1) with the static squares, beside the peer's step
+    for N in cfg.get("peer_humans", ()):
+        s = Scenario(humans=N, robots=ROBOTS, setup="static", precision=prec, arch=arch)
+        # long enough for the warm-up and every timed call (at most 200 per repeat)
+        s = dataclasses.replace(s, T=s.dt * (cfg["repeats"] * 200 + 10))
+        sim = Simulator(s, runs=1, seed=0, threads=threads)
+        r = rec("step_static", "taichi", N, 1, _time(lambda: sim.step(1), cfg["repeats"], sync),
+                setup="static", dt=s.dt)
+        r["per_run_iteration_s"] = r["median_s"]
+        del sim
     return out
+
+
+# ----------------------------------------------------------------------------- --peer
+def peer_available(name: str) -> tuple:
+    """(the peer's module, None) or (None, why not) when it does not import."""
+    if name != "jupedsim":
+        raise ValueError(f"--peer: unknown peer {name!r}; allowed: {', '.join(PEERS)}")
+    try:
+        import jupedsim
+        import shapely  # noqa: F401 - jupedsim's own dependency, for the room
+    except ImportError as e:
+        return None, f"import jupedsim failed: {e}; pip install jupedsim"
+    return jupedsim, None
+
+
+def peer_room_side(N: int) -> float:
+    """The square room's side in m: 10 m up to 100 agents, then 1 agent per m²."""
+    return max(PEER_MIN_SIDE, (N / PEER_DENSITY) ** 0.5)
+
+
+def measure_jupedsim(jps, humans: Sequence[int], repeats: int, seed: int = 0) -> List[dict]:
+    """JuPedSim's SocialForceModel, one ``Simulation.iterate()`` (dt = 0.01 s) of N agents per N:
+    a square room of side peer_room_side(N), a journey of one exit stage (a 0.5 m strip along the
+    right wall), the agents placed uniformly at random (jupedsim.distribute_by_number: >= 0.65 m
+    apart, >= 0.4 m from the walls) in the room but its 2.5 m next to the exit, so that none
+    leaves in the at most PEER_MAX_STEPS timed steps (agents_end says so). Single-threaded."""
+    import shapely
+
+    out = []
+    for N in humans:
+        L = peer_room_side(N)
+        sim = jps.Simulation(model=jps.SocialForceModel(),
+                             geometry=[(0, 0), (L, 0), (L, L), (0, L)], dt=PEER_DT)
+        exit_id = sim.add_exit_stage([(L - 0.5, 0), (L, 0), (L, L), (L - 0.5, L)])
+        journey = sim.add_journey(jps.JourneyDescription([exit_id]))
+        area = shapely.Polygon([(0, 0), (L - 2.5, 0), (L - 2.5, L), (0, L)])
+        xy = jps.distribute_by_number(polygon=area, number_of_agents=N, distance_to_agents=0.65,
+                                      distance_to_polygon=0.4, seed=seed)
+        for x, y in xy:
+            sim.add_agent(jps.SocialForceModelAgentParameters(
+                position=(float(x), float(y)), journey_id=journey, stage_id=exit_id))
+        t0 = time.perf_counter()
+        sim.iterate()
+        one = time.perf_counter() - t0
+        calls = int(min(max(1, PEER_MAX_STEPS // repeats), max(1, MIN_REPEAT_S // max(one, 1e-9))))
+        t = _time(sim.iterate, repeats, calls=calls)
+        out.append({
+            "record": "peer", "peer": "jupedsim", "kernel": "jupedsim_sfm_step", "impl": "jupedsim",
+            "model": "SocialForceModel", "version": getattr(jps, "__version__", None),
+            "N": N, "n": 0, "B": 1, "precision": "f64", "arch": "cpu", "threads": 1,
+            "median_s": t["median_s"], "iqr_s": t["iqr_s"], "per_run_s": t["median_s"],
+            "repeats": t["repeats"], "calls_per_repeat": t["calls_per_repeat"], "dt": PEER_DT,
+            "room_side_m": L, "agents_end": sim.agent_count(), "seed": seed,
+            "setup": "room", "scene": "square room, one exit stage, agents uniform at random",
+        })
+        del sim
+    return out
+
+
+def join_peer(peer_recs: List[dict], records: List[dict]) -> None:
+    """Put taichi-evac's B = 1 step time (step_static) and the ratio peer/taichi-evac on each peer
+    record (null where there is none)."""
+    ours = {r["N"]: r for r in records if r.get("record") == "timing"
+            and r.get("kernel") == "step_static" and r.get("impl") == "taichi"}
+    for p in peer_recs:
+        t = ours.get(p["N"])
+        p["taichi_evac_step_s"] = t["median_s"] if t else None
+        p["taichi_evac_threads"] = t["threads"] if t else None
+        p["taichi_evac_dt"] = t.get("dt") if t else None
+        p["peer_over_taichi_evac"] = p["median_s"] / t["median_s"] if t else None
+
+
+def print_peer(records: List[dict]) -> None:
+    peers = [r for r in records if r.get("record") == "peer"]
+    if not peers:
+        return
+    p0 = peers[0]
+    thr = next((p["taichi_evac_threads"] for p in peers if p.get("taichi_evac_threads")), "?")
+    dt = next((p["taichi_evac_dt"] for p in peers if p.get("taichi_evac_dt")), "?")
+    print(f"\npeer: JuPedSim {p0.get('version')} SocialForceModel, one step of N agents "
+          f"(dt = {p0['dt']} s, square room, one exit, 1 thread) beside taichi-evac's step of one "
+          f"run (B = 1, f32, setup static, {ROBOTS} robots, dt = {dt}, {thr} threads); "
+          f"ratio > 1: taichi-evac's step is faster")
+    head = (f"{'N':>6s} {'room m':>7s}  {'jupedsim ms/step':>16s} {'± IQR':>8s}  "
+            f"{'taichi-evac ms/step':>19s} {'jupedsim/taichi-evac':>20s}")
+    print(head)
+    print("-" * len(head))
+    for p in peers:
+        line = (f"{p['N']:6d} {p['room_side_m']:7.1f}  {p['median_s'] * 1e3:16.3f} "
+                f"{p['iqr_s'] * 1e3:8.3f}  ")
+        t = p.get("taichi_evac_step_s")
+        line += (f"{t * 1e3:19.3f} {p['peer_over_taichi_evac']:19.2f}x" if t
+                 else f"{'-':>19s} {'-':>20s}")
+        if p.get("agents_end") is not None and p["agents_end"] != p["N"]:
+            line += f"  ({p['agents_end']} agents left at the end)"
+        print(line)
+    sys.stdout.flush()
+
+
+# ----------------------------------------------------------------------------- --compare
+def load_records(path: str) -> List[dict]:
+    """The records of a ``bench --json`` file (a JSON list of objects)."""
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--compare: {path} is not JSON ({e})") from None
+    except OSError as e:
+        raise OSError(f"--compare: cannot read {path} ({e.strerror or e})") from None
+    if not isinstance(data, list) or not all(isinstance(r, dict) for r in data):
+        raise ValueError(f"--compare: {path} is not a list of bench records")
+    return data
+
+
+def _compare_key(r: dict) -> tuple:
+    return tuple(r.get(k) for k in COMPARE_KEYS)
+
+
+def _timed(records: List[dict]) -> dict:
+    """Records with a median time, by configuration (the first of duplicates)."""
+    out = {}
+    for r in records:
+        if isinstance(r.get("median_s"), (int, float)) and r.get("record") in ("timing", "peer"):
+            out.setdefault(_compare_key(r), r)
+    return out
+
+
+def _machine_line(records: List[dict]) -> str:
+    m = next((r for r in records if r.get("record") == "machine"), None)
+    if m is None:
+        return "no machine record"
+    simd = f"{m['simd_f32_lanes']} f32 lanes ({m.get('simd_flag')})" if m.get("simd_f32_lanes") \
+        else "SIMD ?"
+    commit = m.get("git_commit")
+    git = (f"git {commit}{' dirty' if m.get('git_dirty') else ''}" if commit
+           else ("git ?" if "git_commit" not in m else "not a git checkout"))
+    return (f"{m.get('cpu', '?')}, {m.get('cores', '?')} cores, {m.get('threads', '?')} threads, "
+            f"{simd}, {git}, taichi-evac {m.get('taichi_evac', '?')}, {m.get('time', '?')}")
+
+
+def _config_label(key: tuple) -> str:
+    d = dict(zip(COMPARE_KEYS, key))
+    s = (f"{d['kernel']} {d['impl']} N={d['N']} n={d['n']} B={d['B']} {d['precision']} "
+         f"{d['arch']} threads={d['threads']}")
+    return s + (f" setup={d['setup']}" if d.get("setup") else "")
+
+
+def compare_rows(old: List[dict], new: List[dict]) -> tuple:
+    """([(key, old_record, new_record)], keys only in old, keys only in new), in new's order
+    (then old's)."""
+    o, n = _timed(old), _timed(new)
+    both = [(k, o[k], n[k]) for k in n if k in o]
+    return both, [k for k in o if k not in n], [k for k in n if k not in o]
+
+
+def print_compare(old: List[dict], new: List[dict], old_name: str, new_name: str) -> None:
+    """Per kernel and configuration: old and new median (ms per call) and new/old."""
+    both, only_old, only_new = compare_rows(old, new)
+    print(f"\ncompare: new/old of the median time per call (< 1: faster now)")
+    print(f"  old: {old_name}: {_machine_line(old)}")
+    print(f"  new: {new_name}: {_machine_line(new)}")
+    head = (f"{'kernel':22s} {'impl':8s} {'N':>5s} {'B':>4s} {'prec':4s} {'arch':4s} "
+            f"{'thr':>3s} {'setup':6s}  {'old ms':>10s} {'new ms':>10s} {'new/old':>8s}")
+    print(head)
+    print("-" * len(head))
+    for k, ro, rn in both:
+        d = dict(zip(COMPARE_KEYS, k))
+        ratio = rn["median_s"] / ro["median_s"] if ro["median_s"] > 0 else float("inf")
+        print(f"{str(d['kernel']):22s} {str(d['impl']):8s} {d['N']!s:>5s} {d['B']!s:>4s} "
+              f"{str(d['precision']):4s} {str(d['arch']):4s} {d['threads']!s:>3s} "
+              f"{str(d['setup'] or '-'):6s}  {ro['median_s'] * 1e3:10.4f} "
+              f"{rn['median_s'] * 1e3:10.4f} {ratio:8.3f}")
+    if not both:
+        print("(no configuration in both)")
+    for label, keys in (("only in old", only_old), ("only in new", only_new)):
+        for k in keys:
+            print(f"{label}: {_config_label(k)}")
+    sys.stdout.flush()
 
 
 # ----------------------------------------------------------------------------- table

@@ -13,6 +13,7 @@ from typing import Any, Mapping
 
 from .params import (
     ARCHES,
+    CONTACTS,
     FLAT_ALIASES,
     PRECISIONS,
     SETUPS,
@@ -27,13 +28,14 @@ class ConfigError(ValueError):
 
 
 _TOP = ("humans", "robots", "setup", "controller", "safe_locations", "evac_radius", "T", "dt",
-        "grid", "precision", "arch")
+        "grid", "precision", "arch", "contact")
 SCENARIO_KEYS = _TOP + tuple(FLAT_ALIASES) + tuple(TABLES)
 
 # Per-key constraints for numbers: (kind, lower bound, lower inclusive?)
-_POSITIVE_INT = {"humans", "robots", "grid", "count", "rbf_lattice"}
+_POSITIVE_INT = {"humans", "robots", "grid", "count", "rbf_lattice", "contact_substeps"}
 _NONNEG_FLOAT = {"friction", "g1_amplitude", "amplitude", "omega", "gap", "k_r", "k_o", "nu", "k_u",
-                 "Gamma", "k_w", "k_eta", "g2_strength", "active_tol", "g1_omega", "robot_box"}
+                 "Gamma", "k_w", "k_eta", "g2_strength", "active_tol", "g1_omega", "robot_box",
+                 "delta", "spread_time", "compact_radius", "gain", "coverage", "guide_speed"}
 
 
 def _number(key: str, value: Any, integer: bool = False) -> float:
@@ -137,6 +139,8 @@ def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None) -> Sc
             top[key] = _choice(key, v, PRECISIONS)
         elif key == "arch":
             top[key] = _choice(key, v, ARCHES)
+        elif key == "contact":
+            top[key] = _choice(key, v, CONTACTS)
         elif key == "safe_locations":
             top[key] = _safe_locations(v)
         else:

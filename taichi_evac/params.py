@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Tuple
 
 SETUPS = ("none", "static", "dynamic")
-CONTROLLERS = ("paper", "paper-nonadaptive", "naive", "none")  # built in; see controllers/
+CONTACTS = ("paper", "stable")
 VELOCITY_ESTIMATORS = ("kernel", "linear")
 PRECISIONS = ("f32", "f64")
 ARCHES = ("cpu", "cuda", "gpu", "vulkan", "metal")
@@ -43,6 +43,8 @@ class ObstacleParams:
     g2_strength: float = 0.0005  # G2 = Σ strength (x - s)/d³  [S-7]
     g2_range: float = 0.03
     g2_floor: float = 0.005
+    # contact = "stable": sub-steps of the G2 term for a human near a square (kernels/integrate.py)
+    contact_substeps: int = 32
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -90,6 +92,34 @@ class ControllerGains:
 
 
 @dataclass(frozen=True, kw_only=True)
+class HerdParams:
+    """The herding position law of the controllers "herd" and "paper-herd" (not in the paper: the
+    position controller its "future work" paragraph asks for; docs/model.md, "Herding").
+
+    Until ``spread_time`` every robot follows the coverage law (it spreads over Ω). Then robot i
+    takes its group: the humans for which it is the nearest robot, within ``sensing_radius`` of it,
+    and not yet evacuated (farther than ``done_fraction`` · evac_radius from every safe location).
+    A compact group (rms radius below ``compact_radius``) is driven: the robot goes
+    ``delta`` + 2·rms behind its centre; otherwise it collects: the robot goes ``delta`` behind the
+    member farthest from its nearest safe location ("behind": on the far side from that safe
+    location). A robot with an empty group follows the coverage law. Lengths in units of the
+    domain's side, times in the paper's seconds.
+    """
+
+    sensing_radius: float = 0.4  # ξ: a robot senses humans within this distance
+    delta: float = 0.03  # δ: distance behind the target human (collect) or the group (drive)
+    spread_time: float = 10.0  # s of coverage before herding starts
+    compact_radius: float = 0.05  # rms radius below which a group is driven, not collected
+    done_fraction: float = 2.0  # humans within this · evac_radius of a safe location are done
+    gain: float = 1.0  # k_p of the spring to the herding point (force per unit distance)
+    max_speed: float = 0.2  # the spring force is capped at ν · max_speed (robot cruising speed)
+    coverage: float = 0.1  # weight of the coverage repulsion while herding (1 = the paper's)
+    guide_speed: float = 0.03  # speed towards the safe location that the herd's arrows ask for
+    hold_fraction: float = 1.0  # a robot with nothing to herd holds this · evac_radius from μ
+    min_group: float = 0.1  # a robot leaves the rim for a group of at least this fraction of N
+
+
+@dataclass(frozen=True, kw_only=True)
 class Scenario:
     """One simulated evacuation, up to its seed. Runs of one batch share a Scenario.
 
@@ -107,11 +137,13 @@ class Scenario:
     grid: int = 30
     precision: str = "f64"
     arch: str = "cpu"
+    contact: str = "paper"  # "paper": the explicit step [S-13]; "stable": G2 sub-stepped near squares
     human: HumanParams = field(default_factory=HumanParams)
     obstacle: ObstacleParams = field(default_factory=ObstacleParams)
     robot: RobotParams = field(default_factory=RobotParams)
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     gains: ControllerGains = field(default_factory=ControllerGains)
+    herd: HerdParams = field(default_factory=HerdParams)
 
     @property
     def steps(self) -> int:
@@ -130,14 +162,6 @@ class Scenario:
     def n_obstacles(self) -> int:
         return 0 if self.setup == "none" else self.obstacle.count
 
-    def with_(self, **flat) -> "Scenario":
-        """A copy with flat keys replaced (``friction``, ``velocity`` and table keys included)."""
-        from .config import scenario_from_dict, scenario_to_dict
-
-        d = scenario_to_dict(self)
-        d.update(flat)
-        return scenario_from_dict(d)
-
 
 # Flat keys that live in a nested table (CLI and TOML spell them at the top level).
 FLAT_ALIASES = {"friction": ("human", "friction"), "velocity": ("estimator", "velocity")}
@@ -147,6 +171,7 @@ TABLES = {
     "robot": RobotParams,
     "estimator": EstimatorParams,
     "gains": ControllerGains,
+    "herd": HerdParams,
 }
 
 
@@ -160,9 +185,10 @@ __all__ = [
     "RobotParams",
     "EstimatorParams",
     "ControllerGains",
+    "HerdParams",
     "Scenario",
     "SETUPS",
-    "CONTROLLERS",
+    "CONTACTS",
     "VELOCITY_ESTIMATORS",
     "replace",
 ]

@@ -51,6 +51,8 @@ class Workspace:
             ("kde_wx", (B, G, Np)), ("kde_wy", (B, G, Np)),
             ("robot_pos", (B, n, 2)), ("robot_vel", (B, n, 2)), ("robot_acc", (B, n, 2)),
             ("robot_theta", (B, n)), ("robot_eta", (B, n)),
+            ("robot_cmd", (B, n, 2)), ("robot_cover", (B, n)),
+            ("speed_peak", (B,)), ("ke_sum", (B,)),
             ("obs_center0", (B, L, 2)), ("obs_dir", (B, L, 2)),
             ("obs_center", (B, L, 2)), ("obs_next", (B, L, 2)),
             ("w_hat", (B, 2, M)), ("eta_max_raw", (B,)),
@@ -110,6 +112,8 @@ class SimResult:
     safeguard_events: np.ndarray  # (B,) int, humans and robots put back out of squares
     eta_max_raw: np.ndarray  # (B,) max |η| before the clip (0 for controllers without η)
     nonfinite: np.ndarray  # (B,) bool: NaN/inf seen in the state or the error curve
+    peak_speed: np.ndarray  # (B,) largest human speed over the run
+    kinetic_energy: np.ndarray  # (B,) the humans' mean ½|v|² over the run's iterations
     seconds: float  # wall time of the batch (compilation included on a cold process)
     snapshots: dict = field(default_factory=dict)  # see Simulator.snapshot; leading axis S
     rho_star: Optional[np.ndarray] = None  # (G, G)
@@ -161,8 +165,9 @@ class Simulator:
         for name in ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta",
                      "obs_center0", "obs_dir", "w_hat"):
             ws.put(name, getattr(st, name))
-        for name in ("robot_eta", "eta_max_raw", "l2"):
+        for name in ("robot_eta", "eta_max_raw", "l2", "robot_cmd", "speed_peak", "ke_sum"):
             ws.put(name, np.zeros(tuple(getattr(ws, name).shape), ws.dtype))
+        ws.put("robot_cover", np.ones(tuple(ws.robot_cover.shape), ws.dtype))
         for name in ("human_events", "robot_events"):
             ws.put(name, np.zeros(tuple(getattr(ws, name).shape), np.int32))
         self.iteration = 0
@@ -221,7 +226,7 @@ class Simulator:
             kobstacles.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
             khumans.human_accel(s, ws, t, self.controller.navigation)
             krobots.robot_accel(s, ws)
-            kintegrate.integrate(s, ws)  # 4. move
+            kintegrate.integrate(s, ws, t)  # 4. move
             self.iteration += 1
 
     def fields(self) -> dict:
@@ -282,7 +287,10 @@ class Simulator:
             times=np.arange(self.iteration + 1) * s.dt,
             safeguard_events=ev.astype(np.int64),
             eta_max_raw=ws.get("eta_max_raw").astype(np.float64),
-            nonfinite=self.nonfinite(), seconds=seconds, snapshots=snapshots or {},
+            nonfinite=self.nonfinite(),
+            peak_speed=ws.get("speed_peak").astype(np.float64),
+            kinetic_energy=ws.get("ke_sum").astype(np.float64) / max(self.iteration, 1),
+            seconds=seconds, snapshots=snapshots or {},
             rho_star=ws.rho_star_np.copy())
 
     def run(self, snapshot_times: Sequence[float] = ()) -> SimResult:

@@ -1,10 +1,14 @@
-"""Direction controllers behind one small interface.
+"""Controllers behind one small interface: the robots' arrows and, optionally, how they move.
 
-A controller decides the robots' arrows. Every iteration the simulator first estimates ρ and u on
-the grid (``sim.ws.rho (B, G, G)``, ``sim.ws.u (B, G, G, 2)``), then calls ``controller.update(sim,
-first)``, which must write ``sim.ws.robot_eta (B, n)`` (angular rates, integrated as θ += dt·η) and
-may overwrite ``sim.ws.robot_theta (B, n)`` (arrows used from this iteration on). Robot positions
-always follow the coverage controller (eq:position controller).
+Every iteration the simulator first estimates ρ and u on the grid (``sim.ws.rho (B, G, G)``,
+``sim.ws.u (B, G, G, 2)``), then calls ``controller.update(sim, first)``, which
+
+* must write ``sim.ws.robot_eta (B, n)`` (angular rates, integrated as θ += dt·η) and may overwrite
+  ``sim.ws.robot_theta (B, n)`` (arrows used from this iteration on);
+* may write ``sim.ws.robot_cmd (B, n, 2)``, a force added to each robot's dynamics, and
+  ``sim.ws.robot_cover (B, n)``, the weight of the coverage repulsion f_i (robots, walls,
+  obstacles): the robots then move by τ_i = (c_i f_i + u_i - ν ṙ_i)/m. Left alone they stay 0
+  and 1: the paper's coverage law (eq:position controller).
 
 Add your own with :func:`register`::
 
@@ -52,6 +56,6 @@ def get(name: str) -> Type[Controller]:
         raise ValueError(f"controller: unknown value {name!r}; allowed: {', '.join(_REGISTRY)}") from None
 
 
-from . import paper, baselines  # noqa: E402,F401  (register the built-in controllers)
+from . import paper, baselines, herd  # noqa: E402,F401  (register the built-in controllers)
 
 __all__ = ["Controller", "register", "available", "get"]

@@ -166,10 +166,13 @@ _accel_kernels = {True: _make_accel_kernel(True), False: _make_accel_kernel(Fals
 
 
 def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
-    """Launcher: ws.human_acc (B, N, 2) at time t (ws.obs_center holds the obstacles at t)."""
+    """Launcher: ws.human_acc (B, N, 2) at time t (ws.obs_center holds the obstacles at t); without
+    G2 under contact = "stable"."""
     hp, op, rp = scenario.human, scenario.obstacle, scenario.robot
+    # contact = "stable" integrates G2 in the move (kernels/integrate.py)
+    n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
     _accel_kernels[_one_exp(hp)][0](
-        ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, ws.n_obstacles, t,
+        ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, n_g2, t,
         *pair_coefficients(hp), hp.friction, hp.g1_amplitude, hp.g1_omega,
         op.side / 2, op.g2_strength, op.g2_range, op.g2_floor,
         int(nav_on), rp.K_amplitude, rp.K_width, rp.K_radius, _pair_loop(hp, ws),

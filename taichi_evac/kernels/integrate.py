@@ -1,10 +1,21 @@
-"""Semi-implicit Euler, walls and the obstacle safeguard (SPEC §4, [S-8], [S-9], [S-13])."""
+"""Semi-implicit Euler, walls and the obstacle safeguard (SPEC §4, [S-8], [S-9], [S-13]), and the
+"stable" obstacle contact.
+
+contact = "paper" is the explicit step of [S-13]: G2 is evaluated once at x(t). Near a square G2 is
+stiff (|G2| up to strength/floor² = 20 with the paper's values, a velocity change of 2 in one step
+of 0.1), so the explicit step launches humans across the room: energy that no force of the model
+accounts for. contact = "stable" (not in the paper) integrates the G2 term of a human that may come
+within G2's range during the step with ``contact_substeps`` semi-implicit Euler sub-steps, the
+squares moving with them; every other force is held at its value at t, as in the explicit step.
+G2 is conservative (G2 = -∇V with V(d) = strength/d, floored [S-7]), so the resolved contact gives
+back what it took. A human far from every square takes one sub-step: the explicit step.
+"""
 import math
 
 import taichi as ti
 
 from .. import runtime as rt
-from .obstacles import push_out_of_square
+from .obstacles import g2_force, nearest_point_on_square, push_out_of_square
 
 
 vec2 = ti.math.vec2
@@ -53,6 +64,80 @@ def integrate_points_kernel(
 
 
 @ti.kernel
+def integrate_humans_stable_kernel(
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    acc: ti.types.ndarray(ndim=3),  # (B, N, 2) every force at t but G2
+    obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacle centres at t = 0
+    obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2) axis of motion (zeros when static)
+    obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at t + dt (the safeguard's)
+    n_obs: int,
+    half: float,
+    t: float,
+    dt: float,
+    amplitude: float, omega: float,  # c(t) = c0 + amplitude sin(omega t) dir
+    g2_strength: float, g2_range: float, g2_floor: float,
+    substeps: int,
+    # outputs (pos, vel updated in place)
+    events: ti.types.ndarray(ndim=2),  # (B, N) int32 running count of safeguard events
+):
+    ti.loop_config(serialize=rt.SERIAL)
+    for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
+        a0 = vec2(acc[b, j, 0], acc[b, j, 1])
+        v = vec2(vel[b, j, 0], vel[b, j, 1])
+        p = vec2(pos[b, j, 0], pos[b, j, 1])
+        # a square can come within G2's range during the step: how far the human and the square
+        # can move in dt, bounded (the squares move at most amplitude·omega·dt)
+        reach = dt * (v.norm() + dt * a0.norm()) + amplitude * omega * dt
+        s0 = amplitude * ti.sin(omega * t)
+        m = 1
+        for l in range(n_obs):
+            c = vec2(obs_center0[b, l, 0], obs_center0[b, l, 1]) + s0 * vec2(obs_dir[b, l, 0],
+                                                                          obs_dir[b, l, 1])
+            if (p - nearest_point_on_square(p, c, half)).norm() <= g2_range + reach:
+                m = substeps
+        h = dt / m
+        for q in range(m):
+            sq = amplitude * ti.sin(omega * (t + q * h))
+            g = vec2(0.0, 0.0)
+            for l in range(n_obs):
+                c = vec2(obs_center0[b, l, 0], obs_center0[b, l, 1]) + sq * vec2(obs_dir[b, l, 0],
+                                                                              obs_dir[b, l, 1])
+                g += g2_force(p, c, half, g2_strength, g2_range, g2_floor)  # [S-7]
+            v = v + h * (a0 + g)  # [S-13] per sub-step
+            p = p + h * v
+        p, v = reflect_walls(p, v)
+        for l in range(n_obs):  # [S-8] at t + dt, as in the explicit step
+            hit = 0
+            p, v, hit = push_out_of_square(p, v, vec2(obs_next[b, l, 0], obs_next[b, l, 1]), half)
+            events[b, j] += hit
+        pos[b, j, 0] = p[0]
+        pos[b, j, 1] = p[1]
+        vel[b, j, 0] = v[0]
+        vel[b, j, 1] = v[1]
+
+
+@ti.kernel
+def kinetics_kernel(
+    vel: ti.types.ndarray(ndim=3),  # (B, N, 2) human velocities after a move
+    # outputs (running, per run)
+    speed_peak: ti.types.ndarray(ndim=1),  # (B,) largest |v_j| so far
+    ke_sum: ti.types.ndarray(ndim=1),  # (B,) Σ over moves of the mean ½|v_j|²
+):
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
+    for b in range(vel.shape[0]):
+        N = vel.shape[1]
+        peak2 = 0.0
+        e = 0.0
+        for j in range(N):
+            s2 = vel[b, j, 0] * vel[b, j, 0] + vel[b, j, 1] * vel[b, j, 1]
+            peak2 = ti.max(peak2, s2)
+            e += s2
+        speed_peak[b] = ti.max(speed_peak[b], ti.sqrt(peak2))
+        ke_sum[b] += 0.5 * e / N
+
+
+@ti.kernel
 def integrate_theta_kernel(
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n)
     dt: float,
@@ -69,11 +154,22 @@ def integrate_theta_kernel(
         robot_theta[b, i] = th
 
 
-def integrate(scenario, ws) -> None:
-    """Move humans and robots from t to t + dt (ws.obs_next holds the obstacles at t + dt)."""
-    half, dt = scenario.obstacle.side / 2, scenario.dt
-    integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, ws.n_obstacles,
-                            half, dt, ws.human_events)
+def integrate(scenario, ws, t: float) -> None:
+    """Move humans and robots from t to t + dt (ws.obs_next holds the obstacles at t + dt) and
+    update the kinetic diagnostics. Under contact = "stable", ws.human_acc holds every force but G2
+    (:func:`humans.human_accel`), which is integrated here."""
+    op = scenario.obstacle
+    half, dt = op.side / 2, scenario.dt
+    if scenario.contact == "stable":
+        integrate_humans_stable_kernel(
+            ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_next,
+            ws.n_obstacles,
+            half, t, dt, op.amplitude, op.omega, op.g2_strength, op.g2_range, op.g2_floor,
+            op.contact_substeps, ws.human_events)
+    else:
+        integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next,
+                                ws.n_obstacles, half, dt, ws.human_events)
     integrate_points_kernel(ws.robot_pos, ws.robot_vel, ws.robot_acc, ws.obs_next, ws.n_obstacles,
                             half, dt, ws.robot_events)
     integrate_theta_kernel(ws.robot_eta, dt, ws.robot_theta)
+    kinetics_kernel(ws.human_vel, ws.speed_peak, ws.ke_sum)

@@ -72,6 +72,8 @@ def robot_accel_kernel(
     nu: float,
     mass: float,
     floor: float,
+    robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
+    robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion (1: the paper's)
     # outputs
     robot_acc: ti.types.ndarray(ndim=3),  # (B, n, 2)
 ):
@@ -92,7 +94,10 @@ def robot_accel_kernel(
         f += coverage_repulsion(r - vec2(r[0], 0.0), k_o, floor)
         f += coverage_repulsion(r - vec2(r[0], 1.0), k_o, floor)
         v = vec2(robot_vel[b, i, 0], robot_vel[b, i, 1])
-        tau = (f - nu * v) / mass  # eq:position controller
+        # eq:position controller; a position law of the controller adds its command u_i and may
+        # weigh the coverage term (not in the paper): τ = (c_i f_i + u_i - ν ṙ_i)/m
+        u = vec2(robot_cmd[b, i, 0], robot_cmd[b, i, 1])
+        tau = (robot_cover[b, i] * f + u - nu * v) / mass
         robot_acc[b, i, 0] = tau[0]
         robot_acc[b, i, 1] = tau[1]
 
@@ -101,7 +106,7 @@ def robot_accel(scenario, ws) -> None:
     rp = scenario.robot
     robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles,
                        scenario.obstacle.side / 2, rp.k_r, rp.k_o, rp.nu, rp.mass, rp.distance_floor,
-                       ws.robot_acc)
+                       ws.robot_cmd, ws.robot_cover, ws.robot_acc)
 
 
 @ti.kernel

@@ -11,7 +11,7 @@ import os
 import platform
 import subprocess
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any, Optional
@@ -32,6 +32,15 @@ LITTLE = 0.05
 #: "Over 90% evacuated": every cell's median above this.
 HIGH = 0.90
 PAPER_MS_PER_ITERATION = 40.0  # SPEC §11: MATLAB, N=250, n=16, 30×30, a 6-core 2018 laptop
+CONTROLLER = "controller"
+#: The order controllers are listed in; names not here follow, sorted.
+CONTROLLER_ORDER = ("none", "naive", "paper", "paper-nonadaptive", "herd", "paper-herd")
+#: The bootstrap interval of a median: resamples, confidence level, the Generator's seed.
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_LEVEL = 0.95
+BOOTSTRAP_SEED = 2000
+#: Two medians closer than this are tied (rates are fractions k/N: ties are exact, this absorbs round-off).
+RANK_TIE = 1e-9
 
 
 def column_of(axis_key: str) -> str:
@@ -490,6 +499,283 @@ def _obstacle_gaps(s: pd.DataFrame, obstacle_setups: list) -> tuple:
     return np.asarray(d), "mean of cell medians by setup — " + ", ".join(parts)
 
 
+# -- controllers compared -------------------------------------------------------------------------
+def controllers_vary(study: Study) -> bool:
+    """Whether the sweep's ``[axes]`` has ``controller`` with two values or more."""
+    return len(study.config.get("axes", {}).get(CONTROLLER, [])) >= 2
+
+
+def controller_order(names) -> list:
+    """``names`` (unique) in :data:`CONTROLLER_ORDER`, unknown names after them, sorted."""
+    names = list(dict.fromkeys(names))
+    known = [c for c in CONTROLLER_ORDER if c in names]
+    return known + sorted((c for c in names if c not in CONTROLLER_ORDER), key=str)
+
+
+def bootstrap_median_ci(samples, resamples: int = BOOTSTRAP_RESAMPLES, level: float = BOOTSTRAP_LEVEL,
+                        seed: int = BOOTSTRAP_SEED) -> tuple:
+    """Median and percentile-bootstrap interval of the median of each sample.
+
+    ``samples``: a sequence of 1-d arrays (non-finite values are dropped). Returns three arrays
+    ``(median, lo, hi)``, NaN where a sample has no finite value. Deterministic: the resampling of a
+    sample of size n uses ``numpy.random.default_rng([seed, n])``, so a sample's interval depends on
+    its values alone, not on the other samples. Vectorised over the samples of each size: with the
+    sample sorted and each resample's indices sorted, a resample is sorted too, and its median is
+    read off its middle index (or two), with no per-resample sort.
+    """
+    data = [np.asarray(x, float).ravel() for x in samples]
+    data = [x[np.isfinite(x)] for x in data]
+    med, lo, hi = (np.full(len(data), np.nan) for _ in range(3))
+    alpha = (1.0 - level) / 2
+    by_size: dict = {}
+    for i, x in enumerate(data):
+        if len(x):
+            by_size.setdefault(len(x), []).append(i)
+    for n, idx in by_size.items():
+        X = np.sort(np.stack([data[i] for i in idx]), axis=1)  # (C, n)
+        draws = np.sort(np.random.default_rng([seed, n]).integers(0, n, size=(resamples, n)), axis=1)
+        if n % 2:
+            boot = X[:, draws[:, n // 2]]  # (C, resamples)
+            m = X[:, n // 2]
+        else:
+            boot = 0.5 * (X[:, draws[:, n // 2 - 1]] + X[:, draws[:, n // 2]])
+            m = 0.5 * (X[:, n // 2 - 1] + X[:, n // 2])
+        q = np.quantile(boot, [alpha, 1.0 - alpha], axis=1)
+        med[idx], lo[idx], hi[idx] = m, q[0], q[1]
+    return med, lo, hi
+
+
+def rank_desc(values) -> np.ndarray:
+    """Ranks of ``values``, 1 = largest; ties (within :data:`RANK_TIE`) share the best of their
+    ranks and the next rank is skipped (1, 1, 3); NaN gets no rank (NaN)."""
+    v = np.asarray(values, float)
+    ok = np.isfinite(v)
+    out = np.full(len(v), np.nan)
+    out[ok] = [1 + int(np.sum(v[ok] > x + RANK_TIE)) for x in v[ok]]
+    return out
+
+
+def _slice_value(v: Any) -> Any:
+    """A cell's axis value as a slice key: None where the cell lacks the axis, lists as JSON."""
+    if isinstance(v, (list, tuple, dict, np.ndarray)):
+        return json.dumps(v.tolist() if isinstance(v, np.ndarray) else v)
+    return None if pd.isna(v) else v
+
+
+_SHORT = {"humans": "N", "robots": "n"}
+
+
+def slice_label(keys: list, values: tuple, drop: tuple = (), short: bool = False) -> str:
+    """``humans=250, robots=16`` (``short``: ``N=250, n=16``): the slice's axis values, leaving out
+    ``drop`` and missing ones."""
+    parts = [f"{_SHORT.get(k, k) if short else k}={_fmt(v)}" for k, v in zip(keys, values)
+             if k not in drop and v is not None]
+    return ", ".join(parts) or "all runs"
+
+
+@dataclass
+class ControllerPanel:
+    """One setup's slices for the figure: ``[slice, controller]`` arrays."""
+
+    setup: str
+    slices: list  # labels, the setup left out
+    controllers: list
+    median: np.ndarray  # (len(slices), len(controllers)), NaN where no run
+    lo: np.ndarray
+    hi: np.ndarray
+    rank: np.ndarray
+
+
+@dataclass
+class ControllerClaim:
+    """One paper claim measured on one controller's runs (over the other groups, if any)."""
+
+    controller: str
+    claim: str
+    verdict: str  # "holds" | "fails" | "partly" (holds in some groups) | "not testable"
+    held: int  # groups where it holds
+    tested: int  # groups where it was measured
+    detail: str  # "scope: verdict — measured" per group
+
+
+@dataclass
+class ControllerComparison:
+    """The controllers of a sweep compared slice by slice (a slice: one value of every other axis)."""
+
+    controllers: list  # display order
+    slice_keys: list  # the axis columns that make a slice
+    setups: list
+    table: pd.DataFrame  # one row per (slice, controller): slice, setup, slice keys, controller,
+    #                      cells, runs, median, lo, hi, rank
+    overall: pd.DataFrame  # one row per (setup, controller): slices, mean_rank, wins, mean_median, place
+    best: dict  # setup -> [controller, ...] (several when tied; empty when no complete slice)
+    panels: list  # ControllerPanel per setup
+    claims: list  # ControllerClaim per (controller, claim)
+    claim_texts: list  # the claims, in paper_claims' order
+    resamples: int = BOOTSTRAP_RESAMPLES
+    level: float = BOOTSTRAP_LEVEL
+    seed: int = BOOTSTRAP_SEED
+
+    def slice_rows(self) -> list:
+        """One dict per slice: label, setup, the slice's values and one entry per controller."""
+        rows: dict = {}
+        for r in self.table.to_dict("records"):
+            row = rows.setdefault(r["slice"], {"slice": r["slice"], "setup": r["setup"],
+                                               "values": {k: r[k] for k in self.slice_keys},
+                                               "by": {}})
+            row["by"][r["controller"]] = {k: r[k] for k in ("runs", "median", "lo", "hi", "rank")}
+        return list(rows.values())
+
+    def claim_matrix(self) -> list:
+        """One dict per claim: its text and {controller: ControllerClaim}."""
+        by = {(c.claim, c.controller): c for c in self.claims}
+        return [{"claim": t, "by": {c: by.get((t, c)) for c in self.controllers}}
+                for t in self.claim_texts]
+
+
+def controller_subset(study: Study, controller: str) -> Study:
+    """The study restricted to one controller's cells, without the controller axis."""
+    keep = [i for i, c in enumerate(study.config["cells"]) if c["values"].get(CONTROLLER) == controller]
+    ids = [study.config["cells"][i]["cell_id"] for i in keep]
+    config = dict(study.config)
+    config["axes"] = {k: v for k, v in study.config.get("axes", {}).items() if k != CONTROLLER}
+    config["cells"] = [study.config["cells"][i] for i in keep]
+    config["hashed"] = dict(study.config["hashed"],
+                            cells=[study.config["hashed"]["cells"][i] for i in keep])
+    runs = study.runs[study.runs["cell_id"].isin(ids)] if len(study.runs) else study.runs
+    curves = study.curves[study.curves["cell_id"].isin(ids)] if len(study.curves) else study.curves
+    cells = study.cells[study.cells["cell_id"].isin(ids)].reset_index(drop=True)
+    return replace(study, config=config, runs=runs.reset_index(drop=True),
+                   curves=curves.reset_index(drop=True),
+                   snapshots={k: v for k, v in study.snapshots.items() if k in ids}, cells=cells)
+
+
+_CLAIM_VERDICT = {"holds": "holds", "does not hold": "fails", "not covered": "not testable"}
+
+
+def controller_claims(study: Study, summary: pd.DataFrame, controllers: list) -> tuple:
+    """``paper_claims`` on each controller's runs: ([ControllerClaim], [claim text]). Where other
+    axes make groups (friction, ...), a claim "holds" for a controller if it holds in every group
+    where it was measured, "fails" if in none, "partly" otherwise."""
+    texts: list = []
+    out = []
+    for ctl in controllers:
+        sub = controller_subset(study, ctl)
+        claims = paper_claims(sub, summary[summary["cell_id"].isin(sub.cells["cell_id"])]
+                              .reset_index(drop=True))
+        by: dict = {}
+        for c in claims:
+            by.setdefault(c.claim, []).append(c)
+            if c.claim not in texts:
+                texts.append(c.claim)
+        for text, cs in by.items():
+            tested = [c for c in cs if c.verdict != "not covered"]
+            held = sum(c.verdict == "holds" for c in tested)
+            verdict = ("not testable" if not tested else "holds" if held == len(tested)
+                       else "fails" if held == 0 else "partly")
+            detail = "; ".join((f"{c.scope}: " if c.scope != "—" else "") +
+                               f"{_CLAIM_VERDICT[c.verdict]} — {c.measured}" for c in cs)
+            out.append(ControllerClaim(ctl, text, verdict, held, len(tested), detail))
+    return out, texts
+
+
+def controller_comparison(study: Study, summary: Optional[pd.DataFrame] = None,
+                          resamples: int = BOOTSTRAP_RESAMPLES, level: float = BOOTSTRAP_LEVEL,
+                          seed: int = BOOTSTRAP_SEED, claims: bool = True) -> Optional[ControllerComparison]:
+    """Each controller's median rate per slice, with its bootstrap interval and rank; the ranking
+    per setup over the complete slices; the paper's claims per controller. None unless the
+    controller axis varies.
+
+    A slice is one combination of every axis value but the controller's (an axis missing from a
+    cell counts as its own value). Within a slice the controllers are ranked by median (1 = best;
+    ties share the best rank, :func:`rank_desc`). Per setup, a controller's mean rank and wins
+    (slices where it ranks 1, ties included) are taken over the *complete* slices, where every
+    controller has a run, so that all mean ranks are over the same slices; the best controller of a
+    setup has the lowest mean rank, then the most wins, then the highest mean median; those still
+    equal are all named.
+    """
+    if not controllers_vary(study):
+        return None
+    keys = [column_of(k) for k in study.axis_keys if column_of(k) != CONTROLLER]
+    cells = with_primary(study, study.cells)
+    controllers = controller_order(cells[CONTROLLER].tolist())
+    setups = _setup_order(cells["setup"].tolist())
+    rates: dict = {}
+    if len(study.runs):
+        codes, ids = pd.factorize(study.runs["cell_id"])
+        order = np.argsort(codes, kind="stable")
+        parts = np.split(study.runs["evacuation_rate"].to_numpy(float)[order],
+                         np.cumsum(np.bincount(codes, minlength=len(ids)))[:-1])
+        rates = dict(zip(ids, parts))
+
+    # (slice values, controller) -> cell ids, in the order of the planned cells
+    members: dict = {}
+    setup_of: dict = {}
+    for rec in cells.to_dict("records"):
+        vals = tuple(_slice_value(rec.get(k)) for k in keys)
+        members.setdefault((vals, rec[CONTROLLER]), []).append(rec["cell_id"])
+        setup_of.setdefault(vals, rec["setup"])
+    slices = list(setup_of)
+
+    pairs = [(v, c) for v in slices for c in controllers]
+    samples = [np.concatenate([rates.get(cid, np.array([])) for cid in members.get(p, [])] or [np.array([])])
+               for p in pairs]
+    med, lo, hi = bootstrap_median_ci(samples, resamples=resamples, level=level, seed=seed)
+    C = len(controllers)
+    rank = np.concatenate([rank_desc(med[i:i + C]) for i in range(0, len(pairs), C)]) if pairs else med
+    table = pd.DataFrame([{
+        "slice": slice_label(keys, v), "setup": setup_of[v], **dict(zip(keys, v)), CONTROLLER: c,
+        "cells": len(members.get((v, c), [])),
+        "runs": int(np.isfinite(samples[i]).sum()),
+        "median": med[i], "lo": lo[i], "hi": hi[i], "rank": rank[i]}
+        for i, (v, c) in enumerate(pairs)])
+
+    overall_rows, best, panels = [], {}, []
+    for s in setups:
+        sl = [v for v in slices if setup_of[v] == s]
+        at = [slices.index(v) for v in sl]
+        M = med.reshape(len(slices), C)[at]
+        R = rank.reshape(len(slices), C)[at]
+        panels.append(ControllerPanel(s, [slice_label(keys, v, drop=("setup",), short=True) for v in sl],
+                                      controllers, M, lo.reshape(len(slices), C)[at],
+                                      hi.reshape(len(slices), C)[at], R))
+        complete = np.all(np.isfinite(R), axis=1)
+        Rc, Mc = R[complete], M[complete]
+        n = int(complete.sum())
+        mean_rank = Rc.mean(axis=0) if n else np.full(C, np.nan)
+        wins = (Rc == 1).sum(axis=0) if n else np.zeros(C, int)
+        mean_median = Mc.mean(axis=0) if n else np.full(C, np.nan)
+        key = [(mean_rank[j], -wins[j], -mean_median[j]) for j in range(C)]
+        place = [1 + sum(_before(key[k], key[j]) for k in range(C)) if n else np.nan for j in range(C)]
+        best[s] = [controllers[j] for j in range(C) if n and place[j] == 1]
+        for j, c in enumerate(controllers):
+            overall_rows.append({"setup": s, CONTROLLER: c, "slices": n, "slices_total": len(sl),
+                                 "mean_rank": float(mean_rank[j]), "wins": int(wins[j]),
+                                 "mean_median": float(mean_median[j]), "place": place[j]})
+    order = {"setup": setups.index, CONTROLLER: controllers.index}
+    overall = pd.DataFrame(overall_rows).sort_values(
+        ["setup", "place", CONTROLLER], kind="stable", na_position="last",
+        key=lambda col: col.map(order[col.name]) if col.name in order else col)
+    if claims:
+        if summary is None:
+            summary = cell_summary(study)
+        ctl_claims, texts = controller_claims(study, summary, controllers)
+    else:
+        ctl_claims, texts = [], []
+    return ControllerComparison(controllers, keys, setups, table, overall.reset_index(drop=True), best,
+                                panels, ctl_claims, texts, resamples, level, seed)
+
+
+def _before(a: tuple, b: tuple) -> bool:
+    """Whether key ``a`` ranks strictly before ``b`` (lexicographic, ties within RANK_TIE)."""
+    for x, y in zip(a, b):
+        if x < y - RANK_TIE:
+            return True
+        if x > y + RANK_TIE:
+            return False
+    return False
+
+
 # -- timings and provenance ----------------------------------------------------------------------
 def timings(study: Study, summary: pd.DataFrame) -> dict:
     runs = study.runs
@@ -598,7 +884,10 @@ def provenance(study: Study) -> dict:
     }
 
 
-def headline(study: Study, summary: pd.DataFrame, claims: list) -> dict:
+def headline(study: Study, summary: pd.DataFrame, claims: list,
+             comparison: Optional[ControllerComparison] = None) -> dict:
+    """The overview's numbers. Where the controller axis varies, ``controllers`` names the best
+    controller of each setup (``comparison``, computed here when not given); else it is None."""
     runs = study.runs
     rate = runs["evacuation_rate"].to_numpy(float) if len(runs) else np.array([])
     done = summary[summary["runs"] > 0]
@@ -620,4 +909,23 @@ def headline(study: Study, summary: pd.DataFrame, claims: list) -> dict:
         "claims_covered": len(covered),
         "claims_total": len(claims),
         "chance": chance_level(study),
+        "controllers": _best_controllers(study, summary, comparison),
     }
+
+
+def _best_controllers(study: Study, summary: pd.DataFrame,
+                      comparison: Optional[ControllerComparison]) -> Optional[list]:
+    if not controllers_vary(study):
+        return None
+    cmp = comparison or controller_comparison(study, summary, claims=False)
+    out = []
+    for s in cmp.setups:
+        names = cmp.best.get(s, [])
+        o = cmp.overall[(cmp.overall["setup"] == s) & cmp.overall[CONTROLLER].isin(names)]
+        first = o.iloc[0] if len(o) else None
+        out.append({"setup": s, "best": names,
+                    "mean_rank": float(first["mean_rank"]) if first is not None else float("nan"),
+                    "wins": int(first["wins"]) if first is not None else 0,
+                    "slices": int(first["slices"]) if first is not None else 0,
+                    "controllers": len(cmp.controllers)})
+    return out

@@ -185,6 +185,74 @@ def comparison_figure(cmp) -> Figure:
     return fig
 
 
+def plot_controller_intervals(ax: Axes, slices: Sequence[str], controllers: Sequence[str],
+                              median: np.ndarray, lo: np.ndarray, hi: np.ndarray, rank: np.ndarray,
+                              title: Optional[str] = None) -> Axes:
+    """Each controller's median rate per slice (x) with its interval as an error bar, the
+    controllers side by side within a slice; filled markers: rank 1 in the slice (ties included).
+    Arrays are ``[slice, controller]``, NaN where a controller has no run."""
+    C = max(1, len(controllers))
+    width = 0.8 / C
+    x = np.arange(len(slices))
+    for j, name in enumerate(controllers):
+        color = GROUP_COLORS[j % len(GROUP_COLORS)]
+        m, a, b = median[:, j], lo[:, j], hi[:, j]
+        ok = np.isfinite(m)
+        xs = x[ok] + (j - (C - 1) / 2) * width
+        ax.errorbar(xs, m[ok], yerr=np.vstack([m[ok] - a[ok], b[ok] - m[ok]]), fmt="none",
+                    ecolor=color, elinewidth=1.0, capsize=1.5, alpha=0.85)
+        top = ok & (rank[:, j] == 1)
+        ax.scatter(x[top] + (j - (C - 1) / 2) * width, m[top], s=16, color=color, zorder=3,
+                   edgecolors=color, linewidths=0.8)
+        rest = ok & (rank[:, j] != 1)
+        ax.scatter(x[rest] + (j - (C - 1) / 2) * width, m[rest], s=16, facecolors="white", zorder=3,
+                   edgecolors=color, linewidths=0.8)
+    for k in range(1, len(slices)):
+        ax.axvline(k - 0.5, color="#e4e7ec", linewidth=0.6, zorder=0)
+    ax.set_xticks(x)
+    ax.set_xticklabels(slices, rotation=90, fontsize=6.5)
+    ax.set_xlim(-0.6, len(slices) - 0.4)
+    ax.set_ylim(-0.02, 1.02)
+    ax.axhline(0.9, color="#999999", linewidth=0.8, linestyle=":")
+    ax.grid(axis="y", alpha=0.3)
+    ax.tick_params(axis="y", labelsize=8)
+    ax.set_ylabel("evacuation rate", fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax
+
+
+def controllers_figure(panels: Sequence, level: float = 0.95, per_row: int = 32) -> Figure:
+    """Controllers compared: one row per setup (a ``ControllerPanel``), long setups split into rows
+    of at most ``per_row`` slices."""
+    rows = []
+    for p in panels:
+        parts = max(1, -(-len(p.slices) // per_row))
+        for k in range(parts):
+            sl = slice(k * per_row, (k + 1) * per_row)
+            title = f"setup: {p.setup}" + (f" ({k + 1}/{parts})" if parts > 1 else "")
+            rows.append((p, sl, title))
+    widest = max((len(p.slices[sl]) for p, sl, _ in rows), default=1)
+    longest = max((len(s) for p in panels for s in p.slices), default=8)
+    row_h = 1.9 + 0.055 * longest  # the rotated slice labels below each panel
+    fig = Figure(figsize=(min(16.0, max(6.5, 0.42 * widest + 1.8)), row_h * len(rows) + 0.6),
+                 layout="constrained")
+    axes = fig.subplots(len(rows), 1, squeeze=False)
+    for ax, (p, sl, title) in zip(axes[:, 0], rows):
+        plot_controller_intervals(ax, p.slices[sl], p.controllers, p.median[sl], p.lo[sl], p.hi[sl],
+                                  p.rank[sl], title=title)
+    if panels:
+        names = panels[0].controllers
+        handles = [Line2D([], [], marker="o", linestyle="-", color=GROUP_COLORS[j % 10], markersize=5,
+                          label=name) for j, name in enumerate(names)]
+        handles.append(Line2D([], [], marker="o", linestyle="", color="#555555", markerfacecolor="white",
+                              markersize=5, label=f"median, {level:.0%} bootstrap interval "
+                                                  "(filled: best in the slice)"))
+        fig.legend(handles=handles, loc="outside upper center", ncols=min(7, len(handles)), fontsize=8,
+                   frameon=False)
+    return fig
+
+
 # -- snapshots -----------------------------------------------------------------------------------
 def plot_agents(ax: Axes, human_pos: np.ndarray, human_vel: np.ndarray, robot_pos: np.ndarray,
                 robot_theta: np.ndarray, nav_force: np.ndarray, obs_center: np.ndarray,

@@ -96,7 +96,8 @@ def build_context(study: analysis.Study, animate: bool = False) -> dict:
     figs: dict = {}
     notes: dict = {}
     have_runs = len(study.runs) > 0
-    headline = analysis.headline(study, summary, claims)
+    comparison = analysis.controller_comparison(study, summary)  # None unless the controller varies
+    headline = analysis.headline(study, summary, claims, comparison)
 
     if have_runs:
         figs["boxplot"] = figures.to_png_base64(
@@ -111,6 +112,9 @@ def build_context(study: analysis.Study, animate: bool = False) -> dict:
         cmp = analysis.group_comparison(study)
         if cmp is not None:
             figs["comparison"] = figures.to_png_base64(figures.comparison_figure(cmp))
+        if comparison is not None:
+            figs["controllers"] = figures.to_png_base64(
+                figures.controllers_figure(comparison.panels, level=comparison.level))
         bands = analysis.l2_bands(study)
         if any(bands.values()):
             figs["l2"] = figures.to_png_base64(
@@ -143,12 +147,30 @@ def build_context(study: analysis.Study, animate: bool = False) -> dict:
         "primary": {k: [analysis._fmt(v) for v in vals] for k, vals in pv.items()},
         "summary": rows,
         "claims": [c.__dict__ for c in claims],
+        "controllers": _controllers_context(comparison),
         "figs": figs,
         "notes": notes,
         "snapshots": snapshots,
         "timing": timing,
         "prov": analysis.provenance(study),
         "generated": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+
+
+def _controllers_context(cmp) -> dict | None:
+    """The "Controllers compared" section's values (None: no section)."""
+    if cmp is None:
+        return None
+    return {
+        "names": cmp.controllers,
+        "slice_keys": cmp.slice_keys,
+        "setups": cmp.setups,
+        "overall": cmp.overall.to_dict("records"),
+        "slices": cmp.slice_rows(),
+        "claims": [{"claim": row["claim"],
+                    "by": {c: (None if v is None else v.__dict__) for c, v in row["by"].items()}}
+                   for row in cmp.claim_matrix()],
+        "resamples": cmp.resamples, "level": cmp.level, "seed": cmp.seed,
     }
 
 

@@ -1,0 +1,229 @@
+"""The herding position law and arrows (not in the paper; docs/model.md, "Herding").
+
+Robots first spread by the coverage law (eq:position controller); from ``spread_time`` on, robot i
+takes its group — the not yet evacuated humans that it senses (within the sensing radius ξ) and for
+which it is the nearest robot (its Voronoi cell) — and goes to a herding point p_i:
+
+* collect (the group is spread out): δ behind the member farthest from its nearest safe location μ,
+  p_i = x_f + δ (x_f - μ)/|x_f - μ| (Lama & di Bernardo 2024, one herder per target);
+* drive (the group's rms radius R is below ``compact_radius``): δ + 2R behind the group's centre c,
+  p_i = c + (δ + 2R)(c - μ)/|c - μ| (Strömbom et al. 2014's driving position);
+
+by the spring u_i = k_p (p_i - r_i), capped at |u_i| <= ν v_max, added to the coverage repulsion
+weighted by ``coverage`` (kernels/robots.py). A robot with an empty group keeps the coverage law.
+
+Arrows ("herd" only): the force a robot's arrow exerts is its navigation kernel's, of fixed size, so
+the arrow points where the humans it reaches should accelerate: θ_i = ∠(v_g(r_i) - ū_i), with
+ū_i the K̄-weighted mean velocity of the humans around robot i and v_g the guiding velocity
+v_g(r) = v_guide (μ - r)/|μ - r| · min(1, |μ - r| / evac_radius): toward μ, slowing to rest
+inside the safe disc, where the arrows brake.
+
+Everything a robot uses it senses itself (its group, ū_i); the Voronoi cell needs only the
+positions of the neighbouring robots. One thread per run walks the humans once (a gather into the
+robot the human belongs to, serial within the run: deterministic).
+"""
+import math
+
+import taichi as ti
+
+from .. import runtime as rt
+from .robots import kbar
+
+vec2 = ti.math.vec2
+
+# columns of the per-run parameter rows (B, P): herd_parameters() fills them from HerdParams
+XI, DELTA, SPREAD_T, COMPACT, DONE_R, GAIN, VMAX, COVER, VGUIDE, HOLD_R, MIN_GROUP = range(11)
+N_PAR = 11
+# columns of the per-robot scratch (B, n, N_ACC)
+CNT, SX, SY, SXX, FAR_D, FAR_X, FAR_Y, WS, WVX, WVY = range(10)
+N_ACC = 10
+SPREAD, COLLECT, DRIVE, HOLD = 0, 1, 2, 3  # robot_mode values
+
+
+def herd_parameters(scenario, batch: int):
+    """(B, P) float64 rows of the herding parameters (every run the same here)."""
+    import numpy as np
+
+    h = scenario.herd
+    row = [h.sensing_radius, h.delta, h.spread_time, h.compact_radius,
+           h.done_fraction * scenario.evac_radius, h.gain, h.max_speed, h.coverage, h.guide_speed,
+           h.hold_fraction * scenario.evac_radius, h.min_group * scenario.humans]
+    return np.tile(np.asarray(row, np.float64), (batch, 1))
+
+
+@ti.func
+def nearest_safe(x, safe: ti.template()):
+    """The safe location μ nearest to x, and |x - μ|."""
+    mu = vec2(safe[0, 0], safe[0, 1])
+    d2 = (x - mu).dot(x - mu)
+    for s in range(1, safe.shape[0]):
+        m = vec2(safe[s, 0], safe[s, 1])
+        e2 = (x - m).dot(x - m)
+        if e2 < d2:
+            d2 = e2
+            mu = m
+    return mu, ti.sqrt(d2)
+
+
+@ti.func
+def behind(p, mu, dist):
+    """The point `dist` behind p as seen from μ: p + dist (p - μ)/|p - μ|."""
+    d = p - mu
+    n = d.norm()
+    out = p
+    if n > 0.0:
+        out = p + (dist / n) * d
+    return out
+
+
+@ti.func
+def spring_command(target, r, gain, cap):
+    """u = k_p (p - r), capped at |u| <= cap."""
+    u = gain * (target - r)
+    n = u.norm()
+    if n > cap:
+        u *= cap / n
+    return u
+
+
+@ti.func
+def guiding_velocity(r, safe: ti.template(), v_guide, evac_radius):
+    """v_g(r) = v_guide (μ - r)/|μ - r| min(1, |μ - r|/evac_radius), μ the nearest safe location."""
+    mu, d = nearest_safe(r, safe)
+    g = vec2(0.0, 0.0)
+    if d > 0.0:
+        g = (v_guide * ti.min(1.0, d / evac_radius) / d) * (mu - r)
+    return g
+
+
+@ti.func
+def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.template(),
+             safe: ti.template(), par: ti.template(), evac_radius, t, K_amp, K_width, K_radius,
+             nu, set_arrows: ti.template(), acc: ti.template(), robot_cmd: ti.template(),
+             robot_cover: ti.template(), robot_mode: ti.template(), robot_target: ti.template(),
+             robot_theta: ti.template(), robot_eta: ti.template(), human_reached: ti.template(),
+             b):
+    N, n = human_pos.shape[1], robot_pos.shape[1]
+    xi2 = par[b, XI] * par[b, XI]
+    kr2 = K_radius * K_radius
+    done_r = par[b, DONE_R]
+    for i in range(n):
+        for c in ti.static(range(N_ACC)):
+            acc[b, i, c] = 0.0
+    for j in range(N):
+        x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
+        v = vec2(human_vel[b, j, 0], human_vel[b, j, 1])
+        best = 0
+        bd2 = 0.0
+        for i in range(n):
+            d = x - vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
+            d2 = d.dot(d)
+            if i == 0 or d2 < bd2:
+                best = i
+                bd2 = d2
+            if d2 < kr2:  # the humans robot i's arrow reaches: its estimate of ū_i
+                w = kbar(d, K_amp, K_width, K_radius)
+                acc[b, i, WS] += w
+                acc[b, i, WVX] += w * v[0]
+                acc[b, i, WVY] += w * v[1]
+        if bd2 < kr2:
+            human_reached[b, j] = 1
+        mu, dmu = nearest_safe(x, safe)
+        if dmu > done_r and bd2 < xi2:  # not yet evacuated, sensed by its nearest robot
+            acc[b, best, CNT] += 1.0
+            acc[b, best, SX] += x[0]
+            acc[b, best, SY] += x[1]
+            acc[b, best, SXX] += x.dot(x)
+            if dmu > acc[b, best, FAR_D]:
+                acc[b, best, FAR_D] = dmu
+                acc[b, best, FAR_X] = x[0]
+                acc[b, best, FAR_Y] = x[1]
+    for i in range(n):
+        r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
+        cnt = acc[b, i, CNT]
+        mode = SPREAD
+        u = vec2(0.0, 0.0)
+        cover = 1.0
+        target = r
+        if t >= par[b, SPREAD_T]:
+            mode = HOLD
+            if cnt < ti.max(par[b, MIN_GROUP], 1.0):  # nothing worth a trip: hold the rim
+                mu, _d = nearest_safe(r, safe)
+                target = mu + par[b, HOLD_R] * vec2(1.0, 0.0)
+                if _d > 0.0:
+                    target = mu + (par[b, HOLD_R] / _d) * (r - mu)
+            else:
+                c = vec2(acc[b, i, SX], acc[b, i, SY]) / cnt
+                rms = ti.sqrt(ti.max(acc[b, i, SXX] / cnt - c.dot(c), 0.0))
+                if rms < par[b, COMPACT]:
+                    mode = DRIVE
+                    mu, _d = nearest_safe(c, safe)
+                    target = behind(c, mu, par[b, DELTA] + 2.0 * rms)
+                else:
+                    mode = COLLECT
+                    f = vec2(acc[b, i, FAR_X], acc[b, i, FAR_Y])
+                    mu, _d = nearest_safe(f, safe)
+                    target = behind(f, mu, par[b, DELTA])
+            u = spring_command(target, r, par[b, GAIN], nu * par[b, VMAX])
+            cover = par[b, COVER]
+        robot_cmd[b, i, 0] = u[0]
+        robot_cmd[b, i, 1] = u[1]
+        robot_cover[b, i] = cover
+        robot_mode[b, i] = mode
+        robot_target[b, i, 0] = target[0]
+        robot_target[b, i, 1] = target[1]
+        if ti.static(set_arrows):
+            ubar = vec2(0.0, 0.0)
+            if acc[b, i, WS] > 0.0:
+                ubar = vec2(acc[b, i, WVX], acc[b, i, WVY]) / acc[b, i, WS]
+            g = guiding_velocity(r, safe, par[b, VGUIDE], evac_radius) - ubar
+            if g.dot(g) > 0.0:
+                th = ti.atan2(g[1], g[0])
+                if th < 0.0:
+                    th += 2.0 * math.pi
+                robot_theta[b, i] = th
+            robot_eta[b, i] = 0.0
+
+
+def _make_herd_kernel(set_arrows: bool):
+    @ti.kernel
+    def herd_kernel(
+        human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+        human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
+        robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
+        safe: ti.types.ndarray(ndim=2),  # (S, 2)
+        par: ti.types.ndarray(ndim=2),  # (B, N_PAR) herd_parameters
+        evac_radius: float,
+        t: float,
+        K_amp: float, K_width: float, K_radius: float,
+        nu: float,
+        # outputs
+        acc: ti.types.ndarray(ndim=3),  # (B, n, N_ACC) scratch: the robots' group sums
+        robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) force command u_i
+        robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion
+        robot_mode: ti.types.ndarray(ndim=2),  # (B, n) int32: SPREAD, COLLECT, DRIVE, IDLE
+        robot_target: ti.types.ndarray(ndim=3),  # (B, n, 2) herding point (r_i when none)
+        robot_theta: ti.types.ndarray(ndim=2),  # (B, n) arrows (set_arrows only)
+        robot_eta: ti.types.ndarray(ndim=2),  # (B, n) zeroed (set_arrows only)
+        human_reached: ti.types.ndarray(ndim=2),  # (B, N) int32: 1 once within K_radius of a robot
+    ):
+        ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
+        for b in range(human_pos.shape[0]):
+            herd_run(human_pos, human_vel, robot_pos, safe, par, evac_radius, t, K_amp, K_width,
+                     K_radius, nu, set_arrows, acc, robot_cmd, robot_cover, robot_mode,
+                     robot_target, robot_theta, robot_eta, human_reached, b)
+
+    return herd_kernel
+
+
+_herd_kernels = {True: _make_herd_kernel(True), False: _make_herd_kernel(False)}
+
+
+def herd(scenario, ws, t: float, set_arrows: bool) -> None:
+    """Launcher: the herding command (and, with set_arrows, the arrows) of every robot at time t."""
+    rp = scenario.robot
+    _herd_kernels[bool(set_arrows)](
+        ws.human_pos, ws.human_vel, ws.robot_pos, ws.safe, ws.herd_par, scenario.evac_radius, t,
+        rp.K_amplitude, rp.K_width, rp.K_radius, rp.nu,
+        ws.herd_acc, ws.robot_cmd, ws.robot_cover, ws.robot_mode, ws.robot_target,
+        ws.robot_theta, ws.robot_eta, ws.human_reached)
