@@ -8,7 +8,10 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import fields
 from typing import Optional, Sequence
+
+from .params import HerdParams
 
 
 class _Parser(argparse.ArgumentParser):
@@ -22,7 +25,10 @@ def _add_run(sub) -> None:
     p.add_argument("--robots", type=int, default=None, help="n (default 16)")
     p.add_argument("--setup", default=None, help="none | static | dynamic (default none)")
     p.add_argument("--controller", default=None,
-                   help="paper | paper-nonadaptive | naive | none (or a registered one)")
+                   help="paper | paper-nonadaptive | naive | none | herd | paper-herd (or a "
+                        "registered one)")
+    p.add_argument("--contact", default=None,
+                   help="obstacle contact: paper (the explicit step) | stable (G2 sub-stepped)")
     p.add_argument("--runs", type=int, default=1, help="B, runs in the batch (default 1)")
     p.add_argument("--seed", type=int, default=0, help="base seed S; run k uses (S, k)")
     p.add_argument("--friction", type=float, default=None, help="human friction γ (default 0)")
@@ -34,6 +40,10 @@ def _add_run(sub) -> None:
     p.add_argument("--arch", default=None, help="cpu | cuda | ...")
     p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
     p.add_argument("--config", default=None, help="a scenario TOML file; options override it")
+    herd = p.add_argument_group("herding (controllers herd, paper-herd; the [herd] table)")
+    for f in fields(HerdParams):
+        herd.add_argument(_herd_option(f.name), dest=f"herd_{f.name}", type=float, default=None,
+                          metavar="X", help=f"herd.{f.name} (default {f.default})")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_run)
     try:  # trajectory and animation output (issue 6), when that module is present
@@ -48,12 +58,21 @@ def _scenario_from_args(args):
     from .config import load_toml, scenario_from_dict
 
     d = load_toml(args.config) if args.config else {}
-    for key in ("humans", "robots", "setup", "controller", "friction", "T", "dt", "grid",
-                "velocity", "precision", "arch"):
+    for key in ("humans", "robots", "setup", "controller", "contact", "friction", "T", "dt",
+                "grid", "velocity", "precision", "arch"):
         v = getattr(args, key)
         if v is not None:
             d[key] = v
+    herd = {f.name: getattr(args, f"herd_{f.name}") for f in fields(HerdParams)
+            if getattr(args, f"herd_{f.name}", None) is not None}
+    if herd:
+        d["herd"] = {**d.get("herd", {}), **herd}
     return scenario_from_dict(d)
+
+
+def _herd_option(name: str) -> str:
+    """--sensing-radius for herd.sensing_radius; --herd-gain for herd.gain (not the paper's gains)."""
+    return "--herd-gain" if name == "gain" else "--" + name.replace("_", "-")
 
 
 def cmd_run(args) -> int:
@@ -81,6 +100,8 @@ def cmd_run(args) -> int:
             "safeguard_events": [int(x) for x in res.safeguard_events],
             "eta_max_raw": [float(x) for x in res.eta_max_raw],
             "nonfinite": [bool(x) for x in res.nonfinite],
+            "peak_speed": [float(x) for x in res.peak_speed],
+            "kinetic_energy": [float(x) for x in res.kinetic_energy],
             "seed": args.seed,
             "runs": args.runs,
             "seconds": seconds,
@@ -88,12 +109,16 @@ def cmd_run(args) -> int:
         }
         sys.stdout.write(json.dumps(out) + "\n")
     else:
+        import numpy as np
+
         se = rate.std(ddof=1) / len(rate) ** 0.5 if len(rate) > 1 else float("nan")
         print(f"{s.controller} controller, N={s.humans}, n={s.robots}, setup={s.setup}, "
-              f"γ={s.friction}, T={s.T}, {args.runs} run(s), seed {args.seed}")
+              f"γ={s.friction}, contact={s.contact}, T={s.T}, {args.runs} run(s), seed {args.seed}")
         print(f"evacuation rate: mean {rate.mean():.3f} ± {se:.3f} (s.e.), "
               f"min {rate.min():.3f}, max {rate.max():.3f}")
         print(f"final L2 error:  mean {l2.mean():.4f}, min {l2.min():.4f}, max {l2.max():.4f}")
+        print(f"peak human speed: median {float(np.median(res.peak_speed)):.3f}; mean kinetic "
+              f"energy {res.kinetic_energy.mean():.4f}")
         if res.nonfinite.any():
             print(f"warning: {int(res.nonfinite.sum())} run(s) saw NaN/inf")
         print(f"seconds: {seconds:.2f} ({seconds / (args.runs * s.steps) * 1e3:.3f} ms per "

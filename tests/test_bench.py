@@ -1,7 +1,11 @@
 """`taichi-evac bench`: a tiny run (one size, one repeat) writes well-formed JSON records (their
-fields, not their timings), and bad arguments exit 2 with one line on stderr."""
+fields, not their timings), and bad arguments exit 2 with one line on stderr; the machine record
+names the SIMD width and the git commit; --compare prints new/old per configuration; --peer
+without JuPedSim prints one skip line."""
 import json
 import math
+import re
+import sys
 
 import pytest
 
@@ -29,6 +33,33 @@ def test_machine_record(records):
                 "taichi_evac"):
         assert m.get(key) not in (None, ""), f"machine record lacks {key}"
     assert isinstance(m["cores"], int) and m["cores"] >= 1
+    assert (m["simd_f32_lanes"], m["simd_flag"]) in [(v, k) for k, v in bench.SIMD_FLAGS] + [
+        (None, None)]
+    if sys.platform.startswith("linux") and bench.cpu_flags() is not None:
+        assert m["simd_f32_lanes"] in (4, 8, 16), "Linux: /proc/cpuinfo has flags"
+    assert "git_commit" in m and "git_dirty" in m
+    if m["git_commit"] is None:
+        assert m["git_dirty"] is None
+    else:
+        assert re.fullmatch(r"[0-9a-f]{4,40}", m["git_commit"]), m["git_commit"]
+        assert isinstance(m["git_dirty"], bool)
+
+
+def test_simd_width_from_flags(tmp_path):
+    assert bench.simd_width(["fpu", "sse", "sse2", "avx", "avx2", "avx512f"]) == (16, "avx512f")
+    assert bench.simd_width(["sse", "sse2", "avx", "avx2", "fma"]) == (8, "avx2")
+    assert bench.simd_width(["sse", "sse2"]) == (4, "sse2")
+    assert bench.simd_width(["fp", "asimd", "aes"]) == (4, "asimd")
+    assert bench.simd_width([]) == (None, None)
+    f = tmp_path / "cpuinfo"
+    f.write_text("processor\t: 0\nmodel name\t: X\nflags\t\t: fpu sse sse2 avx2\n\n"
+                 "processor\t: 1\nflags\t\t: fpu\n")
+    assert bench.cpu_flags(str(f)) == {"fpu", "sse", "sse2", "avx2"}
+    assert bench.cpu_flags(str(tmp_path / "none")) is None
+
+
+def test_git_revision_outside_a_checkout(tmp_path):
+    assert bench.git_revision(str(tmp_path)) == (None, None)
 
 
 def test_timing_records(records):
@@ -92,3 +123,168 @@ def test_arch_cuda_runs_or_says_why(tmp_path, capsys):
         assert all(r["arch"] == "cuda" for r in recs if r["record"] == "timing")
     else:
         assert rc == 2 and "cuda" in err[-1] and err[-1].startswith("taichi-evac bench: error:")
+
+
+# ----------------------------------------------------------------------------- --compare
+def _timing(kernel, impl, N, B, median_s, precision="f32", threads=2, **extra):
+    return dict(record="timing", kernel=kernel, impl=impl, N=N, n=bench.ROBOTS, B=B,
+                precision=precision, arch="cpu", threads=threads, median_s=median_s,
+                iqr_s=median_s / 10, per_run_s=median_s / B, **extra)
+
+
+def _machine(commit):
+    return dict(record="machine", cpu="Test CPU", cores=2, threads=2, simd_f32_lanes=8,
+                simd_flag="avx2", git_commit=commit, git_dirty=False, taichi_evac="0.1.0")
+
+
+def _compare_lines(out):
+    """{(kernel, impl, N, B, precision): (old ms, new ms, ratio)} from the --compare table."""
+    rows = {}
+    for line in out.splitlines():
+        f = line.split()
+        if len(f) == 11 and f[2].isdigit():
+            rows[(f[0], f[1], int(f[2]), int(f[3]), f[4])] = tuple(map(float, f[8:11]))
+    return rows
+
+
+def test_compare_two_files(tmp_path, capsys):
+    old = [_machine("aaaaaaa"),
+           _timing("step", "taichi", 50, 1, 2e-3),
+           _timing("step", "taichi", 50, 128, 4e-2),
+           _timing("step", "numpy", 50, 1, 8e-3, threads=1),
+           _timing("pair_forces", "taichi", 50, 1, 1e-4),        # only in old
+           _timing("step", "taichi", 50, 1, 9.0, precision="f64"),  # other precision
+           _timing("step_static", "taichi", 50, 1, 1e-3, setup="static")]
+    new = [_machine("bbbbbbb"),
+           _timing("step", "taichi", 50, 1, 1e-3),
+           _timing("step", "taichi", 50, 128, 6e-2),
+           _timing("step", "numpy", 50, 1, 8e-3, threads=1),
+           _timing("step", "taichi", 50, 1, 1e-3, threads=1),     # only in new: other threads
+           _timing("step_static", "taichi", 50, 1, 5e-4, setup="static"),
+           dict(record="peer", kernel="jupedsim_sfm_step", impl="jupedsim", N=50, n=0, B=1,
+                precision="f64", arch="cpu", threads=1, median_s=1e-4, setup="room")]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    (tmp_path / "new.json").write_text(json.dumps(new))
+    rc = main(["bench", "--compare", str(tmp_path / "old.json"), str(tmp_path / "new.json")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    rows = _compare_lines(out)
+    assert rows[("step", "taichi", 50, 1, "f32")] == (2.0, 1.0, 0.5)
+    assert rows[("step", "taichi", 50, 128, "f32")] == (40.0, 60.0, 1.5)
+    assert rows[("step", "numpy", 50, 1, "f32")] == (8.0, 8.0, 1.0)
+    assert rows[("step_static", "taichi", 50, 1, "f32")] == (1.0, 0.5, 0.5)
+    assert len(rows) == 4, out
+    only = [ln for ln in out.splitlines() if ln.startswith("only in")]
+    assert sorted(only) == sorted([
+        "only in old: pair_forces taichi N=50 n=16 B=1 f32 cpu threads=2",
+        "only in old: step taichi N=50 n=16 B=1 f64 cpu threads=2",
+        "only in new: step taichi N=50 n=16 B=1 f32 cpu threads=1",
+        "only in new: jupedsim_sfm_step jupedsim N=50 n=0 B=1 f64 cpu threads=1 setup=room"]), out
+    assert "git aaaaaaa" in out and "git bbbbbbb" in out and "8 f32 lanes (avx2)" in out
+
+
+def test_compare_against_this_run(tmp_path, capsys, monkeypatch):
+    """Measure now (the spawned measurement replaced by fixed records), then compare with OLD."""
+    seen = []
+
+    def fake_measure(cfg):
+        seen.append(cfg)
+        return [_timing("robot_controller", "taichi", 20, 1, 3e-4, threads=1),
+                _timing("robot_controller", "numpy", 20, 1, 2e-3, threads=1)]
+
+    monkeypatch.setattr(bench, "_in_spawned_process", fake_measure)
+    old = [_machine("aaaaaaa"),
+           _timing("robot_controller", "taichi", 20, 1, 1e-4, threads=1),
+           _timing("robot_controller", "taichi", 999, 1, 1e-4, threads=1)]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    rc = main(["bench", "--humans", "20", "--runs", "1", "--repeats", "1", "--precision", "f32",
+               "--kernels", "robot_controller", "--threads", "1",
+               "--json", str(tmp_path / "new.json"), "--compare", str(tmp_path / "old.json")])
+    out = capsys.readouterr().out
+    assert rc == 0 and len(seen) == 1 and seen[0]["humans"] == (20,)
+    assert json.loads((tmp_path / "new.json").read_text())[0]["record"] == "machine"
+    rows = _compare_lines(out)
+    assert rows == {("robot_controller", "taichi", 20, 1, "f32"): (0.1, 0.3, 3.0)}, out
+    assert "only in old: robot_controller taichi N=999 n=16 B=1 f32 cpu threads=1" in out
+    assert "only in new: robot_controller numpy N=20 n=16 B=1 f32 cpu threads=1" in out
+
+
+def test_compare_real_records_match_themselves(records, tmp_path, capsys):
+    (tmp_path / "a.json").write_text(json.dumps(records))
+    assert main(["bench", "--compare", str(tmp_path / "a.json"), str(tmp_path / "a.json")]) == 0
+    out = capsys.readouterr().out
+    rows = _compare_lines(out)
+    assert len(rows) == sum(r["record"] == "timing" for r in records)
+    assert all(ratio == 1.0 for _, _, ratio in rows.values()) and "only in" not in out
+
+
+@pytest.mark.parametrize("content, what", [("{not json", "not JSON"), ('{"a": 1}', "list")])
+def test_compare_bad_file_exits_2(tmp_path, capsys, content, what):
+    (tmp_path / "old.json").write_text(content)
+    rc = main(["bench", "--compare", str(tmp_path / "old.json"), str(tmp_path / "old.json")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and what in err and len(err.splitlines()) == 1, err
+
+
+# ----------------------------------------------------------------------------- --peer
+def test_peer_without_jupedsim_prints_skip_line(monkeypatch, capsys, tmp_path):
+    monkeypatch.setitem(sys.modules, "jupedsim", None)  # `import jupedsim` raises ImportError
+    cfgs = []
+    monkeypatch.setattr(bench, "_in_spawned_process", lambda cfg: cfgs.append(cfg) or [
+        _timing("robot_controller", "taichi", 20, 1, 1e-4)])
+    rc = main(["bench", "--peer", "jupedsim", "--humans", "20", "--runs", "1", "--repeats", "1",
+               "--precision", "f32", "--kernels", "robot_controller", "--no-numpy",
+               "--json", str(tmp_path / "b.json")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    skip = [ln for ln in out.splitlines() if ln.startswith("peer jupedsim: skipped")]
+    assert len(skip) == 1 and "import jupedsim failed" in skip[0], out
+    assert len(cfgs) == 1 and not cfgs[0].get("peer_humans"), "no B = 1 step for a skipped peer"
+    recs = json.loads((tmp_path / "b.json").read_text())
+    assert not [r for r in recs if r["record"] == "peer"]
+
+
+def test_peer_table_and_join(capsys):
+    recs = [_timing("step_static", "taichi", 50, 1, 2e-3, setup="static"),
+            dict(record="peer", peer="jupedsim", kernel="jupedsim_sfm_step", impl="jupedsim",
+                 version="9.9", N=50, n=0, B=1, precision="f64", arch="cpu", threads=1,
+                 median_s=1e-4, iqr_s=1e-5, dt=0.01, room_side_m=10.0, agents_end=50),
+            dict(record="peer", peer="jupedsim", kernel="jupedsim_sfm_step", impl="jupedsim",
+                 version="9.9", N=250, n=0, B=1, precision="f64", arch="cpu", threads=1,
+                 median_s=1e-3, iqr_s=1e-5, dt=0.01, room_side_m=15.8, agents_end=250)]
+    bench.join_peer(recs[1:], recs)
+    assert recs[1]["taichi_evac_step_s"] == 2e-3
+    assert recs[1]["peer_over_taichi_evac"] == pytest.approx(0.05)
+    assert recs[2]["taichi_evac_step_s"] is None and recs[2]["peer_over_taichi_evac"] is None
+    bench.print_peer(recs)
+    out = capsys.readouterr().out
+    assert "JuPedSim 9.9 SocialForceModel" in out
+    line50 = next(ln for ln in out.splitlines() if ln.split()[:1] == ["50"])
+    assert line50.split()[2:] == ["0.100", "0.010", "2.000", "0.05x"], line50
+
+
+def test_jupedsim_peer_measures_if_installed():
+    jps = pytest.importorskip("jupedsim")
+    (r,) = bench.measure_jupedsim(jps, (20,), repeats=1)
+    assert (r["record"], r["N"], r["B"], r["dt"], r["room_side_m"]) == ("peer", 20, 1, 0.01, 10.0)
+    assert math.isfinite(r["median_s"]) and r["median_s"] > 0
+    assert r["agents_end"] == 20, "no agent reaches the exit while timed"
+
+
+def test_peer_end_to_end(tmp_path, capsys):
+    """--peer jupedsim for real: taichi-evac's B = 1 static step beside JuPedSim's (or the skip)."""
+    rc = main(["bench", "--peer", "jupedsim", "--humans", "24", "--runs", "1", "--repeats", "1",
+               "--precision", "f32", "--kernels", "robot_controller", "--no-numpy",
+               "--json", str(tmp_path / "b.json")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    recs = json.loads((tmp_path / "b.json").read_text())
+    if "peer jupedsim: skipped" in out:
+        assert not [r for r in recs if r["record"] == "peer"]
+        return
+    ours = [r for r in recs if r.get("kernel") == "step_static"]
+    (peer,) = [r for r in recs if r["record"] == "peer"]
+    assert len(ours) == 1 and (ours[0]["B"], ours[0]["N"], ours[0]["setup"]) == (1, 24, "static")
+    assert peer["taichi_evac_step_s"] == ours[0]["median_s"] > 0
+    assert peer["peer_over_taichi_evac"] == pytest.approx(peer["median_s"] / ours[0]["median_s"])
+    assert "jupedsim/taichi-evac" in out

@@ -5,9 +5,11 @@ import pytest
 
 from conftest import SEEDS, close, dtype_of
 from taichi_evac import Scenario, Simulator
+from taichi_evac.params import HerdParams
 from taichi_evac import reference as ref
 from taichi_evac.kernels import control as kc
 from taichi_evac.kernels import fields as kf
+from taichi_evac.kernels import herd as kherd
 from taichi_evac.kernels import humans as kh
 from taichi_evac.kernels import integrate as ki
 from taichi_evac.kernels import robots as kr
@@ -215,12 +217,20 @@ def test_integrate_walls(precision, seed):
         close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what="vel")
 
 
-@pytest.mark.parametrize("controller", ["paper", "naive", "none"])
-@pytest.mark.parametrize("setup", ["none", "dynamic"])
-def test_whole_step_matches_reference(precision, controller, setup):
-    """A few whole iterations of the batched simulator against the reference step, run by run."""
+_CONTROLLERS = ("paper", "paper-nonadaptive", "naive", "none", "herd", "paper-herd")
+
+
+@pytest.mark.parametrize("controller,setup,contact", [
+    *((c, setup, "paper") for c in _CONTROLLERS for setup in ("none", "dynamic")),
+    ("paper", "dynamic", "stable"), ("herd", "dynamic", "stable"),  # contact is controller-blind
+])
+def test_whole_step_matches_reference(precision, controller, setup, contact):
+    """A few whole iterations of the batched simulator against the reference step, run by run,
+    for every built-in controller (the reference has each behind the same interface). The herd's
+    spread phase ends after the first step, so both of its phases are compared."""
     s = Scenario(humans=60, robots=6, setup=setup, controller=controller, precision=precision,
-                 human=Scenario().human.__class__(friction=0.2))
+                 contact=contact, human=Scenario().human.__class__(friction=0.2),
+                 herd=HerdParams(spread_time=0.1, min_group=0.05))
     steps = 4 if precision == "f64" else 2
     sim = Simulator(s, runs=2, seed=3)
     sim.step(steps)
@@ -267,3 +277,102 @@ def test_safeguard_matches_reference(precision, seed):
         close(ws.human_pos[b], x, precision, what=f"pos seed {seed}")
         np.testing.assert_array_equal(ws.human_vel[b], v)
         assert not ref.inside_squares(ws.human_pos[b], ws.obs_next[b], s.obstacle.side).any()
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_robot_accel_with_command(precision, seed):
+    """τ = (c f + u - ν ṙ)/m with a controller's command u and coverage weight c."""
+    sim = _sim(precision, setup="static", robots=9)
+    _random_state(sim, seed)
+    s, ws = sim.scenario, sim.ws
+    rng = np.random.default_rng(seed + 9)
+    ws.robot_cmd[:] = (0.2 * rng.standard_normal(ws.robot_cmd.shape)).astype(ws.dtype)
+    ws.robot_cover[:] = rng.random(ws.robot_cover.shape).astype(ws.dtype)
+    sim.obstacle_centers()
+    kr.robot_accel(s, ws)
+    for b in range(ws.batch):
+        want = ref.robot_accel(ws.robot_pos[b].astype(float), ws.robot_vel[b].astype(float),
+                               ws.obs_center[b].astype(float), s.robot, s.obstacle.side,
+                               cmd=ws.robot_cmd[b].astype(float),
+                               cover=ws.robot_cover[b].astype(float))
+        close(ws.robot_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
+
+
+def _herd_state(sim, seed):
+    """A crowd in clumps around the room, robots scattered, humans moving: every herding mode."""
+    rng = np.random.default_rng(seed)
+    ws, dt = sim.ws, sim.ws.dtype
+    B, N, n = ws.human_pos.shape[0], ws.human_pos.shape[1], ws.robot_pos.shape[1]
+    centres = rng.random((B, 4, 2))
+    spread = np.array([0.01, 0.03, 0.08, 0.2])
+    k = rng.integers(0, 4, (B, N))
+    pos = centres[np.arange(B)[:, None], k] + spread[k][..., None] * rng.standard_normal((B, N, 2))
+    ws.human_pos[:] = np.clip(pos, 0, 1).astype(dt)
+    ws.human_vel[:] = (0.05 * rng.standard_normal(ws.human_vel.shape)).astype(dt)
+    ws.robot_pos[:] = rng.random((B, n, 2)).astype(dt)
+    ws.robot_theta[:] = (2 * np.pi * rng.random((B, n))).astype(dt)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("set_arrows", [True, False])
+@pytest.mark.parametrize("t", [0.0, 12.0])
+def test_herd_command(precision, seed, set_arrows, t):
+    """The herding law (groups, modes, herding points, spring, arrows) against the reference."""
+    h = HerdParams(min_group=0.02, compact_radius=0.06, sensing_radius=0.35)
+    sim = _sim(precision, humans=150, robots=8, controller="herd", herd=h)
+    _herd_state(sim, seed)
+    s, ws = sim.scenario, sim.ws
+    th0 = ws.robot_theta.copy()
+    kherd.herd(s, ws, t, set_arrows=set_arrows)
+    modes = set()
+    for b in range(ws.batch):
+        want = ref.herd_command(ws.human_pos[b].astype(float), ws.human_vel[b].astype(float),
+                                ws.robot_pos[b].astype(float), th0[b].astype(float), t, s,
+                                set_arrows=set_arrows)
+        what = f"seed {seed} run {b}"
+        np.testing.assert_array_equal(ws.robot_mode[b], want["mode"], err_msg=what)
+        np.testing.assert_array_equal(ws.human_reached[b].astype(bool), want["reached"],
+                                      err_msg=what)
+        close(ws.robot_target[b], want["target"], precision, what=what)
+        close(ws.robot_cmd[b], want["cmd"], precision, scale=0.2, what=what)
+        close(ws.robot_cover[b], want["cover"], precision, what=what)
+        d = np.angle(np.exp(1j * (ws.robot_theta[b] - want["theta"])))
+        close(d, np.zeros_like(d), precision, scale=10, what=f"theta {what}")
+        modes |= set(want["mode"].tolist())
+    assert modes == ({0} if t < s.herd.spread_time else {1, 2, 3}), modes
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_stable_contact_move(precision, seed):
+    """contact = "stable": the sub-stepped move near moving squares against the reference."""
+    sim = _sim(precision, setup="dynamic", humans=300, contact="stable")
+    ws, s = sim.ws, sim.scenario
+    rng = np.random.default_rng(seed)
+    t = 4.3
+    from taichi_evac.kernels import obstacles as ko
+    ko.obstacle_centers(s, ws, t, ws.obs_center)
+    ko.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
+    c = ws.obs_center[:, rng.integers(0, 5, 300)]  # humans around the squares, and far away
+    near = c + rng.uniform(-0.07, 0.07, c.shape)
+    far = rng.random(c.shape)
+    ws.human_pos[:] = np.where(rng.random(c.shape[:2])[..., None] < 0.7, near, far).astype(ws.dtype)
+    for b in range(ws.batch):  # start outside the squares, as the simulator keeps them
+        inside = ref.inside_squares(ws.human_pos[b], ws.obs_center[b], s.obstacle.side).any(-1)
+        ws.human_pos[b, inside] = ws.obs_center[b, 0] + s.obstacle.side
+    ws.human_vel[:] = (0.3 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
+    ws.human_acc[:] = (0.05 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
+    x0, v0, a0 = ws.human_pos.copy(), ws.human_vel.copy(), ws.human_acc.copy()
+    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    ki.integrate_humans_stable_kernel(
+        ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_next, 5,
+        s.obstacle.side / 2, t, s.dt, s.obstacle.amplitude, s.obstacle.omega,
+        s.obstacle.g2_strength, s.obstacle.g2_range, s.obstacle.g2_floor,
+        s.obstacle.contact_substeps, events)
+    for b in range(ws.batch):
+        st = {k: getattr(ws, k)[b].astype(x0.dtype) for k in ("obs_center0", "obs_dir")}
+        x, v = ref.stable_contact(x0[b], v0[b], a0[b], st, t, s)
+        x, v = ref.reflect_walls(x, v)
+        x, v, ev = ref.safeguard(x, v, ws.obs_next[b].astype(x.dtype), s.obstacle.side)
+        # the sub-steps accumulate rounding near the stiff squares: a few more ulps in f32
+        close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
+        close(ws.human_vel[b], v, precision, scale=10 * np.abs(v).max(), what=f"vel seed {seed}")

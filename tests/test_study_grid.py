@@ -170,3 +170,19 @@ def test_combination_of_two_valid_axis_values_rejected_names_the_cell():
     with pytest.raises(ConfigError, match=r"cell \(velocity=linear, arch=cuda\): velocity"):
         parse_sweep({"name": "t", "seeds": 1,
                      "axes": {"velocity": ["kernel", "linear"], "arch": ["cpu", "cuda"]}})
+
+
+def test_exclude_drops_matching_cells():
+    from taichi_evac.study.grid import parse_sweep
+
+    sw = parse_sweep({"name": "x", "seeds": 1, "axes": {"setup": ["none", "static"],
+                                                          "contact": ["paper", "stable"]},
+                      "exclude": [{"setup": "none", "contact": "stable"}]})
+    assert [dict(c.values) for c in sw.cells] == [
+        {"setup": "none", "contact": "paper"}, {"setup": "static", "contact": "paper"},
+        {"setup": "static", "contact": "stable"}]
+    for bad, msg in [([{"humans": 5}], "exclude.humans: not an axis"),
+                     ({"setup": "none"}, "exclude: expected a list")]:
+        with pytest.raises(ConfigError, match=msg):
+            parse_sweep({"name": "x", "seeds": 1, "axes": {"setup": ["none", "static"]},
+                         "exclude": bad})

@@ -109,3 +109,155 @@ def wrap_angle(theta):
     two_pi = 2 * np.pi
     out = np.mod(th, two_pi)
     return np.where(out >= two_pi, out - two_pi, out).astype(th.dtype, copy=False)  # mod can round up to 2π
+
+
+# ----------------------------------------------------------------------------- herding
+def herd_command(human_pos, human_vel, robot_pos, robot_theta, t: float, scenario: Scenario,
+                 set_arrows: bool = True) -> dict:
+    """The herding position law and arrows (not in the paper; docs/model.md, "Herding").
+
+    Inputs at time t: human_pos, human_vel (N, 2), robot_pos (n, 2), robot_theta (n,).
+    Returns cmd (n, 2) the spring force u_i, cover (n,) the coverage weight, mode (n,) int
+    (0 spread, 1 collect, 2 drive, 3 hold), target (n, 2), theta (n,) the arrows (robot_theta
+    unchanged without set_arrows), reached (N,) bool: within K_radius of some robot.
+    """
+    x = np.asarray(human_pos)
+    ft = x.dtype
+    v = np.asarray(human_vel, ft)
+    r = np.asarray(robot_pos, ft)
+    th = np.array(robot_theta, dtype=ft)
+    h, rp = scenario.herd, scenario.robot
+    mus = np.asarray(scenario.safe_locations, ft).reshape(-1, 2)
+    n = len(r)
+
+    def nearest_safe(p):  # (P, 2) -> μ (P, 2), |p - μ| (P,); ties: the first
+        d2 = np.sum((p[:, None, :] - mus[None]) ** 2, axis=-1)
+        k = np.argmin(d2, axis=1)
+        return mus[k], np.sqrt(d2[np.arange(len(p)), k])
+
+    diff = x[:, None, :] - r[None, :, :]  # (N, n, 2)
+    d2 = np.sum(diff * diff, axis=-1)
+    owner = np.argmin(d2, axis=1)  # the nearest robot (Voronoi cell); ties: the first
+    own_d2 = d2[np.arange(len(x)), owner]
+    w = kbar(diff, rp)  # (N, n): the humans each robot's arrow reaches
+    W = w.sum(axis=0)
+    ubar = np.where(W[:, None] > 0, (w.T @ v) / np.where(W > 0, W, 1)[:, None], 0).astype(ft)
+    _, dmu = nearest_safe(x)
+    stray = (dmu > h.done_fraction * scenario.evac_radius) & (own_d2 < h.sensing_radius ** 2)
+
+    cmd = np.zeros((n, 2), ft)
+    cover = np.ones(n, ft)
+    mode = np.zeros(n, np.int32)
+    target = r.copy()
+    if t >= h.spread_time:
+        cover[:] = h.coverage
+        for i in range(n):
+            members = np.nonzero(stray & (owner == i))[0]
+            if len(members) < max(h.min_group * scenario.humans, 1.0):
+                mode[i] = 3  # hold: the rim of the nearest safe disc, on the robot's side
+                mu, d = nearest_safe(r[i:i + 1])
+                radius = h.hold_fraction * scenario.evac_radius
+                away = (r[i] - mu[0]) / d[0] if d[0] > 0 else np.array([1.0, 0.0], ft)
+                target[i] = mu[0] + radius * away
+            else:
+                g = x[members]
+                c = g.mean(axis=0)
+                rms = np.sqrt(max(np.mean(np.sum(g * g, axis=-1)) - c @ c, 0.0))
+                if rms < h.compact_radius:  # drive: behind the centre, beyond the group
+                    mode[i], p, dist = 2, c, h.delta + 2 * rms
+                else:  # collect: behind the member farthest from its safe location
+                    mode[i], p, dist = 1, g[np.argmax(dmu[members])], h.delta
+                mu, d = nearest_safe(p[None])
+                target[i] = p + dist * (p - mu[0]) / d[0] if d[0] > 0 else p
+            u = h.gain * (target[i] - r[i])
+            cap = rp.nu * h.max_speed
+            nu_ = np.sqrt(u @ u)
+            cmd[i] = u * (cap / nu_) if nu_ > cap else u
+    if set_arrows:
+        mu, d = nearest_safe(r)
+        scale = np.where(d > 0, h.guide_speed * np.minimum(1.0, d / scenario.evac_radius)
+                         / np.where(d > 0, d, 1), 0)
+        gvec = scale[:, None] * (mu - r) - ubar  # guiding velocity minus what the humans do
+        turn = np.sum(gvec * gvec, axis=-1) > 0
+        th = np.where(turn, wrap_angle(np.arctan2(gvec[:, 1], gvec[:, 0])), th).astype(ft)
+    return dict(cmd=cmd, cover=cover, mode=mode, target=target, theta=th,
+                reached=own_d2 < rp.K_radius ** 2)
+
+
+# ----------------------------------------------------------------------------- the interface
+class RefController:
+    """The reference's controller interface, the NumPy image of taichi_evac.controllers: one
+    object per run, :meth:`update` called once per iteration before the forces. It returns the
+    arrows used from this iteration on (theta), the angular rates (eta, and eta_raw before the
+    clip), and the position command (cmd (n, 2), cover (n,)): τ_i = (c_i f_i + u_i - ν ṙ_i)/m."""
+
+    navigation = True
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+
+    def update(self, obs: dict) -> dict:
+        """obs: t, first, rho, u, rho_star, human_pos, human_vel, robot_pos, robot_vel,
+        robot_theta, w_hat (at time t)."""
+        th = obs["robot_theta"]
+        n = len(th)
+        return dict(theta=th, eta=np.zeros_like(th), eta_raw=np.zeros_like(th),
+                    cmd=np.zeros((n, 2), th.dtype), cover=np.ones(n, th.dtype), w_hat=obs["w_hat"])
+
+
+class RefNone(RefController):
+    navigation = False
+
+
+class RefNaive(RefController):
+    def update(self, obs):
+        out = super().update(obs)
+        out["theta"] = naive_theta(obs["robot_pos"], self.scenario.safe_locations).astype(
+            obs["robot_theta"].dtype)
+        return out
+
+
+class RefPaper(RefController):
+    adaptive = True
+
+    def __init__(self, scenario):
+        super().__init__(scenario)
+        self.ud_prev = self.Fd_prev = None
+
+    def update(self, obs):
+        out = super().update(obs)
+        d = paper_direction(obs["rho"], obs["u"], obs["rho_star"], obs["robot_pos"],
+                            obs["robot_theta"], obs["robot_vel"], obs["w_hat"], self.ud_prev,
+                            self.Fd_prev, self.scenario, adaptive=self.adaptive)
+        self.ud_prev, self.Fd_prev = d["ud"], d["Fd"]
+        out.update(eta=d["eta"], eta_raw=d["eta_raw"], w_hat=d["w_hat"])
+        return out
+
+
+class RefPaperNonAdaptive(RefPaper):
+    adaptive = False
+
+
+class RefHerd(RefController):
+    def update(self, obs):
+        out = super().update(obs)
+        h = herd_command(obs["human_pos"], obs["human_vel"], obs["robot_pos"], obs["robot_theta"],
+                         obs["t"], self.scenario, set_arrows=True)
+        out.update(theta=h["theta"], cmd=h["cmd"], cover=h["cover"])
+        return out
+
+
+class RefPaperHerd(RefPaper):
+    def update(self, obs):
+        out = super().update(obs)
+        h = herd_command(obs["human_pos"], obs["human_vel"], obs["robot_pos"], obs["robot_theta"],
+                         obs["t"], self.scenario, set_arrows=False)
+        out.update(cmd=h["cmd"], cover=h["cover"])
+        return out
+
+
+#: every built-in controller of taichi_evac.controllers, by the same name
+REFERENCE_CONTROLLERS = {
+    "paper": RefPaper, "paper-nonadaptive": RefPaperNonAdaptive, "naive": RefNaive,
+    "none": RefNone, "herd": RefHerd, "paper-herd": RefPaperHerd,
+}

@@ -164,11 +164,13 @@ def navigation_force(points: np.ndarray, robot_pos: np.ndarray, robot_theta: np.
 
 
 def robot_accel(robot_pos: np.ndarray, robot_vel: np.ndarray, centers: np.ndarray,
-                rp: RobotParams, side: float) -> np.ndarray:
+                rp: RobotParams, side: float, cmd=None, cover=None) -> np.ndarray:
     """τ_i = (f_i - ν ṙ_i)/m_i (eq:position controller), with
     f_i = k_r Σ_{k≠i} (r_i - r_k)/|r_i - r_k|³ + k_o Σ_l (r_i - s_l)/|r_i - s_l|³, the obstacles
     being every square (nearest point [S-6]) and the four walls (nearest wall point); every
-    distance, robot-robot too, floored at `distance_floor` [S-12].  (n,2),(n,2),(L,2) -> (n,2)."""
+    distance, robot-robot too, floored at `distance_floor` [S-12].  (n,2),(n,2),(L,2) -> (n,2).
+    A controller's position law (not in the paper) adds cmd (n, 2) and weighs f by cover (n,):
+    τ_i = (c_i f_i + u_i - ν ṙ_i)/m."""
     r = np.asarray(robot_pos)
     v = np.asarray(robot_vel, dtype=r.dtype)
     fl = rp.distance_floor
@@ -187,4 +189,8 @@ def robot_accel(robot_pos: np.ndarray, robot_vel: np.ndarray, centers: np.ndarra
     if len(centers):
         s = np.concatenate([nearest_points(r, centers, side), walls], axis=1)  # [S-6], [S-12]
     f = f + rp.k_o * repel(r[:, None, :] - s).sum(axis=1)  # eq:position controller
+    if cover is not None:
+        f = np.asarray(cover, r.dtype)[:, None] * f
+    if cmd is not None:
+        f = f + np.asarray(cmd, r.dtype)
     return (f - rp.nu * v) / rp.mass  # eq:position controller, τ = (f - ν ṙ)/m  [S-10]

@@ -6,20 +6,20 @@ squares at t + dt [S-8].
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
 
 from ..params import Scenario
 from ..state import initial_run
-from .control import naive_theta, paper_direction, wrap_angle
+from .control import REFERENCE_CONTROLLERS, wrap_angle
 from .fields import kde, l2_norm, linear_velocity, target_density
-from .model import (g1, g2, navigation_force, obstacle_centers, pair_accel, reflect_walls,
-                    robot_accel, safeguard)
+from .model import (g1, g2, navigation_force, nearest_points, obstacle_centers, pair_accel,
+                    reflect_walls, robot_accel, safeguard)
 
 STATE_KEYS = ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta",
               "obs_center0", "obs_dir", "w_hat")
-CONTROLLERS = ("paper", "paper-nonadaptive", "naive", "none")
 
 
 def squares_at(st: dict, t: float, scenario: Scenario) -> np.ndarray:
@@ -61,9 +61,11 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     eta, eta_raw (n,), eta_raw_max_abs, safeguard_events (humans + robots),
     safeguard_humans, safeguard_robots, theta_used (θ(t) of the navigation force).
     """
-    ctrl = scenario.controller
-    if ctrl not in CONTROLLERS:
-        raise ValueError(f"unknown controller {ctrl!r}")
+    if scenario.controller not in REFERENCE_CONTROLLERS:
+        raise ValueError(f"unknown controller {scenario.controller!r}")
+    ctrl = ctrl_state.get("controller")
+    if ctrl is None:
+        ctrl = ctrl_state["controller"] = REFERENCE_CONTROLLERS[scenario.controller](scenario)
     ft = np.asarray(st["human_pos"]).dtype
     x = np.asarray(st["human_pos"])
     v = np.asarray(st["human_vel"], ft)
@@ -75,6 +77,7 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     G = scenario.grid
     op, rp, hp = scenario.obstacle, scenario.robot, scenario.human
     has_obstacles = scenario.setup != "none"
+    stable = scenario.contact == "stable"
 
     centers_t = squares_at(st, t, scenario).astype(ft)  # obstacles at time t
 
@@ -83,38 +86,30 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     rho_star = _rho_star(scenario, ctrl_state, ft)
     l2 = l2_norm(rho - rho_star, G)  # SPEC §10, at time t
 
-    # 2. controller: θ(t) used by the navigation force, η(t) for θ̇
-    eta = np.zeros_like(th)
-    eta_raw = np.zeros_like(th)
-    if ctrl in ("paper", "paper-nonadaptive"):
-        w = ctrl_state.get("w_hat")
-        if w is None:
-            w = np.asarray(st["w_hat"], ft)
-        out = paper_direction(rho, u, rho_star, r, th, rv, w, ctrl_state.get("ud_prev"),
-                              ctrl_state.get("Fd_prev"), scenario,
-                              adaptive=(ctrl == "paper"))
-        eta, eta_raw = out["eta"], out["eta_raw"]
-        ctrl_state["w_hat"] = out["w_hat"]
-        ctrl_state["ud_prev"] = out["ud"]
-        ctrl_state["Fd_prev"] = out["Fd"]
-        w_new = out["w_hat"]
-    else:
-        w_new = np.asarray(st["w_hat"], ft)
-        if ctrl == "naive":  # not in the paper: θ(t) set before this step's navigation force
-            th = naive_theta(r, scenario.safe_locations).astype(ft)
+    # 2. controller: θ(t) used by the navigation force, η(t) for θ̇, the robots' command
+    w = ctrl_state.get("w_hat")
+    if w is None:
+        w = np.asarray(st["w_hat"], ft)
+    c = ctrl.update(dict(t=t, first=it == 0, rho=rho, u=u, rho_star=rho_star, human_pos=x,
+                         human_vel=v, robot_pos=r, robot_vel=rv, robot_theta=th, w_hat=w))
+    th, eta, eta_raw = c["theta"], c["eta"], c["eta_raw"]
+    w_new = ctrl_state["w_hat"] = c["w_hat"]
 
     # 3. accelerations at time t
     a_h = pair_accel(x, hp) + g1(t, hp, ft)  # eq:human model, G1
-    if has_obstacles:
+    if has_obstacles and not stable:
         a_h = a_h + g2(x, centers_t, op)  # [S-7] G2 at the squares' positions at t
-    if ctrl != "none":
+    if ctrl.navigation:
         a_h = a_h + navigation_force(x, r, th, rp)  # eq:navigation force
     a_h = a_h - hp.friction * v  # [S-4] not in the paper: friction γ (default 0)
-    a_r = robot_accel(r, rv, centers_t, rp, op.side)  # eq:position controller [S-12]
+    a_r = robot_accel(r, rv, centers_t, rp, op.side, cmd=c["cmd"], cover=c["cover"])
 
-    # 4. semi-implicit Euler [S-13]
-    v_new = v + dt * a_h
-    x_new = x + dt * v_new
+    # 4. semi-implicit Euler [S-13]; contact = "stable" sub-steps G2 near the squares
+    if has_obstacles and stable:
+        x_new, v_new = stable_contact(x, v, a_h, st, t, scenario)
+    else:
+        v_new = v + dt * a_h
+        x_new = x + dt * v_new
     rv_new = rv + dt * a_r
     r_new = r + dt * rv_new
     th_new = wrap_angle(th + dt * eta)  # eq:robot model, θ̇ = η, θ in [0, 2π)
@@ -140,6 +135,34 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     return new
 
 
+def stable_contact(x, v, a, st: dict, t: float, scenario: Scenario):
+    """contact = "stable" (not in the paper): the move of humans from t to t + dt with G2 integrated
+    in ``contact_substeps`` semi-implicit Euler sub-steps for a human that may come within G2's
+    range during the step (the squares moving with the sub-steps), the other forces `a` held at
+    their value at t; a human farther away takes the explicit step.  Returns (x, v) before walls
+    and the safeguard."""
+    op, dt = scenario.obstacle, scenario.dt
+    ft = x.dtype
+    reach = (dt * (np.sqrt(np.sum(v * v, axis=-1)) + dt * np.sqrt(np.sum(a * a, axis=-1)))
+             + op.amplitude * op.omega * dt)
+    c_t = squares_at(st, t, scenario).astype(ft)
+    d = np.sqrt(np.sum((x[:, None, :] - nearest_points(x, c_t, op.side)) ** 2, axis=-1))
+    near = np.any(d <= op.g2_range + reach[:, None], axis=1)
+    x_new, v_new = x.copy(), v.copy()
+    far = ~near
+    v_new[far] = v[far] + dt * (a[far] + g2(x[far], c_t, op))  # G2 is 0 there unless it reaches
+    x_new[far] = x[far] + dt * v_new[far]
+    m = op.contact_substeps
+    h = dt / m
+    p, q_v, a_n = x[near], v[near], a[near]
+    for q in range(m):
+        c_q = squares_at(st, t + q * h, scenario).astype(ft)
+        q_v = q_v + h * (a_n + g2(p, c_q, op))
+        p = p + h * q_v
+    x_new[near], v_new[near] = p, q_v
+    return x_new, v_new
+
+
 def evacuation_rate(human_pos, scenario: Scenario) -> float:
     """Fraction of humans within evac_radius of any safe location (SPEC §10)."""
     x = np.asarray(human_pos, np.float64)
@@ -150,7 +173,7 @@ def evacuation_rate(human_pos, scenario: Scenario) -> float:
 
 def _snapshot(st: dict, t: float, rho, u, theta_used, scenario: Scenario) -> dict:
     """State at time t before the iteration moves anything. robot_theta is the stored θ;
-    robot_theta_used the θ(t) of the navigation force (they differ for "naive" only)."""
+    robot_theta_used the θ(t) of the navigation force (they differ for controllers that set θ)."""
     return dict(t=float(t), human_pos=np.array(st["human_pos"]),
                 human_vel=np.array(st["human_vel"]), robot_pos=np.array(st["robot_pos"]),
                 robot_theta=np.array(st["robot_theta"]),
@@ -169,7 +192,8 @@ def simulate(scenario: Scenario, seed: int, run: int = 0, snapshot_times=(), *,
 
     Returns evacuation_rate (float, at T), l2_error (K+1,) (entry k at time k·dt; the last from
     a KDE of the final state), safeguard_events (int), eta_max_raw (float, max |η| before the
-    clip), nonfinite (bool), snapshots (list of dicts t, human_pos, human_vel, robot_pos,
+    clip), nonfinite (bool), peak_speed (largest human speed over the run), kinetic_energy (the
+    humans' mean ½|v|² averaged over the K moves), snapshots (list of dicts t, human_pos, human_vel, robot_pos,
     robot_theta, robot_theta_used, rho, u, obs_center, taken at iteration round(t/dt) before it
     moves anything; t = T uses the final state). `dtype` (not in the brief's signature): the working precision.
     """
@@ -186,6 +210,8 @@ def simulate(scenario: Scenario, seed: int, run: int = 0, snapshot_times=(), *,
     l2 = np.empty(K + 1)
     events = 0
     eta_max = 0.0
+    peak = 0.0
+    ke = 0.0
     nonfinite = False
     snaps = []
     for it in range(K):
@@ -197,18 +223,27 @@ def simulate(scenario: Scenario, seed: int, run: int = 0, snapshot_times=(), *,
         for _ in snap_it.get(it, ()):
             snaps.append(_snapshot(st, it * dt, d["rho"], d["u"], d["theta_used"], scenario))
         st = out
+        s2 = np.sum(np.asarray(st["human_vel"], np.float64) ** 2, axis=-1)
+        peak = max(peak, float(np.sqrt(s2.max())) if s2.size else 0.0)
+        ke += 0.5 * float(s2.mean()) if s2.size else 0.0
         if not nonfinite and not (_finite(st) and math.isfinite(d["l2_error"])
                                   and math.isfinite(d["eta_raw_max_abs"])):
             nonfinite = True
     rho, u = estimate(st["human_pos"], st["human_vel"], scenario)
     l2[K] = l2_norm(rho - _rho_star(scenario, ctrl_state, rho.dtype), scenario.grid)
     th_final = st["robot_theta"]
-    if scenario.controller == "naive":
-        th_final = naive_theta(st["robot_pos"], scenario.safe_locations).astype(rho.dtype)
+    if K in snap_it:  # the arrows the controller would use at T, from a copy of its state
+        probe = copy.deepcopy(ctrl_state["controller"])
+        th_final = probe.update(dict(
+            t=K * dt, first=False, rho=rho, u=u, rho_star=_rho_star(scenario, ctrl_state, rho.dtype),
+            human_pos=st["human_pos"], human_vel=st["human_vel"], robot_pos=st["robot_pos"],
+            robot_vel=st["robot_vel"], robot_theta=st["robot_theta"],
+            w_hat=ctrl_state["w_hat"]))["theta"]
     for _ in snap_it.get(K, ()):
         snaps.append(_snapshot(st, K * dt, rho, u, th_final, scenario))
     nonfinite = nonfinite or not math.isfinite(l2[K])
     snaps.sort(key=lambda s: s["t"])
     return dict(evacuation_rate=evacuation_rate(st["human_pos"], scenario), l2_error=l2,
                 safeguard_events=int(events), eta_max_raw=float(eta_max),
-                nonfinite=bool(nonfinite), snapshots=snaps)
+                nonfinite=bool(nonfinite), peak_speed=peak, kinetic_energy=ke / max(K, 1),
+                snapshots=snaps)

@@ -2,7 +2,9 @@
 
 Everything here is plain data: pandas tables, NumPy arrays, small dataclasses. The three axes of the
 paper's study (``humans``, ``robots``, ``setup``) are *primary*; every other axis of a sweep
-(``controller``, ``friction``, ...) makes *groups* that the report shows side by side.
+(``controller``, ``friction``, ...) makes *groups* that the report shows side by side. Where the
+``controller`` axis varies, :func:`controller_comparison` also compares the controllers slice by slice
+(a slice: one value of every other axis).
 """
 from __future__ import annotations
 

@@ -19,6 +19,9 @@ run ``k`` of every cell is run index ``k`` of ``simulate(scenario, seed=seed)``,
 random draws (common random numbers: seed ``k`` has the same obstacle layout in "static" and
 "dynamic", the same initial crowd for every robot count).
 
+``exclude`` drops the combinations that match every key of one of its tables, e.g.
+``exclude = [{setup = "none", contact = "stable"}]`` (the contact mode matters only with obstacles).
+
 Validation is strict and happens before anything runs: unknown keys, empty or non-list axes, repeated
 axis values and every value the simulator rejects raise :class:`ConfigError` with one line; scenario
 values are checked by :func:`taichi_evac.config.scenario_from_dict` (the same checks as ``run``).
@@ -37,7 +40,8 @@ from ..config import ConfigError, load_toml, scenario_from_dict, scenario_to_dic
 from ..params import TABLES, Scenario
 
 #: Top-level keys of a sweep file.
-SWEEP_KEYS = ("name", "description", "seeds", "seed", "chunk", "snapshots", "base", "axes")
+SWEEP_KEYS = ("name", "description", "seeds", "seed", "chunk", "snapshots", "base", "axes",
+              "exclude")
 #: Bumped when the meaning of a stored result changes; part of the config hash.
 STORE_FORMAT = "taichi-evac-study-1"
 #: Snapshot instants when the file gives none: five, evenly spread over [0, T] (0, 20, ..., 80 at T=80).
@@ -228,6 +232,17 @@ def _snapshot_times(snapshots: tuple | None, scenario: Scenario) -> tuple:
     return tuple(sorted({round(round(t / dt) * dt, 10) for t in times}))
 
 
+def _exclusions(value: Any, keys: Sequence[str]) -> list:
+    """``exclude``: a list of tables of axis values."""
+    if not isinstance(value, list) or not all(isinstance(e, Mapping) and e for e in value):
+        raise ConfigError(f"exclude: expected a list of tables of axis values, got {value!r}")
+    for e in value:
+        for k in e:
+            if k not in keys:
+                raise ConfigError(f"exclude.{k}: not an axis; axes: {', '.join(keys)}")
+    return [dict(e) for e in value]
+
+
 def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
     """Validate a sweep dict (a parsed TOML file) and expand it into cells."""
     if not isinstance(d, Mapping):
@@ -284,7 +299,12 @@ def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
         dup = next(k for k in keys if keys.count(k) > 1)
         raise ConfigError(f"axes.{dup}: given twice")
 
+    exclude = _exclusions(d.get("exclude", []), keys)
     combos = list(itertools.product(*[values for _, values in axes])) if axes else [()]
+    combos = [c for c in combos
+              if not any(all(dict(zip(keys, c))[k] == v for k, v in e.items()) for e in exclude)]
+    if not combos:
+        raise ConfigError("exclude: every combination of the axes is excluded")
     width = max(3, len(str(len(combos) - 1)))
     cells = []
     for i, combo in enumerate(combos):

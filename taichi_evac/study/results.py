@@ -75,6 +75,8 @@ class ChunkResult:
     finished_at: float
     snapshot: Optional[dict] = None  # the representative run's arrays (B axis dropped), if in the chunk
     extra: dict = field(default_factory=dict)
+    peak_speed: Optional[np.ndarray] = None  # (B,) largest human speed over the run
+    kinetic_energy: Optional[np.ndarray] = None  # (B,) the humans' mean ½|v|² over the run
 
 
 def curve_steps(steps: int, every: int = CURVE_EVERY) -> np.ndarray:
@@ -122,6 +124,8 @@ def from_simulation(task: ChunkTask, res: Any, started_at: float, finished_at: f
         l2_curve=l2[:, steps].copy(),
         safeguard_events=np.asarray(res.safeguard_events, dtype=np.int64),
         eta_max_raw=np.asarray(res.eta_max_raw, dtype=np.float64),
+        peak_speed=np.asarray(res.peak_speed, dtype=np.float64),
+        kinetic_energy=np.asarray(res.kinetic_energy, dtype=np.float64),
         nonfinite=np.asarray(res.nonfinite, dtype=bool),
         seconds=float(res.seconds),
         runtime=dict(runtime),

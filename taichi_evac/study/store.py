@@ -52,12 +52,6 @@ LOCK = ".lock"
 
 #: Columns that identify a run.
 ID_COLUMNS = ("cell_id", "cell_index", "seed_index", "seed")
-#: Result columns of the runs table, in order.
-RESULT_COLUMNS = (
-    "evacuation_rate", "l2_error_final", "l2_error_initial", "wall_seconds", "chunk_seconds",
-    "chunk_runs", "steps", "safeguard_events", "eta_max_raw", "nonfinite", "failed",
-    "worker_pid", "worker_host", "threads", "finished_at",
-)
 #: Columns that depend on when and where a run was computed, not on what it computed.
 TIMING_COLUMNS = ("wall_seconds", "chunk_seconds", "chunk_runs", "worker_pid", "worker_host",
                   "threads", "finished_at")
@@ -358,6 +352,8 @@ def runs_frame(result: ChunkResult, cell: Cell, session: str) -> pd.DataFrame:
         "steps": np.full(B, cell.scenario.steps, dtype=np.int64),
         "safeguard_events": np.asarray(result.safeguard_events, dtype=np.int64),
         "eta_max_raw": np.asarray(result.eta_max_raw, dtype=np.float64),
+        "peak_speed": _per_run(result.peak_speed, B),
+        "kinetic_energy": _per_run(result.kinetic_energy, B),
         "nonfinite": np.asarray(result.nonfinite, dtype=bool),
         "failed": failed,
         "worker_pid": np.full(B, result.pid, dtype=np.int64),
@@ -367,6 +363,11 @@ def runs_frame(result: ChunkResult, cell: Cell, session: str) -> pd.DataFrame:
         "session": [session] * B,
     })
     return pd.DataFrame(cols)
+
+
+def _per_run(values, B: int) -> np.ndarray:
+    """(B,) float64 of a per-run diagnostic; NaN where a result does not carry it."""
+    return np.full(B, np.nan) if values is None else np.asarray(values, dtype=np.float64)
 
 
 def curves_frame(result: ChunkResult) -> pd.DataFrame:
