@@ -115,8 +115,9 @@ class HerdParams:
     max_speed: float = 0.2  # the spring force is capped at ν · max_speed (robot cruising speed)
     coverage: float = 0.1  # weight of the coverage repulsion while herding (1 = the paper's)
     guide_speed: float = 0.03  # speed towards the safe location that the herd's arrows ask for
-    hold_fraction: float = 1.0  # a robot with nothing to herd holds this · evac_radius from μ
+    hold_fraction: float = 0.8  # a robot with nothing to herd holds this · evac_radius from μ
     min_group: float = 0.1  # a robot leaves the rim for a group of at least this fraction of N
+    herders: float = 0.0  # robots 0 .. ⌈herders·n⌉-1 herd strays; the others hold the rim
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -14,7 +14,7 @@ from taichi_evac.params import HerdParams, ObstacleParams
 def test_herd_deterministic_across_threads_and_batches():
     """A herd run is a function of (scenario, seed): alone or in a batch, 1 thread or 2."""
     s = Scenario(humans=60, robots=6, setup="dynamic", controller="herd", contact="stable", T=4.0,
-                 herd=HerdParams(spread_time=1.0, min_group=0.05))
+                 herd=HerdParams(spread_time=1.0, min_group=0.05, herders=0.5))
     a = simulate(s, runs=6, seed=2)
     alone = simulate(s, runs=1, seed=2, run_indices=[4])
     assert np.array_equal(alone.l2_error[0], a.l2_error[4])
@@ -31,7 +31,7 @@ def test_herd_deterministic_across_threads_and_batches():
 def test_diagnostics_match_reference():
     """peak_speed and kinetic_energy of a short run, against the reference's own run."""
     s = Scenario(humans=40, robots=4, setup="static", controller="herd", T=1.0,
-                 herd=HerdParams(spread_time=0.3, min_group=0.05))
+                 herd=HerdParams(spread_time=0.3, min_group=0.05, herders=0.5))
     r = simulate(s, runs=2, seed=1)
     for b in range(2):
         want = ref.simulate(s, seed=1, run=b)

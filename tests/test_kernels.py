@@ -230,7 +230,7 @@ def test_whole_step_matches_reference(precision, controller, setup, contact):
     spread phase ends after the first step, so both of its phases are compared."""
     s = Scenario(humans=60, robots=6, setup=setup, controller=controller, precision=precision,
                  contact=contact, human=Scenario().human.__class__(friction=0.2),
-                 herd=HerdParams(spread_time=0.1, min_group=0.05))
+                 herd=HerdParams(spread_time=0.1, min_group=0.05, herders=0.5))
     steps = 4 if precision == "f64" else 2
     sim = Simulator(s, runs=2, seed=3)
     sim.step(steps)
@@ -318,7 +318,7 @@ def _herd_state(sim, seed):
 @pytest.mark.parametrize("t", [0.0, 12.0])
 def test_herd_command(precision, seed, set_arrows, t):
     """The herding law (groups, modes, herding points, spring, arrows) against the reference."""
-    h = HerdParams(min_group=0.02, compact_radius=0.06, sensing_radius=0.35)
+    h = HerdParams(min_group=0.02, compact_radius=0.1, sensing_radius=0.35, herders=0.75)
     sim = _sim(precision, humans=150, robots=8, controller="herd", herd=h)
     _herd_state(sim, seed)
     s, ws = sim.scenario, sim.ws

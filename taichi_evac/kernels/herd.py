@@ -32,8 +32,9 @@ from .robots import kbar
 vec2 = ti.math.vec2
 
 # columns of the per-run parameter rows (B, P): herd_parameters() fills them from HerdParams
-XI, DELTA, SPREAD_T, COMPACT, DONE_R, GAIN, VMAX, COVER, VGUIDE, HOLD_R, MIN_GROUP = range(11)
-N_PAR = 11
+XI, DELTA, SPREAD_T, COMPACT, DONE_R, GAIN, VMAX, COVER, VGUIDE, HOLD_R, MIN_GROUP, HERDERS = \
+    range(12)
+N_PAR = 12
 # columns of the per-robot scratch (B, n, N_ACC)
 CNT, SX, SY, SXX, FAR_D, FAR_X, FAR_Y, WS, WVX, WVY = range(10)
 N_ACC = 10
@@ -47,8 +48,14 @@ def herd_parameters(scenario, batch: int):
     h = scenario.herd
     row = [h.sensing_radius, h.delta, h.spread_time, h.compact_radius,
            h.done_fraction * scenario.evac_radius, h.gain, h.max_speed, h.coverage, h.guide_speed,
-           h.hold_fraction * scenario.evac_radius, h.min_group * scenario.humans]
+           h.hold_fraction * scenario.evac_radius, h.min_group * scenario.humans,
+           herder_count(h.herders, scenario.robots)]
     return np.tile(np.asarray(row, np.float64), (batch, 1))
+
+
+def herder_count(fraction: float, n: int) -> int:
+    """Robots 0 .. k-1 herd (k = ceil(fraction · n), capped at n); the others hold the rim."""
+    return min(n, int(math.ceil(fraction * n - 1e-9)))
 
 
 @ti.func
@@ -107,29 +114,33 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
     xi2 = par[b, XI] * par[b, XI]
     kr2 = K_radius * K_radius
     done_r = par[b, DONE_R]
+    n_herd = ti.cast(par[b, HERDERS], ti.i32)
     for i in range(n):
         for c in ti.static(range(N_ACC)):
             acc[b, i, c] = 0.0
     for j in range(N):
         x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
         v = vec2(human_vel[b, j, 0], human_vel[b, j, 1])
-        best = 0
+        best = 0  # the nearest herder
         bd2 = 0.0
+        near2 = 0.0  # the squared distance to the nearest robot
         for i in range(n):
             d = x - vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
             d2 = d.dot(d)
-            if i == 0 or d2 < bd2:
+            if i < n_herd and (i == 0 or d2 < bd2):
                 best = i
                 bd2 = d2
+            if i == 0 or d2 < near2:
+                near2 = d2
             if d2 < kr2:  # the humans robot i's arrow reaches: its estimate of ū_i
                 w = kbar(d, K_amp, K_width, K_radius)
                 acc[b, i, WS] += w
                 acc[b, i, WVX] += w * v[0]
                 acc[b, i, WVY] += w * v[1]
-        if bd2 < kr2:
+        if near2 < kr2:
             human_reached[b, j] = 1
         mu, dmu = nearest_safe(x, safe)
-        if dmu > done_r and bd2 < xi2:  # not yet evacuated, sensed by its nearest robot
+        if n_herd > 0 and dmu > done_r and bd2 < xi2:  # a stray, sensed by its nearest herder
             acc[b, best, CNT] += 1.0
             acc[b, best, SX] += x[0]
             acc[b, best, SY] += x[1]

@@ -6,6 +6,8 @@ eq:direction controller, in the order of [S-18]. "naive": arrows at the nearest 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..params import Scenario
@@ -137,13 +139,18 @@ def herd_command(human_pos, human_vel, robot_pos, robot_theta, t: float, scenari
 
     diff = x[:, None, :] - r[None, :, :]  # (N, n, 2)
     d2 = np.sum(diff * diff, axis=-1)
-    owner = np.argmin(d2, axis=1)  # the nearest robot (Voronoi cell); ties: the first
-    own_d2 = d2[np.arange(len(x)), owner]
+    k = min(n, int(math.ceil(h.herders * n - 1e-9)))  # robots 0 .. k-1 herd, the others hold
     w = kbar(diff, rp)  # (N, n): the humans each robot's arrow reaches
     W = w.sum(axis=0)
     ubar = np.where(W[:, None] > 0, (w.T @ v) / np.where(W > 0, W, 1)[:, None], 0).astype(ft)
     _, dmu = nearest_safe(x)
-    stray = (dmu > h.done_fraction * scenario.evac_radius) & (own_d2 < h.sensing_radius ** 2)
+    if k > 0:
+        owner = np.argmin(d2[:, :k], axis=1)  # the nearest herder (its Voronoi cell); ties: first
+        own_d2 = d2[np.arange(len(x)), owner]
+        stray = (dmu > h.done_fraction * scenario.evac_radius) & (own_d2 < h.sensing_radius ** 2)
+    else:
+        owner = np.full(len(x), -1)
+        stray = np.zeros(len(x), bool)
 
     cmd = np.zeros((n, 2), ft)
     cover = np.ones(n, ft)
@@ -181,7 +188,7 @@ def herd_command(human_pos, human_vel, robot_pos, robot_theta, t: float, scenari
         turn = np.sum(gvec * gvec, axis=-1) > 0
         th = np.where(turn, wrap_angle(np.arctan2(gvec[:, 1], gvec[:, 0])), th).astype(ft)
     return dict(cmd=cmd, cover=cover, mode=mode, target=target, theta=th,
-                reached=own_d2 < rp.K_radius ** 2)
+                reached=d2.min(axis=1) < rp.K_radius ** 2)
 
 
 # ----------------------------------------------------------------------------- the interface
