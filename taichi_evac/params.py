@@ -176,6 +176,44 @@ TABLES = {
 }
 
 
+#: Values that may differ between the runs of one batch (dotted: table.field). Everything else —
+#: array shapes (humans, robots, grid, rbf_lattice, T, dt), the setup, the controller, the
+#: precision — and the values the kernels take as batch constants or precomputed tables (forces
+#: between humans, obstacles, K̄, the estimator, rbf_width) define the batch.
+PER_RUN_KEYS = (
+    "evac_radius", "human.friction",
+    "robot.k_r", "robot.k_o", "robot.nu", "robot.mass",
+    "gains.k_rho", "gains.grad_floor", "gains.Gamma", "gains.k_w", "gains.k_u", "gains.k_eta",
+    "gains.active_tol", "gains.eta_max",
+    *(f"herd.{f.name}" for f in fields(HerdParams)),
+)
+
+
+def per_run_values(s: Scenario) -> dict:
+    """The PER_RUN_KEYS values of a scenario."""
+    out = {}
+    for key in PER_RUN_KEYS:
+        obj, name = (s, key) if "." not in key else (getattr(s, key.split(".")[0]),
+                                                     key.split(".")[1])
+        out[key] = getattr(obj, name)
+    return out
+
+
+def batch_key(s: Scenario) -> tuple:
+    """What runs of one batch must share: the scenario with its PER_RUN_KEYS values left out."""
+    per_run = set(PER_RUN_KEYS)
+    items = []
+    for f in fields(s):
+        v = getattr(s, f.name)
+        if f.name in TABLES:
+            v = tuple((g.name, getattr(v, g.name)) for g in fields(v)
+                      if f"{f.name}.{g.name}" not in per_run)
+        elif f.name in per_run:
+            continue
+        items.append((f.name, v))
+    return tuple(items)
+
+
 def table_fields(cls) -> tuple:
     return tuple(f.name for f in fields(cls))
 
@@ -190,6 +228,9 @@ __all__ = [
     "Scenario",
     "SETUPS",
     "CONTACTS",
+    "PER_RUN_KEYS",
+    "batch_key",
+    "per_run_values",
     "VELOCITY_ESTIMATORS",
     "replace",
 ]

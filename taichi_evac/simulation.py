@@ -25,7 +25,7 @@ from .kernels import humans as khumans
 from .kernels import integrate as kintegrate
 from .kernels import obstacles as kobstacles
 from .kernels import robots as krobots
-from .params import Scenario
+from .params import PER_RUN_KEYS, Scenario, batch_key
 from .state import State, initial_state
 
 
@@ -140,18 +140,34 @@ class Simulator:
     """
 
     def __init__(self, scenario: Scenario, runs: int = 1, seed: int = 0,
-                 run_indices: Optional[Sequence[int]] = None, threads: Optional[int] = None):
+                 run_indices: Optional[Sequence[int]] = None, threads: Optional[int] = None,
+                 run_scenarios: Optional[Sequence[Scenario]] = None):
         if not isinstance(scenario, Scenario):
             raise TypeError("scenario: expected a taichi_evac.Scenario")
+        if run_scenarios is not None and run_indices is None:
+            run_indices = range(len(run_scenarios))
         idx = tuple(range(int(runs))) if run_indices is None else tuple(int(k) for k in run_indices)
         if len(idx) == 0 or (run_indices is None and int(runs) <= 0):
             raise ValueError(f"runs: must be a positive integer (>= 1), got {runs!r}")
+        per_run = tuple(run_scenarios) if run_scenarios is not None else (scenario,) * len(idx)
+        if len(per_run) != len(idx):
+            raise ValueError(f"run_scenarios: {len(per_run)} scenarios for {len(idx)} runs")
+        key = batch_key(scenario)
+        for k, rs in enumerate(per_run):
+            if not isinstance(rs, Scenario) or batch_key(rs) != key:
+                raise ValueError(f"run_scenarios[{k}]: differs from the batch's scenario in a value "
+                                 f"that is not per run; per-run keys: {', '.join(PER_RUN_KEYS)}")
         ctrl_cls = controllers.get(scenario.controller)
         runtime.ensure(scenario.arch, scenario.precision, threads)
         self.scenario = scenario
+        #: each run's scenario: the batch's, up to the PER_RUN_KEYS values
+        self.run_scenarios = per_run
         self.seed = int(seed)
         self.run_indices = np.asarray(idx)
         self.ws = Workspace(scenario, len(idx))
+        self.ws.put("run_friction", np.asarray([rs.human.friction for rs in per_run]))
+        self.ws.put("robot_par", krobots.robot_rows(per_run))
+        self._evac_radius = np.asarray([rs.evac_radius for rs in per_run], np.float64)
         self.controller = ctrl_cls(scenario)
         self.controller.setup(self)
         self._needs_u = self.controller.needs_velocity
@@ -264,7 +280,7 @@ class Simulator:
         pos = self.ws.get("human_pos").astype(np.float64)
         safe = np.asarray(self.scenario.safe_locations, dtype=np.float64)
         d2 = ((pos[:, :, None, :] - safe[None, None, :, :]) ** 2).sum(-1)
-        return (d2 < self.scenario.evac_radius ** 2).any(-1).mean(-1)
+        return (d2 < self._evac_radius[:, None, None] ** 2).any(-1).mean(-1)
 
     def nonfinite(self) -> np.ndarray:
         ws = self.ws
@@ -327,4 +343,21 @@ def simulate(scenario: Scenario, runs: int = 1, seed: int = 0, snapshot_times: S
     it shares. ``run_indices`` selects the run indices explicitly (for chunks of seeds).
     """
     sim = Simulator(scenario, runs=runs, seed=seed, run_indices=run_indices, threads=threads)
+    return sim.run(snapshot_times)
+
+
+def simulate_runs(scenarios: Sequence[Scenario], seed: int = 0,
+                  run_indices: Optional[Sequence[int]] = None, snapshot_times: Sequence[float] = (),
+                  threads: Optional[int] = None) -> SimResult:
+    """One batch whose runs have scenarios of their own: run b simulates ``scenarios[b]`` with run
+    index ``run_indices[b]`` (default b). The scenarios may differ only in
+    :data:`~taichi_evac.params.PER_RUN_KEYS` (gains, friction, evacuation radius, herding
+    values, ...): the rest defines the batch. Each run's numbers are those of the same run
+    simulated alone, bit for bit. ``result.scenario`` is the first scenario."""
+    scenarios = list(scenarios)
+    if not scenarios:
+        raise ValueError("scenarios: give at least one")
+    idx = range(len(scenarios)) if run_indices is None else run_indices
+    sim = Simulator(scenarios[0], seed=seed, run_indices=idx, threads=threads,
+                    run_scenarios=scenarios)
     return sim.run(snapshot_times)

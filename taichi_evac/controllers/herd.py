@@ -15,7 +15,7 @@ def _alloc(sim) -> None:
     ws.alloc("robot_mode", (B, n), int_=True)
     ws.alloc("robot_target", (B, n, 2))
     ws.alloc("human_reached", (B, s.humans), int_=True)
-    ws.put("herd_par", kherd.herd_parameters(s, B))
+    ws.put("herd_par", kherd.herd_parameters(sim.run_scenarios))  # per run (B, N_PAR)
 
 
 def _reset(sim) -> None:

@@ -34,18 +34,18 @@ class Paper(Controller):
         ws.alloc("robot_active", (B, self.scenario.robots), int_=True)
         # ∇U∗ρ by FFT (kernels/fft.py): spectrum of ∇U and scratch, once per simulator
         kfft.alloc(ws, tables.gradU_table(self.scenario), G)
+        ws.put("ctrl_gains", K.gain_rows(sim.run_scenarios))  # per-run gains (B, len(GAINS))
 
     def update(self, sim, first):
         s, ws = self.scenario, sim.ws
-        g, rp = s.gains, s.robot
+        g, rp = s.gains, s.robot  # rbf_lattice and K̄ are the batch's; the gains are per run
         kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, ws.conv)  # [S-17]
         # the rest in one launch (kernels/control.py: paper_controller_kernel); the stage kernels
         # it fuses (desired_velocity_kernel, ...) stay for tests and benchmarks
         K.paper_controller_kernel(
             ws.rho, ws.u, ws.grad_rho_star, ws.rbf_e, ws.conv, ws.gradU_tab,
             ws.robot_pos, ws.robot_vel, ws.robot_theta, self.adaptive, g.rbf_lattice,
-            g.k_rho, g.grad_floor, g.Gamma, g.k_w, g.k_u, rp.K_amplitude, rp.K_width, rp.K_radius,
-            g.k_eta, g.active_tol, g.eta_max, s.dt, int(first),
+            ws.ctrl_gains, rp.K_amplitude, rp.K_width, rp.K_radius, s.dt, int(first),
             ws.ud, ws.w_hat, ws.Fd, ws.eta_max_raw,
             ws.grad_rt, ws.dt_ud, ws.ut_flat, ws.rbf_t, ws.rbf_v, ws.g_est, ws.robot_e, ws.nav_F,
             ws.nav_S, ws.Ft, ws.a_row, ws.b_row, ws.robot_D, ws.robot_active, ws.robot_eta)

@@ -362,6 +362,17 @@ def direction_rates_kernel(
                             eta_max_raw, b)
 
 
+#: the columns of the per-run gain rows of :func:`paper_controller_kernel` (ControllerGains fields)
+GAINS = ("k_rho", "grad_floor", "Gamma", "k_w", "k_u", "k_eta", "active_tol", "eta_max")
+
+
+def gain_rows(scenarios) -> "np.ndarray":
+    """(B, len(GAINS)) float64: each run's gains, in the order of GAINS."""
+    import numpy as np
+
+    return np.asarray([[getattr(s.gains, k) for k in GAINS] for s in scenarios], np.float64)
+
+
 @ti.kernel
 def paper_controller_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
@@ -375,9 +386,8 @@ def paper_controller_kernel(
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
     adaptive: ti.template(),  # update ŵ (paper) or keep ŵ ≡ 0 (paper-nonadaptive)
     L: ti.template(),
-    k_rho: float, grad_floor: float, Gamma: float, k_w: float, k_u: float,
+    gains: ti.types.ndarray(ndim=2),  # (B, N_GAINS) per-run gains, columns GAINS (gain_rows)
     K_amp: float, K_width: float, K_radius: float,
-    k_eta: float, active_tol: float, eta_max: float,
     dt: float,
     first: int,
     # state, updated in place
@@ -403,6 +413,9 @@ def paper_controller_kernel(
     unrolled transforms take most of the compile time, and the stage path shares it."""
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):
+        k_rho, grad_floor = gains[b, 0], gains[b, 1]
+        Gamma, k_w, k_u = gains[b, 2], gains[b, 3], gains[b, 4]
+        k_eta, active_tol, eta_max = gains[b, 5], gains[b, 6], gains[b, 7]
         desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
                              dt_ud, ut_flat, b)
         if ti.static(adaptive):

@@ -32,25 +32,27 @@ from .robots import kbar
 vec2 = ti.math.vec2
 
 # columns of the per-run parameter rows (B, P): herd_parameters() fills them from HerdParams
-XI, DELTA, SPREAD_T, COMPACT, DONE_R, GAIN, VMAX, COVER, VGUIDE, HOLD_R, MIN_GROUP, HERDERS = \
-    range(12)
-N_PAR = 12
+(XI, DELTA, SPREAD_T, COMPACT, DONE_R, GAIN, VMAX, COVER, VGUIDE, HOLD_R, MIN_GROUP, HERDERS,
+ EVAC_R, NU) = range(14)
+N_PAR = 14
 # columns of the per-robot scratch (B, n, N_ACC)
 CNT, SX, SY, SXX, FAR_D, FAR_X, FAR_Y, WS, WVX, WVY = range(10)
 N_ACC = 10
 SPREAD, COLLECT, DRIVE, HOLD = 0, 1, 2, 3  # robot_mode values
 
 
-def herd_parameters(scenario, batch: int):
-    """(B, P) float64 rows of the herding parameters (every run the same here)."""
+def herd_parameters(scenarios):
+    """(B, N_PAR) float64: each run's herding parameters, in the column order above."""
     import numpy as np
 
-    h = scenario.herd
-    row = [h.sensing_radius, h.delta, h.spread_time, h.compact_radius,
-           h.done_fraction * scenario.evac_radius, h.gain, h.max_speed, h.coverage, h.guide_speed,
-           h.hold_fraction * scenario.evac_radius, h.min_group * scenario.humans,
-           herder_count(h.herders, scenario.robots)]
-    return np.tile(np.asarray(row, np.float64), (batch, 1))
+    rows = []
+    for s in scenarios:
+        h = s.herd
+        rows.append([h.sensing_radius, h.delta, h.spread_time, h.compact_radius,
+                     h.done_fraction * s.evac_radius, h.gain, h.max_speed, h.coverage,
+                     h.guide_speed, h.hold_fraction * s.evac_radius, h.min_group * s.humans,
+                     herder_count(h.herders, s.robots), s.evac_radius, s.robot.nu])
+    return np.asarray(rows, np.float64)
 
 
 def herder_count(fraction: float, n: int) -> int:
@@ -105,8 +107,8 @@ def guiding_velocity(r, safe: ti.template(), v_guide, evac_radius):
 
 @ti.func
 def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.template(),
-             safe: ti.template(), par: ti.template(), evac_radius, t, K_amp, K_width, K_radius,
-             nu, set_arrows: ti.template(), acc: ti.template(), robot_cmd: ti.template(),
+             safe: ti.template(), par: ti.template(), t, K_amp, K_width, K_radius,
+             set_arrows: ti.template(), acc: ti.template(), robot_cmd: ti.template(),
              robot_cover: ti.template(), robot_mode: ti.template(), robot_target: ti.template(),
              robot_theta: ti.template(), robot_eta: ti.template(), human_reached: ti.template(),
              b):
@@ -175,7 +177,7 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
                     f = vec2(acc[b, i, FAR_X], acc[b, i, FAR_Y])
                     mu, _d = nearest_safe(f, safe)
                     target = behind(f, mu, par[b, DELTA])
-            u = spring_command(target, r, par[b, GAIN], nu * par[b, VMAX])
+            u = spring_command(target, r, par[b, GAIN], par[b, NU] * par[b, VMAX])
             cover = par[b, COVER]
         robot_cmd[b, i, 0] = u[0]
         robot_cmd[b, i, 1] = u[1]
@@ -187,7 +189,7 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
             ubar = vec2(0.0, 0.0)
             if acc[b, i, WS] > 0.0:
                 ubar = vec2(acc[b, i, WVX], acc[b, i, WVY]) / acc[b, i, WS]
-            g = guiding_velocity(r, safe, par[b, VGUIDE], evac_radius) - ubar
+            g = guiding_velocity(r, safe, par[b, VGUIDE], par[b, EVAC_R]) - ubar
             if g.dot(g) > 0.0:
                 th = ti.atan2(g[1], g[0])
                 if th < 0.0:
@@ -204,10 +206,8 @@ def _make_herd_kernel(set_arrows: bool):
         robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
         safe: ti.types.ndarray(ndim=2),  # (S, 2)
         par: ti.types.ndarray(ndim=2),  # (B, N_PAR) herd_parameters
-        evac_radius: float,
         t: float,
         K_amp: float, K_width: float, K_radius: float,
-        nu: float,
         # outputs
         acc: ti.types.ndarray(ndim=3),  # (B, n, N_ACC) scratch: the robots' group sums
         robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) force command u_i
@@ -220,8 +220,8 @@ def _make_herd_kernel(set_arrows: bool):
     ):
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(human_pos.shape[0]):
-            herd_run(human_pos, human_vel, robot_pos, safe, par, evac_radius, t, K_amp, K_width,
-                     K_radius, nu, set_arrows, acc, robot_cmd, robot_cover, robot_mode,
+            herd_run(human_pos, human_vel, robot_pos, safe, par, t, K_amp, K_width,
+                     K_radius, set_arrows, acc, robot_cmd, robot_cover, robot_mode,
                      robot_target, robot_theta, robot_eta, human_reached, b)
 
     return herd_kernel
@@ -234,7 +234,7 @@ def herd(scenario, ws, t: float, set_arrows: bool) -> None:
     """Launcher: the herding command (and, with set_arrows, the arrows) of every robot at time t."""
     rp = scenario.robot
     _herd_kernels[bool(set_arrows)](
-        ws.human_pos, ws.human_vel, ws.robot_pos, ws.safe, ws.herd_par, scenario.evac_radius, t,
-        rp.K_amplitude, rp.K_width, rp.K_radius, rp.nu,
+        ws.human_pos, ws.human_vel, ws.robot_pos, ws.safe, ws.herd_par, t,
+        rp.K_amplitude, rp.K_width, rp.K_radius,
         ws.herd_acc, ws.robot_cmd, ws.robot_cover, ws.robot_mode, ws.robot_target,
         ws.robot_theta, ws.robot_eta, ws.human_reached)

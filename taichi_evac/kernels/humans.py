@@ -97,7 +97,7 @@ def _make_accel_kernel(one_exp: bool):
         n_obs: int,
         t: float,
         cr: float, inv_sr: float, ca: float, inv_sa: float,  # pair_coefficients
-        friction: float,
+        friction: ti.types.ndarray(ndim=1),  # (B,) γ of each run
         g1_amp: float, g1_omega: float,
         half: float, g2_strength: float, g2_range: float, g2_floor: float,
         nav_on: int, K_amp: float, K_width: float, K_radius: float,
@@ -125,7 +125,7 @@ def _make_accel_kernel(one_exp: bool):
             if nav_on != 0:
                 a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1], K_amp,
                                         K_width, K_radius)
-            a -= friction * vec2(human_vel[b, j, 0], human_vel[b, j, 1])  # [S-4] not in the paper
+            a -= friction[b] * vec2(human_vel[b, j, 0], human_vel[b, j, 1])  # [S-4] not in the paper
             human_acc[b, j, 0] = a[0]
             human_acc[b, j, 1] = a[1]
 
@@ -173,7 +173,7 @@ def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
     n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
     _accel_kernels[_one_exp(hp)][0](
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, n_g2, t,
-        *pair_coefficients(hp), hp.friction, hp.g1_amplitude, hp.g1_omega,
+        *pair_coefficients(hp), ws.run_friction, hp.g1_amplitude, hp.g1_omega,
         op.side / 2, op.g2_strength, op.g2_range, op.g2_floor,
         int(nav_on), rp.K_amplitude, rp.K_width, rp.K_radius, _pair_loop(hp, ws),
         ws.human_x, ws.human_y, ws.robot_e, ws.human_acc)

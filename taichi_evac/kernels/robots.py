@@ -67,10 +67,7 @@ def robot_accel_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     n_obs: int,
     half: float,
-    k_r: float,
-    k_o: float,
-    nu: float,
-    mass: float,
+    robot_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's k_r, k_o, ν, m (robot_rows)
     floor: float,
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
     robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion (1: the paper's)
@@ -80,6 +77,7 @@ def robot_accel_kernel(
     n_rob = robot_pos.shape[1]
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(robot_pos.shape[0], n_rob):
+        k_r, k_o, nu, mass = robot_par[b, 0], robot_par[b, 1], robot_par[b, 2], robot_par[b, 3]
         r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
         f = vec2(0.0, 0.0)
         for k in range(n_rob):
@@ -103,10 +101,18 @@ def robot_accel_kernel(
 
 
 def robot_accel(scenario, ws) -> None:
-    rp = scenario.robot
+    rp = scenario.robot  # the distance floor is the batch's; the gains are per run (ws.robot_par)
     robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles,
-                       scenario.obstacle.side / 2, rp.k_r, rp.k_o, rp.nu, rp.mass, rp.distance_floor,
+                       scenario.obstacle.side / 2, ws.robot_par, rp.distance_floor,
                        ws.robot_cmd, ws.robot_cover, ws.robot_acc)
+
+
+def robot_rows(scenarios):
+    """(B, 4) float64: each run's k_r, k_o, ν, m, the columns of robot_accel_kernel's robot_par."""
+    import numpy as np
+
+    return np.asarray([[s.robot.k_r, s.robot.k_o, s.robot.nu, s.robot.mass] for s in scenarios],
+                      np.float64)
 
 
 @ti.kernel

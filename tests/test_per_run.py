@@ -1,0 +1,49 @@
+"""Per-run parameters: runs of one batch with their own gains, friction, evacuation radius and
+herding values give, bit for bit, what each gives simulated alone."""
+import numpy as np
+import pytest
+
+from taichi_evac import Scenario, scenario_from_dict
+from taichi_evac.params import PER_RUN_KEYS, batch_key
+from taichi_evac.simulation import Simulator, simulate, simulate_runs
+
+
+def _variants(controller):
+    base = {"humans": 40, "robots": 5, "setup": "static", "controller": controller, "T": 2.0,
+            "herd": {"spread_time": 0.5, "herders": 0.5, "min_group": 0.05}}
+    changes = [{}, {"gains": {"k_u": 0.4, "k_eta": 0.02, "eta_max": 1.0}},
+               {"friction": 0.3, "evac_radius": 0.25},
+               {"robot": {"k_r": 0.01, "nu": 2.0}, "herd": {"delta": 0.08, "guide_speed": 0.1}}]
+    out = []
+    for c in changes:
+        d = {**base, **c}
+        if "herd" in c:
+            d["herd"] = {**base["herd"], **c["herd"]}
+        out.append(scenario_from_dict(d))
+    return out
+
+
+@pytest.mark.parametrize("controller", ["paper", "herd"])
+def test_mixed_batch_equals_cells_alone(controller):
+    scen = _variants(controller)
+    assert len({batch_key(s) for s in scen}) == 1
+    runs = [s for s in scen for _ in range(2)]  # two seeds per variant, in one batch of 8
+    idx = [k for _ in scen for k in range(2)]
+    mixed = simulate_runs(runs, seed=4, run_indices=idx)
+    for v, s in enumerate(scen):
+        alone = simulate(s, runs=2, seed=4)
+        for k in range(2):
+            b = 2 * v + k
+            assert np.array_equal(mixed.l2_error[b], alone.l2_error[k]), (v, k)
+            assert mixed.evacuation_rate[b] == alone.evacuation_rate[k]
+            assert mixed.peak_speed[b] == alone.peak_speed[k]
+    # and the variants really differ from one another (the herd ignores the paper's gains)
+    distinct = {float(mixed.l2_error[2 * v, -1]) for v in range(len(scen))}
+    assert len(distinct) == (len(scen) if controller == "paper" else len(scen) - 1)
+
+
+def test_structural_difference_is_refused():
+    a, b = Scenario(humans=30), Scenario(humans=40)
+    with pytest.raises(ValueError, match=r"run_scenarios\[1\]: differs"):
+        Simulator(a, run_scenarios=[a, b])
+    assert "gains.k_u" in PER_RUN_KEYS and "humans" not in PER_RUN_KEYS
