@@ -47,3 +47,31 @@ def test_structural_difference_is_refused():
     with pytest.raises(ValueError, match=r"run_scenarios\[1\]: differs"):
         Simulator(a, run_scenarios=[a, b])
     assert "gains.k_u" in PER_RUN_KEYS and "humans" not in PER_RUN_KEYS
+
+
+def test_sweep_over_gains_shares_batches(tmp_path):
+    """A sweep whose axes are per-run values runs its cells together in batches, and every run's
+    numbers equal those of its cell simulated alone."""
+    import pandas as pd
+
+    from taichi_evac.study import run_sweep
+    from taichi_evac.study.grid import parse_sweep
+    from taichi_evac.study.results import BatchTask
+    from taichi_evac.study.runner import plan_chunks
+
+    cfg = {"name": "gains", "seeds": 3, "chunk": 8,
+           "base": {"humans": 30, "robots": 4, "T": 1.0, "controller": "paper"},
+           "axes": {"gains.k_u": [0.05, 0.1, 0.4], "friction": [0.0, 0.3]}}
+    tasks = plan_chunks(parse_sweep(cfg), set(), 8, None)
+    assert any(isinstance(t, BatchTask) for t in tasks) and sum(t.runs for t in tasks) == 18
+    assert all(t.runs <= 8 for t in tasks)
+    out = run_sweep(cfg, tmp_path / "g", workers=0, progress=False, report=False)
+    assert out.complete
+    runs = pd.read_parquet(tmp_path / "g" / "runs.parquet")
+    assert len(runs) == 18
+    for (k_u, fr), df in runs.groupby(["gains.k_u", "friction"]):
+        s = scenario_from_dict({**cfg["base"], "gains": {"k_u": k_u}, "friction": fr})
+        alone = simulate(s, runs=3, seed=0)
+        got = df.sort_values("seed_index")
+        np.testing.assert_array_equal(got["evacuation_rate"].to_numpy(), alone.evacuation_rate)
+        np.testing.assert_array_equal(got["l2_error_final"].to_numpy(), alone.l2_error[:, -1])

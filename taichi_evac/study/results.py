@@ -53,6 +53,47 @@ class ChunkTask:
         return self.runs * s.steps * (s.humans ** 2 + 4 * s.humans * s.robots + 4 * s.grid ** 2 * (s.robots + 4))
 
 
+@dataclass(frozen=True)
+class BatchTask:
+    """Chunks of several cells whose scenarios differ only in per-run values
+    (:data:`taichi_evac.params.PER_RUN_KEYS`), simulated together as one batch; each part is
+    stored as its own chunk, with the numbers it would have alone."""
+
+    parts: tuple  # ChunkTasks
+
+    @property
+    def runs(self) -> int:
+        return sum(p.runs for p in self.parts)
+
+    @property
+    def name(self) -> str:
+        return self.parts[0].name + (f"+{len(self.parts) - 1}" if len(self.parts) > 1 else "")
+
+    @property
+    def cell_id(self) -> str:
+        return self.parts[0].cell_id
+
+    @property
+    def cell_index(self) -> int:
+        return self.parts[0].cell_index
+
+    @property
+    def seed_indices(self) -> tuple:
+        return self.parts[0].seed_indices
+
+    @property
+    def threads(self) -> Optional[int]:
+        return self.parts[0].threads
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.parts[0].scenario
+
+    @property
+    def cost(self) -> float:
+        return sum(p.cost for p in self.parts)
+
+
 @dataclass
 class ChunkResult:
     """The numbers of one finished chunk (arrays are per run, in ``seed_indices`` order)."""
@@ -137,10 +178,14 @@ def from_simulation(task: ChunkTask, res: Any, started_at: float, finished_at: f
     )
 
 
-def run_chunk(task: ChunkTask) -> ChunkResult:
-    """Simulate one chunk (in whatever process the executor chose) and reduce its result."""
+def run_chunk(task):
+    """Simulate one chunk (in whatever process the executor chose) and reduce its result: a
+    ChunkResult for a ChunkTask, a list of them (one per part) for a BatchTask."""
     from .. import runtime
     from .. import simulate  # the batched simulator
+
+    if isinstance(task, BatchTask):
+        return _run_batch(task)
 
     s = task.scenario
     runtime.ensure(s.arch, s.precision, task.threads)
@@ -150,3 +195,51 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
                    threads=task.threads, run_indices=tuple(task.seed_indices))
     finished = time.time()
     return from_simulation(task, res, started, finished, runtime.describe())
+
+
+def _run_batch(task: BatchTask) -> list:
+    from .. import runtime
+    from ..simulation import simulate_runs
+
+    s = task.parts[0].scenario
+    runtime.ensure(s.arch, s.precision, task.threads)
+    scenarios, indices, owner = [], [], []
+    for k, part in enumerate(task.parts):
+        scenarios += [part.scenario] * part.runs
+        indices += list(part.seed_indices)
+        owner += [k] * part.runs
+    want = set()
+    for part in task.parts:
+        if part.has_representative:
+            want.update(part.snapshot_times)
+    started = time.time()
+    res = simulate_runs(scenarios, seed=task.parts[0].seed, run_indices=indices,
+                        snapshot_times=tuple(sorted(want)), threads=task.threads)
+    finished = time.time()
+    owner = np.asarray(owner)
+    out = []
+    for k, part in enumerate(task.parts):
+        pos = np.nonzero(owner == k)[0]
+        sub = _slice_result(res, pos, part)
+        out.append(from_simulation(part, sub, started, finished, runtime.describe()))
+    return out
+
+
+def _slice_result(res: Any, positions: np.ndarray, part: ChunkTask) -> Any:
+    """The runs ``positions`` of a batch result, as the result of ``part`` alone (its wall time
+    the batch's share of its runs)."""
+    import dataclasses
+
+    per_run = ("run_indices", "evacuation_rate", "l2_error", "safeguard_events", "eta_max_raw",
+               "nonfinite", "peak_speed", "kinetic_energy")
+    kw = {name: np.asarray(getattr(res, name))[positions] for name in per_run}
+    snaps = {}
+    if part.has_representative and part.snapshot_times:
+        times = np.asarray(res.snapshots.get("t", []))
+        keep = [i for i, t in enumerate(times)
+                if any(abs(t - w) < 1e-9 for w in part.snapshot_times)]
+        snaps = {key: (np.asarray(a)[keep] if key == "t" else np.asarray(a)[keep][:, positions])
+                 for key, a in res.snapshots.items()}
+    B = len(np.asarray(res.run_indices))
+    return dataclasses.replace(res, scenario=part.scenario, snapshots=snaps,
+                               seconds=float(res.seconds) * len(positions) / B, **kw)

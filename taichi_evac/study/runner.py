@@ -23,7 +23,8 @@ from typing import Any, Mapping, Optional
 
 from .executors import Executor, cpu_cores, make_executor, threads_for
 from .grid import Sweep, load_sweep
-from .results import ChunkTask
+from ..params import batch_key
+from .results import BatchTask, ChunkTask
 from .store import Store
 
 #: Upper bound of the automatic chunk size (runs per batch).
@@ -47,12 +48,15 @@ class SweepOutcome:
 
 
 def auto_chunk(sweep: Sweep, workers: int) -> int:
-    """Runs per chunk: all seeds of a cell up to :data:`MAX_CHUNK`, but small enough that every
-    worker gets about four chunks (load balance on few cores)."""
+    """Runs per chunk: all seeds of a cell up to :data:`MAX_CHUNK` (or several cells' seeds when
+    cells share batches), but small enough that every worker gets about four chunks (load balance
+    on few cores)."""
     if sweep.chunk is not None:
         return sweep.chunk
     per_worker = math.ceil(sweep.n_runs / (4 * max(1, workers)))
-    return max(1, min(sweep.seeds, MAX_CHUNK, per_worker))
+    # cells that differ only in per-run values share batches: a chunk may span cells
+    shared = len({batch_key(c.scenario) for c in sweep.cells}) < len(sweep.cells)
+    return max(1, min(MAX_CHUNK if shared else min(sweep.seeds, MAX_CHUNK), per_worker))
 
 
 def _contiguous(indices: list) -> list:
@@ -66,18 +70,38 @@ def _contiguous(indices: list) -> list:
 
 
 def plan_chunks(sweep: Sweep, done: set, chunk: int, threads: Optional[int]) -> list:
-    """ChunkTasks for every (cell, seed) not in ``done``, largest estimated cost first."""
-    tasks = []
+    """Tasks for every (cell, seed) not in ``done``, largest estimated cost first.
+
+    Cells whose scenarios differ only in per-run values (:func:`taichi_evac.params.batch_key`)
+    are packed together into batches of up to ``chunk`` runs (:class:`BatchTask`); any other
+    cell is cut into chunks of its own."""
+    groups: dict = {}
     for cell in sweep.cells:
-        missing = [s for s in range(sweep.seeds) if (cell.cell_id, s) not in done]
-        for group in _contiguous(missing):
-            n = math.ceil(len(group) / chunk)
-            size = math.ceil(len(group) / n)  # equal slices, none tiny
-            for i in range(0, len(group), size):
-                tasks.append(ChunkTask(
-                    cell_id=cell.cell_id, cell_index=cell.index, scenario=cell.scenario,
-                    seed=sweep.seed, seed_indices=tuple(group[i:i + size]),
-                    snapshot_times=cell.snapshot_times, threads=threads))
+        groups.setdefault(batch_key(cell.scenario), []).append(cell)
+    tasks = []
+    for cells in groups.values():
+        parts = []
+        for cell in cells:
+            missing = [s for s in range(sweep.seeds) if (cell.cell_id, s) not in done]
+            for group in _contiguous(missing):
+                n = math.ceil(len(group) / chunk)
+                size = math.ceil(len(group) / n)  # equal slices, none tiny
+                for i in range(0, len(group), size):
+                    parts.append(ChunkTask(
+                        cell_id=cell.cell_id, cell_index=cell.index, scenario=cell.scenario,
+                        seed=sweep.seed, seed_indices=tuple(group[i:i + size]),
+                        snapshot_times=cell.snapshot_times, threads=threads))
+        if len(cells) == 1:
+            tasks += parts
+            continue
+        batch: list = []
+        for part in parts:  # consecutive parts, up to `chunk` runs a batch
+            if batch and sum(p.runs for p in batch) + part.runs > chunk:
+                tasks.append(BatchTask(tuple(batch)))
+                batch = []
+            batch.append(part)
+        if batch:
+            tasks.append(BatchTask(tuple(batch)) if len(batch) > 1 else batch[0])
     # the representative run's chunk of each cell is not delayed behind the others of its cost
     tasks.sort(key=lambda t: (-t.cost, t.cell_index, t.seed_indices[0]))
     return tasks
@@ -231,7 +255,10 @@ def _drive(ex: Executor, tasks: list, sweep: Sweep, store: Store, session: str, 
         except Exception as e:  # noqa: BLE001 - one failed chunk must not lose the others
             _failed(task, e, cells, outcome, record, bar)
             continue
-        store.write_chunk(result, cells[task.cell_id], session)
+        results = result if isinstance(result, list) else [result]
+        for part in results:
+            store.write_chunk(part, cells[part.task.cell_id], session)
+        result = results[-1]
         outcome.runs_computed += task.runs
         record["runs_computed"] = outcome.runs_computed
         record["last_chunk_at"] = result.finished_at
