@@ -16,16 +16,16 @@ _os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
 from .config import ConfigError, load_scenario, scenario_from_dict, scenario_to_dict
 from .controllers import Controller, register
-from .params import (ControllerGains, EstimatorParams, HumanParams, ObstacleParams, RobotParams,
-                     Scenario)
-from .simulation import SimResult, Simulator, simulate
+from .params import (PER_RUN_KEYS, ControllerGains, EstimatorParams, HerdParams, HumanParams,
+                     ObstacleParams, RobotParams, Scenario)
+from .simulation import SimResult, Simulator, simulate, simulate_runs
 from .state import State, initial_state
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Scenario", "HumanParams", "ObstacleParams", "RobotParams", "EstimatorParams",
-    "ControllerGains", "simulate", "Simulator", "SimResult", "State", "initial_state",
+    "ControllerGains", "HerdParams", "PER_RUN_KEYS", "simulate", "simulate_runs", "Simulator", "SimResult", "State", "initial_state",
     "Controller", "register", "ConfigError", "load_scenario", "scenario_from_dict",
     "scenario_to_dict", "__version__",
 ]

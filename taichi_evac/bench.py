@@ -49,7 +49,8 @@ KERNELS = ("pair_forces", "kde_velocity", "conv_gradU", "conv_gradU_direct",
 NUMPY_MAX_PAIRS_N = 2000
 MIN_REPEAT_S = 2e-3  # a repeat runs the call enough times to last this long (at most 200 calls)
 # --compare matches records on these fields (a field a record lacks matches None)
-COMPARE_KEYS = ("record", "kernel", "impl", "N", "n", "B", "precision", "arch", "threads", "setup")
+COMPARE_KEYS = ("record", "kernel", "impl", "N", "n", "B", "precision", "arch", "threads", "setup",
+                "controller")
 # x86 flags (/proc/cpuinfo "flags") and Arm features ("Features"), widest first: f32 lanes
 SIMD_FLAGS = (("avx512f", 16), ("avx2", 8), ("avx", 8), ("sse2", 4), ("sse", 4), ("asimd", 4),
               ("neon", 4))
@@ -71,6 +72,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--quick", action="store_true",
                    help=f"N in {QUICK['humans']}, B in {QUICK['runs']} (under a minute)")
     p.add_argument("--json", metavar="FILE", default=None, help="write the records to FILE")
+    p.add_argument("--controller", nargs="+", default=None, metavar="C",
+                   help="controllers of the whole-step line (default paper); the kernel lines "
+                        "are the paper controller's")
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu",
                    help="where the Taichi side runs (default cpu)")
     p.add_argument("--threads", type=int, default=None, metavar="K",
@@ -146,8 +150,15 @@ def cmd_bench(args) -> int:
         if peer is None:
             print(f"peer {args.peer}: skipped ({why})")
     records: List[dict] = [machine_record(args.arch, args.threads)]
+    from .controllers import available
+
+    controllers = tuple(args.controller) if args.controller else ("paper",)
+    for c in controllers:
+        if c not in available():
+            raise ValueError(f"--controller: unknown value {c!r}; allowed: {', '.join(available())}")
     base = dict(plan, arch=args.arch, threads=args.threads, kernels=kernels,
-                numpy=not args.no_numpy, quick=args.quick, cold=args.cold_compile)
+                numpy=not args.no_numpy, quick=args.quick, cold=args.cold_compile,
+                controllers=controllers)
     for prec in precisions:
         cfg = dict(base, precision=prec)
         if peer is not None and prec == "f32":
@@ -373,11 +384,11 @@ def measure(cfg: dict) -> List[dict]:
             pair_out = ws.alloc("bench_pair", (B, N, 2))
             conv_out = ws.alloc("bench_conv", (B, G, G, 2))
 
-            def numpy_line(kernel, fn_b):
+            def numpy_line(kernel, fn_b, **extra):
                 """fn_b(b) = one run's reference call; per-run median times B."""
                 t = _time(lambda: [fn_b(b) for b in range(nb)], cfg["repeats"], calls=1)
                 t = dict(t, median_s=t["median_s"] * B / nb, iqr_s=t["iqr_s"] * B / nb)
-                return rec(kernel, "numpy", N, B, t, numpy_runs_timed=nb)
+                return rec(kernel, "numpy", N, B, t, numpy_runs_timed=nb, **extra)
 
             def pair(taichi_rec):
                 taichi_rec["pairs_per_s"] = B * N * N / taichi_rec["median_s"]
@@ -430,13 +441,19 @@ def measure(cfg: dict) -> List[dict]:
                     numpy_line("robot_controller", lambda b: ref.robot_accel(
                         host["robot_pos"][b], host["robot_vel"][b], none, s.robot,
                         s.obstacle.side))
-            if "step" in ks:
-                r = rec("step", "taichi", N, B, _time(lambda: sim.step(1), cfg["repeats"], sync))
+            for ctrl in cfg.get("controllers", ("paper",)) if "step" in ks else ():
+                cs = dataclasses.replace(s, controller=ctrl)
+                csim = sim if ctrl == "paper" else Simulator(cs, runs=B, seed=0, threads=threads)
+                if csim is not sim:
+                    csim.step(2)
+                r = rec("step", "taichi", N, B, _time(lambda: csim.step(1), cfg["repeats"], sync),
+                        controller=ctrl)
                 r["per_run_iteration_s"] = r["median_s"] / B
                 if np_ok and N <= NUMPY_MAX_PAIRS_N:
-                    it = sim.iteration
+                    it = csim.iteration
                     sts = [{k: host[k][b] for k in ref.STATE_KEYS} for b in range(nb)]
-                    numpy_line("step", lambda b: ref.step(sts[b], it, s, {}))
+                    numpy_line("step", lambda b: ref.step(sts[b], it, cs, {}), controller=ctrl)
+                del csim
             del sim, ws
     # --peer: the whole step of one run (B = 1) with the static squares, beside the peer's step
     for N in cfg.get("peer_humans", ()):
@@ -634,7 +651,9 @@ def print_table(recs: List[dict], precision: str) -> None:
     """One line per (kernel, N, B): Taichi and NumPy medians ± IQR, per run, speedup."""
     by = {}
     for r in recs:
-        by.setdefault((r["kernel"], r["N"], r["B"]), {})[r["impl"]] = r
+        name = r["kernel"] + (f" ({r['controller']})" if r.get("controller", "paper") != "paper"
+                              else "")
+        by.setdefault((name, r["N"], r["B"]), {})[r["impl"]] = r
     head = (f"{'kernel':22s} {'N':>5s} {'B':>4s}  {'taichi ms':>10s} {'± IQR':>8s} "
             f"{'µs/run':>9s}  {'numpy ms':>10s} {'µs/run':>9s} {'speedup':>8s} {'compile s':>9s}")
     print(f"\n{precision}  (median ± IQR per call for the whole batch; numpy = one run at a time × B)")
