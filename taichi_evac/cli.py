@@ -1,4 +1,4 @@
-"""Command line: ``taichi-evac run | sweep | report | bench``.
+"""Command line: ``taichi-evac run | sweep | report | tune | bench``.
 
 Bad arguments exit with status 2 and one line on stderr, never a traceback.
 """

@@ -34,7 +34,7 @@ def make_study(tmp_path, rate_of, axes=None, base=None, fraction=1.0):
                                           "setup": ["none", "static"]}})
     cells = {c.cell_id: c for c in sweep.cells}
     with Store.open(tmp_path, sweep) as store:
-        tasks = plan_chunks(sweep, set(), 4, 1)
+        tasks = [p for t in plan_chunks(sweep, set(), 4, 1) for p in getattr(t, "parts", (t,))]
         for t in tasks[: int(round(fraction * len(tasks)))]:
             store.write_chunk(fake(t, rate_of), cells[t.cell_id], "s")
         store.record_session({"id": "s", "started": time.time() - 5, "finished": time.time(),

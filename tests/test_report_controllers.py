@@ -41,7 +41,7 @@ def make_study(root, rate_of, axes, base=None, seeds=4):
     sweep = parse_sweep({"name": "controllers", "seeds": seeds, "base": base or {"T": 1.0}, "axes": axes})
     cells = {c.cell_id: c for c in sweep.cells}
     with Store.open(root, sweep) as store:
-        for t in plan_chunks(sweep, set(), seeds, 1):
+        for t in [p for b in plan_chunks(sweep, set(), seeds, 1) for p in getattr(b, "parts", (b,))]:
             store.write_chunk(fake(t, rate_of), cells[t.cell_id], "s")
         store.record_session({"id": "s", "started": time.time() - 5, "finished": time.time(),
                               "runs_computed": sweep.n_runs, "runs_before": 0, "status": "finished"})

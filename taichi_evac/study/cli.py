@@ -1,6 +1,7 @@
-"""``taichi-evac sweep CONFIG --out DIR`` and ``taichi-evac report DIR``.
+"""``taichi-evac sweep CONFIG --out DIR``, ``taichi-evac report DIR`` and ``taichi-evac tune CONFIG
+--out DIR``.
 
-:func:`add_commands` registers both on the main CLI's subparsers (:mod:`taichi_evac.cli`); each
+:func:`add_commands` registers them on the main CLI's subparsers (:mod:`taichi_evac.cli`); each
 handler returns the exit status. ``python -m taichi_evac.study.cli`` runs them on their own.
 """
 from __future__ import annotations
@@ -39,6 +40,19 @@ def add_commands(subparsers) -> None:
                    help="embed an animation of each representative run (larger file)")
     r.set_defaults(func=cmd_report)
 
+    t = subparsers.add_parser(
+        "tune", help="CMA-ES search of controller parameters into DIR (resumable), then its report",
+        description="Search the [search] values of a tune file with CMA-ES, every generation one "
+                    "batch per training cell; then compare the best candidate with the defaults on "
+                    "held-out seeds and write DIR/best.toml and DIR/report.html. Killing it loses "
+                    "only the generation under way: run the same command again to resume.")
+    t.add_argument("config", metavar="CONFIG",
+                   help="tune TOML file (name, seeds, holdout_seeds, budget, [base], [search], [cells])")
+    t.add_argument("--out", required=True, metavar="DIR", help="result directory (created if missing)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--no-report", action="store_true", help="do not write DIR/report.html at the end")
+    t.set_defaults(func=cmd_tune)
+
 
 def cmd_sweep(args) -> int:
     from .runner import run_sweep
@@ -64,6 +78,20 @@ def cmd_sweep(args) -> int:
         sys.stderr.write(f"taichi-evac sweep: error: {len(out.failed_chunks)} chunk(s) failed, first: "
                          f"{out.failed_chunks[0][1]}; run the same command again to retry them\n")
         return 1
+    return 0
+
+
+def cmd_tune(args) -> int:
+    from .tune import format_outcome, run_tune
+
+    try:
+        out = run_tune(args.config, args.out, progress=not args.no_progress,
+                       report=not args.no_report)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"taichi-evac tune: interrupted; every finished generation is saved in "
+                         f"{args.out}: run the same command again to resume\n")
+        return 130
+    print(format_outcome(out))
     return 0
 
 
@@ -103,7 +131,7 @@ def cmd_report(args) -> int:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Both commands without the rest of the CLI (the same error handling as ``taichi-evac``)."""
+    """These commands without the rest of the CLI (the same error handling as ``taichi-evac``)."""
     from ..cli import main as cli_main
 
     return cli_main(argv)
