@@ -176,13 +176,21 @@ TABLES = {
 }
 
 
-#: Values that may differ between the runs of one batch (dotted: table.field). Everything else —
-#: array shapes (humans, robots, grid, rbf_lattice, T, dt), the setup, the controller, the
-#: precision — and the values the kernels take as batch constants or precomputed tables (forces
-#: between humans, obstacles, K̄, the estimator, rbf_width) define the batch.
+#: Values that may differ between the runs of one batch (dotted: table.field). The rest defines a
+#: batch: array shapes (humans, robots, grid, rbf_lattice, obstacle.count), the time grid (T, dt),
+#: the setup, controller, contact, velocity estimator, precision and arch, the safe locations;
+#: and values behind tables precomputed once per batch or compile-time paths: the human–human
+#: force (C_r, σ_r, C_a, σ_a: the spectrum of ∇U for ∇U∗ρ, and the one-exponential pair loop
+#: when σ_a = 2σ_r), ρ*'s width (estimator.target_sigma), the RBF width (gains.rbf_width), the
+#: squares' side, gap and clear box (their layout), obstacle.contact_substeps.
 PER_RUN_KEYS = (
-    "evac_radius", "human.friction",
-    "robot.k_r", "robot.k_o", "robot.nu", "robot.mass",
+    "evac_radius", "human.friction", "human.g1_amplitude", "human.g1_omega",
+    "obstacle.amplitude", "obstacle.omega", "obstacle.g2_strength", "obstacle.g2_range",
+    "obstacle.g2_floor",
+    "robot.k_r", "robot.k_o", "robot.nu", "robot.mass", "robot.distance_floor",
+    "robot.start_origin", "robot.start_spacing",
+    "robot.K_amplitude", "robot.K_width", "robot.K_radius",
+    "estimator.bandwidth", "estimator.velocity_eps",
     "gains.k_rho", "gains.grad_floor", "gains.Gamma", "gains.k_w", "gains.k_u", "gains.k_eta",
     "gains.active_tol", "gains.eta_max",
     *(f"herd.{f.name}" for f in fields(HerdParams)),

@@ -165,8 +165,10 @@ class Simulator:
         self.seed = int(seed)
         self.run_indices = np.asarray(idx)
         self.ws = Workspace(scenario, len(idx))
-        self.ws.put("run_friction", np.asarray([rs.human.friction for rs in per_run]))
-        self.ws.put("robot_par", krobots.robot_rows(per_run))
+        for name, rows in (("human_par", khumans.human_rows), ("robot_par", krobots.robot_rows),
+                           ("nav_par", krobots.nav_rows), ("kde_par", kfields.kde_rows),
+                           ("obs_par", kobstacles.motion_rows)):
+            self.ws.put(name, rows(per_run))
         self._evac_radius = np.asarray([rs.evac_radius for rs in per_run], np.float64)
         self.controller = ctrl_cls(scenario)
         self.controller.setup(self)
@@ -177,7 +179,8 @@ class Simulator:
     def reset(self) -> None:
         """Back to t = 0 with the seeded initial state."""
         s, ws = self.scenario, self.ws
-        st = initial_state(s, self.seed, self.run_indices, dtype=ws.dtype)
+        st = initial_state(s, self.seed, self.run_indices, dtype=ws.dtype,
+                           run_scenarios=self.run_scenarios)
         for name in ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta",
                      "obs_center0", "obs_dir", "w_hat"):
             ws.put(name, getattr(st, name))

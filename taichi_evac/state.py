@@ -151,11 +151,14 @@ def initial_run(s: Scenario, seed: int, run: int) -> dict:
 
 
 def initial_state(s: Scenario, seed: int, runs: int | Sequence[int] = 1,
-                  dtype=np.float64) -> State:
-    """The batch of initial states for runs ``range(runs)`` (or the given run indices)."""
+                  dtype=np.float64, run_scenarios: Sequence[Scenario] | None = None) -> State:
+    """The batch of initial states for runs ``range(runs)`` (or the given run indices); run b
+    drawn for ``run_scenarios[b]`` when given (per-run values such as the obstacles' amplitude
+    shape the layout)."""
     idx = tuple(range(runs)) if isinstance(runs, (int, np.integer)) else tuple(int(r) for r in runs)
     if len(idx) == 0:
         raise ValueError("runs: must be a positive integer (>= 1)")
-    per = [initial_run(s, seed, k) for k in idx]
+    scen = run_scenarios if run_scenarios is not None else (s,) * len(idx)
+    per = [initial_run(rs, seed, k) for rs, k in zip(scen, idx)]
     arrs = {k: np.ascontiguousarray(np.stack([p[k] for p in per]), dtype=dtype) for k in per[0]}
     return State(**arrs, n_obstacles=s.n_obstacles, seeds=(int(seed), idx))

@@ -9,11 +9,18 @@ from taichi_evac.simulation import Simulator, simulate, simulate_runs
 
 
 def _variants(controller):
-    base = {"humans": 40, "robots": 5, "setup": "static", "controller": controller, "T": 2.0,
+    base = {"humans": 40, "robots": 5, "setup": "dynamic", "controller": controller, "T": 2.0,
+            "contact": "stable" if controller == "herd" else "paper",
             "herd": {"spread_time": 0.5, "herders": 0.5, "min_group": 0.05}}
     changes = [{}, {"gains": {"k_u": 0.4, "k_eta": 0.02, "eta_max": 1.0}},
                {"friction": 0.3, "evac_radius": 0.25},
-               {"robot": {"k_r": 0.01, "nu": 2.0}, "herd": {"delta": 0.08, "guide_speed": 0.1}}]
+               {"robot": {"k_r": 0.01, "nu": 2.0}, "herd": {"delta": 0.08, "guide_speed": 0.1}},
+               {"robot": {"K_amplitude": 0.08, "K_width": 0.02, "K_radius": 0.2,
+                          "start_spacing": 0.06},
+                "obstacle": {"g2_strength": 0.001, "g2_range": 0.05, "amplitude": 0.05,
+                             "omega": 0.5},
+                "estimator": {"bandwidth": 0.05, "velocity_eps": 0.01},
+                "human": {"g1_amplitude": 0.02}}]
     out = []
     for c in changes:
         d = {**base, **c}
@@ -27,7 +34,7 @@ def _variants(controller):
 def test_mixed_batch_equals_cells_alone(controller):
     scen = _variants(controller)
     assert len({batch_key(s) for s in scen}) == 1
-    runs = [s for s in scen for _ in range(2)]  # two seeds per variant, in one batch of 8
+    runs = [s for s in scen for _ in range(2)]  # two seeds per variant, in one batch
     idx = [k for _ in scen for k in range(2)]
     mixed = simulate_runs(runs, seed=4, run_indices=idx)
     for v, s in enumerate(scen):

@@ -38,14 +38,14 @@ class Paper(Controller):
 
     def update(self, sim, first):
         s, ws = self.scenario, sim.ws
-        g, rp = s.gains, s.robot  # rbf_lattice and K̄ are the batch's; the gains are per run
+        g = s.gains  # rbf_lattice is the batch's; gains and K̄ are per run (ws.ctrl_gains, nav_par)
         kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, ws.conv)  # [S-17]
         # the rest in one launch (kernels/control.py: paper_controller_kernel); the stage kernels
         # it fuses (desired_velocity_kernel, ...) stay for tests and benchmarks
         K.paper_controller_kernel(
-            ws.rho, ws.u, ws.grad_rho_star, ws.rbf_e, ws.conv, ws.gradU_tab,
+            ws.rho, ws.u, ws.grad_rho_star, ws.rbf_e, ws.conv,
             ws.robot_pos, ws.robot_vel, ws.robot_theta, self.adaptive, g.rbf_lattice,
-            ws.ctrl_gains, rp.K_amplitude, rp.K_width, rp.K_radius, s.dt, int(first),
+            ws.ctrl_gains, ws.nav_par, s.dt, int(first),
             ws.ud, ws.w_hat, ws.Fd, ws.eta_max_raw,
             ws.grad_rt, ws.dt_ud, ws.ut_flat, ws.rbf_t, ws.rbf_v, ws.g_est, ws.robot_e, ws.nav_F,
             ws.nav_S, ws.Ft, ws.a_row, ws.b_row, ws.robot_D, ws.robot_active, ws.robot_eta)
@@ -62,7 +62,7 @@ class Paper(Controller):
                                     ws.rbf_t, ws.rbf_v, ws.w_hat, ws.g_est)
         kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, ws.conv)  # [S-17]
         K.desired_force_kernel(ws.rho, ws.u, ws.ut_flat, ws.grad_rt, ws.dt_ud, ws.g_est,
-                               ws.gradU_tab, ws.conv, 0, ws.robot_pos, ws.robot_vel, ws.robot_theta,
+                               ws.conv, ws.robot_pos, ws.robot_vel, ws.robot_theta,
                                g.k_u, rp.K_amplitude, rp.K_width, rp.K_radius, s.dt, f,
                                ws.robot_e, ws.nav_F, ws.nav_S, ws.Fd, ws.Ft,
                                ws.a_row, ws.b_row)

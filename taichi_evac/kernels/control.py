@@ -11,7 +11,7 @@ import math
 import taichi as ti
 
 from .. import runtime as rt
-from .fields import conv_gradU_at, row_neighbours
+from .fields import row_neighbours
 from .robots import kbar, robot_arrows
 
 vec2 = ti.math.vec2
@@ -148,8 +148,8 @@ def update_weights_kernel(
 
 @ti.func
 def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
-            dt_ud: ti.template(), g_est: ti.template(), gradU_tab: ti.template(),
-            conv: ti.template(), conv_inline, k_u, dt, first, nav_F: ti.template(),
+            dt_ud: ti.template(), g_est: ti.template(), conv: ti.template(), k_u, dt, first,
+            nav_F: ti.template(),
             nav_S: ti.template(), Fd: ti.template(), Ft: ti.template(), b, i, k, im, ip, den_i,
             km, kp, den_k, G, dx):
     """F_d, F̃ at cell (i, k) (eq:Fd); returns the integrands of A and B there."""
@@ -160,11 +160,7 @@ def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_r
     for c in ti.static(range(2)):
         adv[c] = (uu[0] * (u[b, ip, k, c] - u[b, im, k, c]) / den_i
                   + uu[1] * (u[b, i, kp, c] - u[b, i, km, c]) / den_k)
-    cv = vec2(0.0, 0.0)
-    if conv_inline != 0:
-        cv = conv_gradU_at(rho, gradU_tab, b, i, k, G, dx)
-    else:
-        cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])
+    cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])  # ∇U∗ρ [S-17]
     g_hat = vec2(g_est[b, 0, a], g_est[b, 1, a])  # φᵀŵ (eq:ANN)
     utv = vec2(ut_flat[b, 0, a], ut_flat[b, 1, a])
     grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
@@ -186,8 +182,7 @@ def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_r
 @ti.func
 def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template(),
                       grad_rt: ti.template(), dt_ud: ti.template(), g_est: ti.template(),
-                      gradU_tab: ti.template(), conv: ti.template(), conv_inline,
-                      robot_pos: ti.template(), robot_vel: ti.template(),
+                      conv: ti.template(), robot_pos: ti.template(), robot_vel: ti.template(),
                       robot_theta: ti.template(), k_u, K_amp, K_width, K_radius, dt, first,
                       robot_e: ti.template(), nav_F: ti.template(), nav_S: ti.template(),
                       Fd: ti.template(), Ft: ti.template(), a_row: ti.template(),
@@ -227,17 +222,15 @@ def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template
         sa = 0.0
         sb = 0.0
         for k in range(1, G - 1):
-            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
-                             k_u, dt, first, nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, k - 1,
-                             k + 1, 2.0 * dx, G, dx)
+            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first, nav_F,
+                             nav_S, Fd, Ft, b, i, k, im, ip, den_i, k - 1, k + 1, 2.0 * dx, G, dx)
             sa += ca
             sb += cb
         for e in range(2):
             k = e * (G - 1)
             km, kp, den_k = row_neighbours(k, G, dx)
-            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
-                             k_u, dt, first, nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp,
-                             den_k, G, dx)
+            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first, nav_F,
+                             nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp, den_k, G, dx)
             sa += ca
             sb += cb
         a_row[b, i] = sa
@@ -252,9 +245,7 @@ def desired_force_kernel(
     grad_rt: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇ρ̃
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d
     g_est: ti.types.ndarray(ndim=3),  # (B, 2, G*G) φᵀŵ (update_weights_kernel; 0 if ŵ ≡ 0)
-    gradU_tab: ti.types.ndarray(ndim=3),  # (2G-1, 2G-1, 2)
-    conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ, precomputed, or unused if conv_inline
-    conv_inline: int,
+    conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU_fft, before)
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
@@ -273,9 +264,9 @@ def desired_force_kernel(
 ):
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):
-        desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, conv_inline,
-                          robot_pos, robot_vel, robot_theta, k_u, K_amp, K_width, K_radius, dt,
-                          first, robot_e, nav_F, nav_S, Fd, Ft, a_row, b_row, b)
+        desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, robot_pos, robot_vel,
+                          robot_theta, k_u, K_amp, K_width, K_radius, dt, first, robot_e, nav_F,
+                          nav_S, Fd, Ft, a_row, b_row, b)
 
 
 @ti.func
@@ -380,14 +371,13 @@ def paper_controller_kernel(
     grad_rho_star: ti.types.ndarray(ndim=3),  # (G, G, 2)
     rbf_e: ti.types.ndarray(ndim=2),  # (L, G) RBF factors
     conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU_fft, before)
-    gradU_tab: ti.types.ndarray(ndim=3),  # (2G-1, 2G-1, 2), unused (∇U∗ρ is given)
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
     adaptive: ti.template(),  # update ŵ (paper) or keep ŵ ≡ 0 (paper-nonadaptive)
     L: ti.template(),
     gains: ti.types.ndarray(ndim=2),  # (B, N_GAINS) per-run gains, columns GAINS (gain_rows)
-    K_amp: float, K_width: float, K_radius: float,
+    nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
     dt: float,
     first: int,
     # state, updated in place
@@ -416,13 +406,14 @@ def paper_controller_kernel(
         k_rho, grad_floor = gains[b, 0], gains[b, 1]
         Gamma, k_w, k_u = gains[b, 2], gains[b, 3], gains[b, 4]
         k_eta, active_tol, eta_max = gains[b, 5], gains[b, 6], gains[b, 7]
+        K_amp, K_width, K_radius = nav_par[b, 0], nav_par[b, 1], nav_par[b, 2]
         desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
                              dt_ud, ut_flat, b)
         if ti.static(adaptive):
             update_weights_run(ut_flat, rbf_e, L, Gamma, k_w, dt, rbf_t, rbf_v, w_hat, g_est, b)
-        desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, gradU_tab, conv, 0, robot_pos,
-                          robot_vel, robot_theta, k_u, K_amp, K_width, K_radius, dt, first,
-                          robot_e, nav_F, nav_S, Fd, Ft, a_row, b_row, b)
+        desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, robot_pos, robot_vel,
+                          robot_theta, k_u, K_amp, K_width, K_radius, dt, first, robot_e, nav_F,
+                          nav_S, Fd, Ft, a_row, b_row, b)
         direction_rates_run(Ft, a_row, b_row, robot_pos, robot_theta, K_amp, K_width, K_radius,
                             k_eta, active_tol, eta_max, robot_D, robot_active, robot_eta,
                             eta_max_raw, b)

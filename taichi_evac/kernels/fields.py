@@ -154,8 +154,7 @@ def kde_padded(N: int) -> int:
 def kde_kernel(
     human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
     human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
-    h: float,
-    eps: float,
+    kde_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's bandwidth h and ε (kde_rows)
     # outputs
     human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: positions and velocities as
     human_y: ti.types.ndarray(ndim=2),  # (B, N_pad)   structure of arrays (soa_padded)
@@ -170,14 +169,15 @@ def kde_kernel(
     G, Np = wx.shape[1], wx.shape[2]
     soa_padded(human_pos, human_x, human_y, FAR)
     soa_padded(human_vel, human_vx, human_vy, 0.0)
-    norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
-    c2 = -0.5 / (h * h)  # once: a division in the loop costs as much as the rest of it
     TI = ti.static(KDE_TILE[0])
     TK = ti.static(KDE_TILE[1])
     # one thread per run: its weight rows (2 G N_pad numbers) stay in the core's cache between
     # the two phases
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(B):
+        h, eps = kde_par[b, 0], kde_par[b, 1]
+        norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
+        c2 = -0.5 / (h * h)  # once a run: a division in the loop costs as much as the rest
         # 1-D weights, a chunk of humans at a time: computed into local vectors (a loop that
         # vectorises: loads only), then stored; the padding humans sit at FAR, so their weights
         # are exactly 0
@@ -308,9 +308,16 @@ def l2_error_kernel(
         l2[b, it] = ti.sqrt(s * dx * dx)  # ‖ρ̃‖_{L²(Ω)} (SPEC §10)
 
 
+def kde_rows(scenarios):
+    """(B, 2) float64: each run's bandwidth h and ε of u = m/(ρ + ε) (kde_kernel's kde_par)."""
+    import numpy as np
+
+    return np.asarray([[s.estimator.bandwidth, s.estimator.velocity_eps] for s in scenarios],
+                      np.float64)
+
+
 def estimate(scenario, ws) -> None:
     """ρ and u of the current human state into ws.rho, ws.u (eq:KDE, [S-15])."""
-    est = scenario.estimator
-    kde_kernel(ws.human_pos, ws.human_vel, est.bandwidth, est.velocity_eps,
+    kde_kernel(ws.human_pos, ws.human_vel, ws.kde_par,
                ws.human_x, ws.human_y, ws.human_vx, ws.human_vy,
                ws.kde_wx, ws.kde_wy, ws.rho, ws.u)

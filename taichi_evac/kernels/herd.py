@@ -107,13 +107,14 @@ def guiding_velocity(r, safe: ti.template(), v_guide, evac_radius):
 
 @ti.func
 def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.template(),
-             safe: ti.template(), par: ti.template(), t, K_amp, K_width, K_radius,
+             safe: ti.template(), par: ti.template(), t, nav_par: ti.template(),
              set_arrows: ti.template(), acc: ti.template(), robot_cmd: ti.template(),
              robot_cover: ti.template(), robot_mode: ti.template(), robot_target: ti.template(),
              robot_theta: ti.template(), robot_eta: ti.template(), human_reached: ti.template(),
              b):
     N, n = human_pos.shape[1], robot_pos.shape[1]
     xi2 = par[b, XI] * par[b, XI]
+    K_amp, K_width, K_radius = nav_par[b, 0], nav_par[b, 1], nav_par[b, 2]
     kr2 = K_radius * K_radius
     done_r = par[b, DONE_R]
     n_herd = ti.cast(par[b, HERDERS], ti.i32)
@@ -207,7 +208,7 @@ def _make_herd_kernel(set_arrows: bool):
         safe: ti.types.ndarray(ndim=2),  # (S, 2)
         par: ti.types.ndarray(ndim=2),  # (B, N_PAR) herd_parameters
         t: float,
-        K_amp: float, K_width: float, K_radius: float,
+        nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
         # outputs
         acc: ti.types.ndarray(ndim=3),  # (B, n, N_ACC) scratch: the robots' group sums
         robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) force command u_i
@@ -220,8 +221,7 @@ def _make_herd_kernel(set_arrows: bool):
     ):
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(human_pos.shape[0]):
-            herd_run(human_pos, human_vel, robot_pos, safe, par, t, K_amp, K_width,
-                     K_radius, set_arrows, acc, robot_cmd, robot_cover, robot_mode,
+            herd_run(human_pos, human_vel, robot_pos, safe, par, t, nav_par, set_arrows, acc, robot_cmd, robot_cover, robot_mode,
                      robot_target, robot_theta, robot_eta, human_reached, b)
 
     return herd_kernel
@@ -232,9 +232,7 @@ _herd_kernels = {True: _make_herd_kernel(True), False: _make_herd_kernel(False)}
 
 def herd(scenario, ws, t: float, set_arrows: bool) -> None:
     """Launcher: the herding command (and, with set_arrows, the arrows) of every robot at time t."""
-    rp = scenario.robot
     _herd_kernels[bool(set_arrows)](
-        ws.human_pos, ws.human_vel, ws.robot_pos, ws.safe, ws.herd_par, t,
-        rp.K_amplitude, rp.K_width, rp.K_radius,
+        ws.human_pos, ws.human_vel, ws.robot_pos, ws.safe, ws.herd_par, t, ws.nav_par,
         ws.herd_acc, ws.robot_cmd, ws.robot_cover, ws.robot_mode, ws.robot_target,
         ws.robot_theta, ws.robot_eta, ws.human_reached)

@@ -97,10 +97,10 @@ def _make_accel_kernel(one_exp: bool):
         n_obs: int,
         t: float,
         cr: float, inv_sr: float, ca: float, inv_sa: float,  # pair_coefficients
-        friction: ti.types.ndarray(ndim=1),  # (B,) γ of each run
-        g1_amp: float, g1_omega: float,
-        half: float, g2_strength: float, g2_range: float, g2_floor: float,
-        nav_on: int, K_amp: float, K_width: float, K_radius: float,
+        human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (human_rows)
+        half: float,
+        nav_on: int,
+        nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
         n_loop: int,  # humans the pair loop visits: N_pad (padding at FAR), or N (see _pair_loop)
         # outputs
         human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: x-coordinates (structure of arrays)
@@ -118,14 +118,15 @@ def _make_accel_kernel(one_exp: bool):
         for b, j in ti.ndrange(B, N):
             x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
             pair = pair_sum(x, human_x, human_y, b, n_loop, cr, inv_sr, ca, inv_sa, one_exp)
-            a = inv_n * pair + g1_force(t, g1_amp, g1_omega)  # eq:human model
+            a = inv_n * pair + g1_force(t, human_par[b, 1], human_par[b, 2])  # eq:human model
             for l in range(n_obs):
                 a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half,
-                              g2_strength, g2_range, g2_floor)
+                              human_par[b, 3], human_par[b, 4], human_par[b, 5])
             if nav_on != 0:
-                a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1], K_amp,
-                                        K_width, K_radius)
-            a -= friction[b] * vec2(human_vel[b, j, 0], human_vel[b, j, 1])  # [S-4] not in the paper
+                a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1],
+                                        nav_par[b, 0], nav_par[b, 1], nav_par[b, 2])
+            # [S-4] not in the paper: friction γ
+            a -= human_par[b, 0] * vec2(human_vel[b, j, 0], human_vel[b, j, 1])
             human_acc[b, j, 0] = a[0]
             human_acc[b, j, 1] = a[1]
 
@@ -173,10 +174,19 @@ def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
     n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
     _accel_kernels[_one_exp(hp)][0](
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, n_g2, t,
-        *pair_coefficients(hp), ws.run_friction, hp.g1_amplitude, hp.g1_omega,
-        op.side / 2, op.g2_strength, op.g2_range, op.g2_floor,
-        int(nav_on), rp.K_amplitude, rp.K_width, rp.K_radius, _pair_loop(hp, ws),
+        *pair_coefficients(hp), ws.human_par, op.side / 2, int(nav_on), ws.nav_par,
+        _pair_loop(hp, ws),
         ws.human_x, ws.human_y, ws.robot_e, ws.human_acc)
+
+
+def human_rows(scenarios):
+    """(B, 6) float64: each run's γ, G1 amplitude and ω, G2 strength, range and floor (the
+    columns of human_accel_kernel's human_par)."""
+    import numpy as np
+
+    return np.asarray([[s.human.friction, s.human.g1_amplitude, s.human.g1_omega,
+                        s.obstacle.g2_strength, s.obstacle.g2_range, s.obstacle.g2_floor]
+                       for s in scenarios], np.float64)
 
 
 def pair_accel(scenario, ws, out) -> None:

@@ -75,14 +75,16 @@ def integrate_humans_stable_kernel(
     half: float,
     t: float,
     dt: float,
-    amplitude: float, omega: float,  # c(t) = c0 + amplitude sin(omega t) dir
-    g2_strength: float, g2_range: float, g2_floor: float,
+    obs_par: ti.types.ndarray(ndim=2),  # (B, 2) amplitude, ω: c(t) = c0 + amplitude sin(ω t) dir
+    human_par: ti.types.ndarray(ndim=2),  # (B, 6) humans.human_rows: G2 in columns 3, 4, 5
     substeps: int,
     # outputs (pos, vel updated in place)
     events: ti.types.ndarray(ndim=2),  # (B, N) int32 running count of safeguard events
 ):
     ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
+        amplitude, omega = obs_par[b, 0], obs_par[b, 1]
+        g2_strength, g2_range, g2_floor = human_par[b, 3], human_par[b, 4], human_par[b, 5]
         a0 = vec2(acc[b, j, 0], acc[b, j, 1])
         v = vec2(vel[b, j, 0], vel[b, j, 1])
         p = vec2(pos[b, j, 0], pos[b, j, 1])
@@ -164,8 +166,7 @@ def integrate(scenario, ws, t: float) -> None:
         integrate_humans_stable_kernel(
             ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_next,
             ws.n_obstacles,
-            half, t, dt, op.amplitude, op.omega, op.g2_strength, op.g2_range, op.g2_floor,
-            op.contact_substeps, ws.human_events)
+            half, t, dt, ws.obs_par, ws.human_par, op.contact_substeps, ws.human_events)
     else:
         integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next,
                                 ws.n_obstacles, half, dt, ws.human_events)

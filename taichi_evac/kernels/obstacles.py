@@ -90,19 +90,24 @@ def obstacle_centers_kernel(
     obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2)
     obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2)
     t: float,
-    amplitude: float,
-    omega: float,
+    obs_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's amplitude and ω (motion_rows)
     # outputs
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2)
 ):
-    s = amplitude * ti.sin(omega * t)
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, l in ti.ndrange(obs_center0.shape[0], obs_center0.shape[1]):
+        s = obs_par[b, 0] * ti.sin(obs_par[b, 1] * t)
         for c in ti.static(range(2)):
             # dynamic: c(t) = c(0) ± 0.1 sin(0.2 t) e_axis (Simulation study, Dynamic obstacle)
             obs_center[b, l, c] = obs_center0[b, l, c] + s * obs_dir[b, l, c]
 
 
 def obstacle_centers(scenario, ws, t: float, out) -> None:
-    op = scenario.obstacle
-    obstacle_centers_kernel(ws.obs_center0, ws.obs_dir, t, op.amplitude, op.omega, out)
+    obstacle_centers_kernel(ws.obs_center0, ws.obs_dir, t, ws.obs_par, out)
+
+
+def motion_rows(scenarios):
+    """(B, 2) float64: each run's obstacle amplitude and ω, c(t) = c0 + amplitude sin(ω t) dir."""
+    import numpy as np
+
+    return np.asarray([[s.obstacle.amplitude, s.obstacle.omega] for s in scenarios], np.float64)

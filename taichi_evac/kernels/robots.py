@@ -67,8 +67,7 @@ def robot_accel_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     n_obs: int,
     half: float,
-    robot_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's k_r, k_o, ν, m (robot_rows)
-    floor: float,
+    robot_par: ti.types.ndarray(ndim=2),  # (B, 5) each run's k_r, k_o, ν, m, floor (robot_rows)
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
     robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion (1: the paper's)
     # outputs
@@ -78,6 +77,7 @@ def robot_accel_kernel(
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(robot_pos.shape[0], n_rob):
         k_r, k_o, nu, mass = robot_par[b, 0], robot_par[b, 1], robot_par[b, 2], robot_par[b, 3]
+        floor = robot_par[b, 4]
         r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
         f = vec2(0.0, 0.0)
         for k in range(n_rob):
@@ -101,27 +101,33 @@ def robot_accel_kernel(
 
 
 def robot_accel(scenario, ws) -> None:
-    rp = scenario.robot  # the distance floor is the batch's; the gains are per run (ws.robot_par)
     robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles,
-                       scenario.obstacle.side / 2, ws.robot_par, rp.distance_floor,
+                       scenario.obstacle.side / 2, ws.robot_par,
                        ws.robot_cmd, ws.robot_cover, ws.robot_acc)
 
 
 def robot_rows(scenarios):
-    """(B, 4) float64: each run's k_r, k_o, ν, m, the columns of robot_accel_kernel's robot_par."""
+    """(B, 5) float64: each run's k_r, k_o, ν, m and distance floor [S-12], the columns of
+    robot_accel_kernel's robot_par."""
     import numpy as np
 
-    return np.asarray([[s.robot.k_r, s.robot.k_o, s.robot.nu, s.robot.mass] for s in scenarios],
-                      np.float64)
+    return np.asarray([[s.robot.k_r, s.robot.k_o, s.robot.nu, s.robot.mass,
+                        s.robot.distance_floor] for s in scenarios], np.float64)
+
+
+def nav_rows(scenarios):
+    """(B, 3) float64: each run's K̄ amplitude, width and radius (the kernels' nav_par)."""
+    import numpy as np
+
+    return np.asarray([[s.robot.K_amplitude, s.robot.K_width, s.robot.K_radius]
+                       for s in scenarios], np.float64)
 
 
 @ti.kernel
 def grid_navigation_force_kernel(
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
-    amp: float,
-    width: float,
-    radius: float,
+    nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
     # outputs
     grid_F: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
 ):
@@ -129,12 +135,11 @@ def grid_navigation_force_kernel(
     ti.loop_config(serialize=rt.SERIAL)
     for b, i, k in ti.ndrange(grid_F.shape[0], G, G):
         x = vec2((i + 0.5) / G, (k + 0.5) / G)
-        f = navigation_force(x, robot_pos, robot_theta, b, robot_pos.shape[1], amp, width, radius)
+        f = navigation_force(x, robot_pos, robot_theta, b, robot_pos.shape[1], nav_par[b, 0],
+                             nav_par[b, 1], nav_par[b, 2])
         grid_F[b, i, k, 0] = f[0]
         grid_F[b, i, k, 1] = f[1]
 
 
 def grid_navigation_force(scenario, ws, out) -> None:
-    rp = scenario.robot
-    grid_navigation_force_kernel(ws.robot_pos, ws.robot_theta, rp.K_amplitude, rp.K_width,
-                                 rp.K_radius, out)
+    grid_navigation_force_kernel(ws.robot_pos, ws.robot_theta, ws.nav_par, out)
