@@ -122,7 +122,8 @@ class HerdParams:
 
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
-    """One simulated evacuation, up to its seed. Runs of one batch share a Scenario.
+    """One simulated evacuation, up to its seed. Runs of one batch share a Scenario up to its
+    PER_RUN_KEYS values.
 
     ``safe_locations`` is a tuple of (x, y) points in Ω; ρ* is their equal-weight mixture.
     """

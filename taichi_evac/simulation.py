@@ -25,7 +25,7 @@ from .kernels import humans as khumans
 from .kernels import integrate as kintegrate
 from .kernels import obstacles as kobstacles
 from .kernels import robots as krobots
-from .params import PER_RUN_KEYS, Scenario, batch_key
+from .params import Scenario, batch_key
 from .state import State, initial_state
 
 
@@ -132,7 +132,8 @@ class SimResult:
 
 
 class Simulator:
-    """A batch of independent runs that share one Scenario, stepped on demand.
+    """A batch of independent runs, stepped on demand. The runs share one Scenario, up to the
+    per-run values of ``run_scenarios`` (:data:`taichi_evac.params.PER_RUN_KEYS`).
 
     >>> sim = Simulator(Scenario(humans=50, robots=4, T=1.0), runs=2, seed=0)   # doctest: +SKIP
     >>> sim.step(5); sim.t, sim.state.human_pos.shape                           # doctest: +SKIP
@@ -154,9 +155,13 @@ class Simulator:
             raise ValueError(f"run_scenarios: {len(per_run)} scenarios for {len(idx)} runs")
         key = batch_key(scenario)
         for k, rs in enumerate(per_run):
-            if not isinstance(rs, Scenario) or batch_key(rs) != key:
-                raise ValueError(f"run_scenarios[{k}]: differs from the batch's scenario in a value "
-                                 f"that is not per run; per-run keys: {', '.join(PER_RUN_KEYS)}")
+            if not isinstance(rs, Scenario):
+                raise TypeError(f"run_scenarios[{k}]: expected a taichi_evac.Scenario")
+            other = batch_key(rs)
+            if other != key:
+                name = next(a[0] for a, b in zip(key, other) if a != b)
+                raise ValueError(f"run_scenarios[{k}]: differs from the batch's scenario in "
+                                 f"{name!r}, which is not a per-run value (see PER_RUN_KEYS)")
         ctrl_cls = controllers.get(scenario.controller)
         runtime.ensure(scenario.arch, scenario.precision, threads)
         self.scenario = scenario

@@ -51,7 +51,7 @@ def test_mixed_batch_equals_cells_alone(controller):
 
 def test_structural_difference_is_refused():
     a, b = Scenario(humans=30), Scenario(humans=40)
-    with pytest.raises(ValueError, match=r"run_scenarios\[1\]: differs"):
+    with pytest.raises(ValueError, match=r"run_scenarios\[1\]: differs .* .humans."):
         Simulator(a, run_scenarios=[a, b])
     assert "gains.k_u" in PER_RUN_KEYS and "humans" not in PER_RUN_KEYS
 
