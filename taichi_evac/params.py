@@ -96,26 +96,30 @@ class HerdParams:
     """The herding position law of the controllers "herd" and "paper-herd" (not in the paper: the
     position controller its "future work" paragraph asks for; docs/model.md, "Herding").
 
-    Until ``spread_time`` every robot follows the coverage law (it spreads over Ω). Then robot i
-    takes its group: the humans for which it is the nearest robot, within ``sensing_radius`` of it,
-    and not yet evacuated (farther than ``done_fraction`` · evac_radius from every safe location).
+    Until ``spread_time`` every robot follows the coverage law (it spreads over Ω). Then each of
+    the first ⌈``herders`` · n⌉ robots takes its group: the humans for which it is the nearest
+    herder, within ``sensing_radius`` of it, and not yet evacuated (farther than
+    ``done_fraction`` · evac_radius from every safe location), when there are at least
+    ``min_group`` · N of them.
     A compact group (rms radius below ``compact_radius``) is driven: the robot goes
     ``delta`` + 2·rms behind its centre; otherwise it collects: the robot goes ``delta`` behind the
     member farthest from its nearest safe location ("behind": on the far side from that safe
-    location). A robot with an empty group follows the coverage law. Lengths in units of the
-    domain's side, times in the paper's seconds.
+    location). A robot with nothing to herd holds the rim of its nearest safe disc. Lengths in
+    units of the domain's side, times in the paper's seconds. The defaults of spread_time,
+    max_speed, coverage, guide_speed and hold_fraction are those `configs/tune-herd.toml` found
+    (N = 250, n = 10, γ = 0), rounded.
     """
 
     sensing_radius: float = 0.4  # ξ: a robot senses humans within this distance
     delta: float = 0.03  # δ: distance behind the target human (collect) or the group (drive)
-    spread_time: float = 10.0  # s of coverage before herding starts
+    spread_time: float = 5.0  # s of coverage before herding starts
     compact_radius: float = 0.05  # rms radius below which a group is driven, not collected
     done_fraction: float = 2.0  # humans within this · evac_radius of a safe location are done
     gain: float = 1.0  # k_p of the spring to the herding point (force per unit distance)
-    max_speed: float = 0.2  # the spring force is capped at ν · max_speed (robot cruising speed)
-    coverage: float = 0.1  # weight of the coverage repulsion while herding (1 = the paper's)
-    guide_speed: float = 0.03  # speed towards the safe location that the herd's arrows ask for
-    hold_fraction: float = 0.8  # a robot with nothing to herd holds this · evac_radius from μ
+    max_speed: float = 0.4  # the spring force is capped at ν · max_speed (robot cruising speed)
+    coverage: float = 0.2  # weight of the coverage repulsion while herding (1 = the paper's)
+    guide_speed: float = 0.009  # speed towards the safe location that the herd's arrows ask for
+    hold_fraction: float = 0.65  # a robot with nothing to herd holds this · evac_radius from μ
     min_group: float = 0.1  # a robot leaves the rim for a group of at least this fraction of N
     herders: float = 0.0  # robots 0 .. ⌈herders·n⌉-1 herd strays; the others hold the rim
 
