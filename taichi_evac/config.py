@@ -36,7 +36,7 @@ _POSITIVE_INT = {"humans", "robots", "grid", "count", "rbf_lattice", "contact_su
 _NONNEG_FLOAT = {"friction", "g1_amplitude", "amplitude", "omega", "gap", "k_r", "k_o", "nu", "k_u",
                  "Gamma", "k_w", "k_eta", "g2_strength", "active_tol", "g1_omega", "robot_box",
                  "delta", "spread_time", "compact_radius", "gain", "coverage", "guide_speed",
-                 "min_group", "herders"}
+                 "min_group", "herders", "guide_friction"}
 
 
 def _number(key: str, value: Any, integer: bool = False) -> float:

@@ -119,6 +119,9 @@ class HerdParams:
     max_speed: float = 0.4  # the spring force is capped at ν · max_speed (robot cruising speed)
     coverage: float = 0.2  # weight of the coverage repulsion while herding (1 = the paper's)
     guide_speed: float = 0.009  # speed towards the safe location that the herd's arrows ask for
+    # ... plus this times the human friction γ: with friction the humans shed kinetic energy
+    # themselves and the arrows need brake less (measured best: 0.009 at γ = 0, 0.1 at γ = 0.5)
+    guide_friction: float = 0.18
     hold_fraction: float = 0.65  # a robot with nothing to herd holds this · evac_radius from μ
     min_group: float = 0.1  # a robot leaves the rim for a group of at least this fraction of N
     herders: float = 0.0  # robots 0 .. ⌈herders·n⌉-1 herd strays; the others hold the rim

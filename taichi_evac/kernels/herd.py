@@ -15,8 +15,9 @@ weighted by ``coverage`` (kernels/robots.py). A robot with an empty group keeps 
 Arrows ("herd" only): the force a robot's arrow exerts is its navigation kernel's, of fixed size, so
 the arrow points where the humans it reaches should accelerate: θ_i = ∠(v_g(r_i) - ū_i), with
 ū_i the K̄-weighted mean velocity of the humans around robot i and v_g the guiding velocity
-v_g(r) = v_guide (μ - r)/|μ - r| · min(1, |μ - r| / evac_radius): toward μ, slowing to rest
-inside the safe disc, where the arrows brake.
+v_g(r) = v_guide (μ - r)/|μ - r| · min(1, |μ - r| / evac_radius), toward μ, slowing to rest
+inside the safe disc, where the arrows brake; v_guide = guide_speed + guide_friction · γ (humans
+with friction shed kinetic energy themselves, so the arrows may ask for more speed).
 
 Everything a robot uses it senses itself (its group, ū_i); the Voronoi cell needs only the
 positions of the neighbouring robots. One thread per run walks the humans once (a gather into the
@@ -50,7 +51,8 @@ def herd_parameters(scenarios):
         h = s.herd
         rows.append([h.sensing_radius, h.delta, h.spread_time, h.compact_radius,
                      h.done_fraction * s.evac_radius, h.gain, h.max_speed, h.coverage,
-                     h.guide_speed, h.hold_fraction * s.evac_radius, h.min_group * s.humans,
+                     h.guide_speed + h.guide_friction * s.human.friction,
+                     h.hold_fraction * s.evac_radius, h.min_group * s.humans,
                      herder_count(h.herders, s.robots), s.evac_radius, s.robot.nu])
     return np.asarray(rows, np.float64)
 

@@ -182,7 +182,8 @@ def herd_command(human_pos, human_vel, robot_pos, robot_theta, t: float, scenari
             cmd[i] = u * (cap / nu_) if nu_ > cap else u
     if set_arrows:
         mu, d = nearest_safe(r)
-        scale = np.where(d > 0, h.guide_speed * np.minimum(1.0, d / scenario.evac_radius)
+        v_guide = h.guide_speed + h.guide_friction * scenario.human.friction
+        scale = np.where(d > 0, v_guide * np.minimum(1.0, d / scenario.evac_radius)
                          / np.where(d > 0, d, 1), 0)
         gvec = scale[:, None] * (mu - r) - ubar  # guiding velocity minus what the humans do
         turn = np.sum(gvec * gvec, axis=-1) > 0
