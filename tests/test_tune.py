@@ -291,3 +291,15 @@ def test_resume_after_a_save_cut_between_trace_and_state(searched, tmp_path):
     final = tn.run_tune(cfg, d, progress=False, report=False)
     assert final.generations_computed == 2
     _same_trace(out.out_dir, d)
+
+
+def test_report_command_renders_a_search(searched, capsys):
+    """`taichi-evac report DIR` on a search's directory writes the search's report again."""
+    from taichi_evac.cli import main
+
+    root, cfg, out = searched
+    report = out.out_dir / "report.html"
+    report.unlink()
+    assert main(["report", str(out.out_dir)]) == 0
+    html = report.read_text(encoding="utf-8")
+    assert "tune report" in html and "Held-out result" in html

@@ -32,9 +32,9 @@ def add_commands(subparsers) -> None:
                    help="embed an animation of each representative run in the report (larger file)")
     p.set_defaults(func=cmd_sweep)
 
-    r = subparsers.add_parser("report", help="write DIR/report.html from a sweep's results",
+    r = subparsers.add_parser("report", help="write DIR/report.html from a sweep's (or a search's) results",
                               description="Write DIR/report.html (one self-contained file) from the "
-                                          "results of `taichi-evac sweep` in DIR.")
+                                          "results of `taichi-evac sweep` or `taichi-evac tune` in DIR.")
     r.add_argument("dir", metavar="DIR", help="result directory of a sweep")
     r.add_argument("--animate", action="store_true",
                    help="embed an animation of each representative run (larger file)")
@@ -126,6 +126,11 @@ def cmd_report(args) -> int:
 
     if not Path(args.dir).is_dir():
         raise StoreError(f"{args.dir}: no such directory")
+    if (Path(args.dir) / "tune.json").is_file():  # a search's directory: its own report
+        from ..report.tune import render_tune_report
+
+        print(render_tune_report(args.dir))
+        return 0
     print(render_report(args.dir, animate=args.animate))
     return 0
 
