@@ -46,7 +46,7 @@ def _add_run(sub) -> None:
                           metavar="X", help=f"herd.{f.name} (default {f.default})")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_run)
-    try:  # trajectory and animation output (issue 6), when that module is present
+    try:  # trajectory and animation output, when that module is present
         from .io.cli import add_run_options
     except ImportError:
         pass

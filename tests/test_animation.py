@@ -1,4 +1,4 @@
-"""Animations of one run (issue 6): frame count, pixel size, writers, plot functions."""
+"""Animations of one run: frame count, pixel size, writers, plot functions."""
 import base64
 import io
 

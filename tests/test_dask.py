@@ -1,4 +1,4 @@
-"""The Dask executor (issue 5): a local cluster on loopback gives the local executor's table, a worker
+"""The Dask executor: a local cluster on loopback gives the local executor's table, a worker
 killed mid-sweep loses nothing and duplicates nothing, and the CLI's options fail in one line."""
 from __future__ import annotations
 

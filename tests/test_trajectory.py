@@ -1,4 +1,4 @@
-"""Trajectories in JuPedSim's SQLite format, read back with PedPy (issue 6), and the CLI options."""
+"""Trajectories in JuPedSim's SQLite format, read back with PedPy, and the CLI options."""
 import json
 import math
 import sqlite3

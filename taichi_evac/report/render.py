@@ -67,7 +67,7 @@ def _duration(seconds: Any) -> str:
 
 def representative_animations(study: analysis.Study, views: list, every: int = 8,
                               dpi: int = 55) -> dict:
-    """cell_id -> base64 GIF of the representative run of each snapshot view (issue 6; optional,
+    """cell_id -> base64 GIF of the representative run of each snapshot view (optional,
     off by default: it re-simulates each run alone, identical to the run in its batch, and draws
     one frame every `every` iterations)."""
     import base64

@@ -1,4 +1,4 @@
-"""Run a sweep's chunks on a Dask cluster (issue 5).
+"""Run a sweep's chunks on a Dask cluster.
 
 >>> run_sweep("configs/paper.toml", "out/paper", executor="dask",
 ...           executor_options={"scheduler": "tcp://10.0.0.5:8786"})       # doctest: +SKIP

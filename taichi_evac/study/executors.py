@@ -1,7 +1,7 @@
 """Where the chunks of a sweep run: a small interface and its local implementations.
 
 An :class:`Executor` has three verbs: ``submit(task) -> future``, ``as_completed(futures)`` and
-``close()``. The runner uses nothing else, so another backend (a Dask cluster, issue 5) is one more
+``close()``. The runner uses nothing else, so another backend (a Dask cluster) is one more
 subclass registered with :func:`register_executor`; its workers call the same
 :func:`taichi_evac.study.results.run_chunk` and send back a picklable
 :class:`~taichi_evac.study.results.ChunkResult`; only the parent process writes the store.
@@ -11,7 +11,7 @@ subclass registered with :func:`register_executor`; its workers call the same
 Each worker initialises Taichi once (:func:`taichi_evac.runtime.ensure`) with
 ``threads = max(1, cores // workers)`` so that the workers together use every core once.
 
-A new backend is a subclass and one registration, e.g. (a sketch for issue 5)::
+A new backend is a subclass and one registration, e.g. (a sketch)::
 
     class DaskExecutor(Executor):
         name = "dask"
