@@ -36,6 +36,22 @@ def reflect_walls(p, v):
     return p, v
 
 
+@ti.func
+def finish_move(p, v, obs: ti.template(), n_obs, half, pos: ti.template(), vel: ti.template(),
+                events: ti.template(), b, j):
+    """Walls [S-9], then the safeguard against the squares obs (B, L, 2) at t + dt [S-8]; store
+    the point's new position and velocity and count its safeguard events."""
+    p, v = reflect_walls(p, v)
+    for l in range(n_obs):
+        hit = 0
+        p, v, hit = push_out_of_square(p, v, vec2(obs[b, l, 0], obs[b, l, 1]), half)
+        events[b, j] += hit
+    pos[b, j, 0] = p[0]
+    pos[b, j, 1] = p[1]
+    vel[b, j, 0] = v[0]
+    vel[b, j, 1] = v[1]
+
+
 @ti.kernel
 def integrate_points_kernel(
     pos: ti.types.ndarray(ndim=3),  # (B, P, 2) humans or robots
@@ -52,15 +68,7 @@ def integrate_points_kernel(
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
         v = vec2(vel[b, j, 0], vel[b, j, 1]) + dt * vec2(acc[b, j, 0], acc[b, j, 1])  # [S-13]
         p = vec2(pos[b, j, 0], pos[b, j, 1]) + dt * v
-        p, v = reflect_walls(p, v)
-        for l in range(n_obs):
-            hit = 0
-            p, v, hit = push_out_of_square(p, v, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half)
-            events[b, j] += hit
-        pos[b, j, 0] = p[0]
-        pos[b, j, 1] = p[1]
-        vel[b, j, 0] = v[0]
-        vel[b, j, 1] = v[1]
+        finish_move(p, v, obs_center, n_obs, half, pos, vel, events, b, j)
 
 
 @ti.kernel
@@ -108,15 +116,7 @@ def integrate_humans_stable_kernel(
                 g += g2_force(p, c, half, g2_strength, g2_range, g2_floor)  # [S-7]
             v = v + h * (a0 + g)  # [S-13] per sub-step
             p = p + h * v
-        p, v = reflect_walls(p, v)
-        for l in range(n_obs):  # [S-8] at t + dt, as in the explicit step
-            hit = 0
-            p, v, hit = push_out_of_square(p, v, vec2(obs_next[b, l, 0], obs_next[b, l, 1]), half)
-            events[b, j] += hit
-        pos[b, j, 0] = p[0]
-        pos[b, j, 1] = p[1]
-        vel[b, j, 0] = v[0]
-        vel[b, j, 1] = v[1]
+        finish_move(p, v, obs_next, n_obs, half, pos, vel, events, b, j)  # [S-8] at t + dt
 
 
 @ti.kernel

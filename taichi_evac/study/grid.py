@@ -243,19 +243,26 @@ def _exclusions(value: Any, keys: Sequence[str]) -> list:
     return [dict(e) for e in value]
 
 
-def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
-    """Validate a sweep dict (a parsed TOML file) and expand it into cells."""
+def parse_header(d: Any, allowed: Sequence[str], kind: str, noun: str) -> tuple:
+    """The checks every study file shares: a table of known keys, a name, an optional
+    description. Returns (name, description)."""
     if not isinstance(d, Mapping):
-        raise ConfigError(f"sweep: expected a table, got {type(d).__name__}")
+        raise ConfigError(f"{kind}: expected a table, got {type(d).__name__}")
     for key in d:
-        if key not in SWEEP_KEYS:
-            raise ConfigError(f"{key}: unknown key of a sweep file; allowed: {', '.join(SWEEP_KEYS)}")
+        if key not in allowed:
+            raise ConfigError(f"{key}: unknown key of a {kind} file; allowed: {', '.join(allowed)}")
     name = d.get("name")
     if not isinstance(name, str) or not name.strip():
-        raise ConfigError("name: a sweep needs a name (a non-empty string)")
+        raise ConfigError(f"name: {noun} needs a name (a non-empty string)")
     description = d.get("description", "")
     if not isinstance(description, str):
         raise ConfigError(f"description: expected a string, got {description!r}")
+    return name, description
+
+
+def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
+    """Validate a sweep dict (a parsed TOML file) and expand it into cells."""
+    name, description = parse_header(d, SWEEP_KEYS, "sweep", "a sweep")
     if "seeds" not in d:
         raise ConfigError("seeds: a sweep needs the number of seeds per cell (an integer >= 1)")
     seeds = _int_key(d, "seeds", None, 1)

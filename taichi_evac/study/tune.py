@@ -89,7 +89,7 @@ import pandas as pd
 
 from ..config import FLAT_ALIASES, SCENARIO_KEYS, ConfigError, load_toml, scenario_from_dict, scenario_to_dict
 from ..params import PER_RUN_KEYS, TABLES, Scenario
-from .grid import short_hash
+from .grid import parse_header, short_hash
 
 #: Top-level keys of a tune file.
 TUNE_KEYS = ("name", "description", "seeds", "holdout_seeds", "budget", "population", "seed",
@@ -435,17 +435,7 @@ def parse_tune(d: Mapping[str, Any], source_text: Optional[str] = None) -> TuneC
     """Validate a tune dict (a parsed TOML file)."""
     from cmaes import CMA
 
-    if not isinstance(d, Mapping):
-        raise ConfigError(f"tune: expected a table, got {type(d).__name__}")
-    for key in d:
-        if key not in TUNE_KEYS:
-            raise ConfigError(f"{key}: unknown key of a tune file; allowed: {', '.join(TUNE_KEYS)}")
-    name = d.get("name")
-    if not isinstance(name, str) or not name.strip():
-        raise ConfigError("name: a search needs a name (a non-empty string)")
-    description = d.get("description", "")
-    if not isinstance(description, str):
-        raise ConfigError(f"description: expected a string, got {description!r}")
+    name, description = parse_header(d, TUNE_KEYS, "tune", "a search")
     seeds = _int_key(d, "seeds", None, 1, HOLDOUT_OFFSET)
     holdout = _int_key(d, "holdout_seeds", None, 2)
     seed = _int_key(d, "seed", 0, 0)
