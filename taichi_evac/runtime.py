@@ -46,6 +46,8 @@ SERIAL_SMALL = False  # loops over a few thousand cheap items serial: the CPU, a
 # heavy items took as long on two threads as on one; without the pass, half as long). On a GPU
 # such a loop is B threads, far from filling the device: correct, not tuned (no GPU was at hand).
 RUN_BLOCK = None
+#: bumped at every ti.init: launch contexts cached before it are stale (kernels/launch.py)
+GENERATION = 0
 CACHE_TAG = "taichi-evac-1"  # our offline-cache folder: change it with the options in ensure()
 
 
@@ -55,7 +57,7 @@ def numpy_dtype(precision: str) -> type:
 
 def ensure(arch: str = "cpu", precision: str = "f64", threads: Optional[int] = None) -> RuntimeConfig:
     """Initialise Taichi for (arch, precision, threads) unless it already runs so."""
-    global _current, SERIAL, SERIAL_SMALL, RUN_BLOCK
+    global _current, SERIAL, SERIAL_SMALL, RUN_BLOCK, GENERATION
     if arch not in ARCHES:
         raise ValueError(f"arch: unknown value {arch!r}; allowed: {', '.join(ARCHES)}")
     if precision not in PRECISIONS:
@@ -100,6 +102,7 @@ def ensure(arch: str = "cpu", precision: str = "f64", threads: Optional[int] = N
     SERIAL_SMALL = arch == "cpu"
     with contextlib.redirect_stdout(sys.stderr):
         ti.init(**kwargs)
+    GENERATION += 1
     _current = want
     return want
 

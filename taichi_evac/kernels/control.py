@@ -11,6 +11,7 @@ import math
 import taichi as ti
 
 from .. import runtime as rt
+from .launch import kernel
 from .fields import row_neighbours
 from .robots import kbar, robot_arrows
 
@@ -69,7 +70,7 @@ def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti
                     ut_flat, b, i, k, im, ip, den_i, km, kp, den_k, G)
 
 
-@ti.kernel
+@kernel
 def desired_velocity_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
@@ -127,7 +128,7 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
             g_est[b, c, i * G + k] = g
 
 
-@ti.kernel
+@kernel
 def update_weights_kernel(
     ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ, component-major, cell a = i G + k
     rbf_e: ti.types.ndarray(ndim=2),  # (L, G) 1-D factors: φ_{pL+q}(x_i, y_k) = e[p,i] e[q,k]
@@ -237,7 +238,7 @@ def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template
         b_row[b, i] = sb
 
 
-@ti.kernel
+@kernel
 def desired_force_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
@@ -329,7 +330,7 @@ def direction_rates_run(Ft: ti.template(), a_row: ti.template(), b_row: ti.templ
     eta_max_raw[b] = m
 
 
-@ti.kernel
+@kernel
 def direction_rates_kernel(
     Ft: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
     a_row: ti.types.ndarray(ndim=2),  # (B, G) row sums of the integrand of A
@@ -364,7 +365,7 @@ def gain_rows(scenarios) -> "np.ndarray":
     return np.asarray([[getattr(s.gains, k) for k in GAINS] for s in scenarios], np.float64)
 
 
-@ti.kernel
+@kernel
 def paper_controller_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
@@ -419,7 +420,7 @@ def paper_controller_kernel(
                             eta_max_raw, b)
 
 
-@ti.kernel
+@kernel
 def naive_theta_kernel(
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     safe: ti.types.ndarray(ndim=2),  # (S, 2)

@@ -46,6 +46,7 @@ import numpy as np
 import taichi as ti
 
 from .. import runtime as rt
+from .launch import kernel
 
 
 def fft_size(G: int) -> int:
@@ -213,7 +214,7 @@ def conv_gradU_fft_run(rho: ti.template(), khat: ti.template(), tw: ti.template(
             out[b, a, k, 1] = xi[k]
 
 
-@ti.kernel
+@kernel
 def conv_gradU_fft_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     khat: ti.types.ndarray(ndim=3),  # (P, P, 2) FFT(∂₁U + i∂₂U) Δx²/P², from gradU_spectrum

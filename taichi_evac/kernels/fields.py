@@ -17,6 +17,7 @@ import taichi as ti
 from taichi.lang import impl
 
 from .. import runtime as rt
+from .launch import kernel
 
 
 vec2 = ti.math.vec2
@@ -63,7 +64,7 @@ def exp_neg(x):
     return ti.select(x < ti.static(_EXP_MIN[f64]), 0.0, q * s)
 
 
-@ti.kernel
+@kernel
 def exp_neg_kernel(
     x: ti.types.ndarray(ndim=1),  # (K,) arguments <= 0
     # outputs
@@ -80,7 +81,7 @@ def gaussian_1d(d, h):
     return ti.exp(-0.5 * (d / h) * (d / h))
 
 
-@ti.kernel
+@kernel
 def kde_weights_kernel(
     human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
     h: float,
@@ -96,7 +97,7 @@ def kde_weights_kernel(
         wy[b, j, i] = gaussian_1d(xc - human_pos[b, j, 1], h)
 
 
-@ti.kernel
+@kernel
 def kde_fields_kernel(
     wx: ti.types.ndarray(ndim=3),  # (B, N, G)
     wy: ti.types.ndarray(ndim=3),  # (B, N, G)
@@ -150,7 +151,7 @@ def kde_padded(N: int) -> int:
     return -(-N // KDE_CHUNK) * KDE_CHUNK
 
 
-@ti.kernel
+@kernel
 def kde_kernel(
     human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
     human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
@@ -249,7 +250,7 @@ def grid_diff_scalar(f: ti.template(), b, i, k, axis: ti.template(), G, dx):
     return d
 
 
-@ti.kernel
+@kernel
 def gradient_kernel(
     f: ti.types.ndarray(ndim=3),  # (B, G, G)
     # outputs
@@ -273,7 +274,7 @@ def conv_gradU_at(rho: ti.template(), tab: ti.template(), b, i, k, G, dx):
     return acc * dx * dx
 
 
-@ti.kernel
+@kernel
 def conv_gradU_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     tab: ti.types.ndarray(ndim=3),  # (2G-1, 2G-1, 2) ∇U at cell offsets
@@ -289,7 +290,7 @@ def conv_gradU_kernel(
         out[b, i, k, 1] = c[1]
 
 
-@ti.kernel
+@kernel
 def l2_error_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     rho_star: ti.types.ndarray(ndim=2),  # (G, G)

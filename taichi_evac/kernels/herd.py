@@ -28,6 +28,7 @@ import math
 import taichi as ti
 
 from .. import runtime as rt
+from .launch import kernel
 from .robots import kbar
 
 vec2 = ti.math.vec2
@@ -202,7 +203,7 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
 
 
 def _make_herd_kernel(set_arrows: bool):
-    @ti.kernel
+    @kernel
     def herd_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
         human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)

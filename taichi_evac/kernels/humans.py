@@ -9,6 +9,7 @@ reassociated into SIMD lanes, the same way for every thread, run and batch.
 import taichi as ti
 
 from .. import runtime as rt
+from .launch import kernel
 from .fields import FAR, exp_neg, soa_padded
 from .obstacles import g2_force
 from .robots import navigation_force_e, robot_arrows
@@ -87,7 +88,7 @@ def g1_force(t, amplitude, omega):
 
 
 def _make_accel_kernel(one_exp: bool):
-    @ti.kernel
+    @kernel
     def human_accel_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
         human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
@@ -130,7 +131,7 @@ def _make_accel_kernel(one_exp: bool):
             human_acc[b, j, 0] = a[0]
             human_acc[b, j, 1] = a[1]
 
-    @ti.kernel
+    @kernel
     def pair_accel_fast_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
         cr: float, inv_sr: float, ca: float, inv_sa: float,  # pair_coefficients
@@ -197,7 +198,7 @@ def pair_accel(scenario, ws, out) -> None:
                                     _pair_loop(hp, ws), ws.human_x, ws.human_y, out)
 
 
-@ti.kernel
+@kernel
 def pair_accel_kernel(
     human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
     C_r: float, sigma_r: float, C_a: float, sigma_a: float,

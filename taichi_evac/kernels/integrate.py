@@ -15,6 +15,7 @@ import math
 import taichi as ti
 
 from .. import runtime as rt
+from .launch import kernel
 from .obstacles import g2_force, nearest_point_on_square, push_out_of_square
 
 
@@ -52,7 +53,7 @@ def finish_move(p, v, obs: ti.template(), n_obs, half, pos: ti.template(), vel: 
     vel[b, j, 1] = v[1]
 
 
-@ti.kernel
+@kernel
 def integrate_points_kernel(
     pos: ti.types.ndarray(ndim=3),  # (B, P, 2) humans or robots
     vel: ti.types.ndarray(ndim=3),  # (B, P, 2)
@@ -71,7 +72,7 @@ def integrate_points_kernel(
         finish_move(p, v, obs_center, n_obs, half, pos, vel, events, b, j)
 
 
-@ti.kernel
+@kernel
 def integrate_humans_stable_kernel(
     pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
     vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
@@ -119,7 +120,7 @@ def integrate_humans_stable_kernel(
         finish_move(p, v, obs_next, n_obs, half, pos, vel, events, b, j)  # [S-8] at t + dt
 
 
-@ti.kernel
+@kernel
 def kinetics_kernel(
     vel: ti.types.ndarray(ndim=3),  # (B, N, 2) human velocities after a move
     # outputs (running, per run)
@@ -139,7 +140,7 @@ def kinetics_kernel(
         ke_sum[b] += 0.5 * e / N
 
 
-@ti.kernel
+@kernel
 def integrate_theta_kernel(
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n)
     dt: float,

@@ -2,6 +2,7 @@
 import taichi as ti
 
 from .. import runtime as rt
+from .launch import kernel
 from .fields import _f64
 
 
@@ -85,7 +86,7 @@ def push_out_of_square(p, v, c, half):
     return p, v, hit
 
 
-@ti.kernel
+@kernel
 def obstacle_centers_kernel(
     obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2)
     obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2)

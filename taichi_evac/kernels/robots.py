@@ -2,6 +2,7 @@
 import taichi as ti
 
 from .. import runtime as rt
+from .launch import kernel
 from .obstacles import nearest_point_on_square
 
 
@@ -60,7 +61,7 @@ def coverage_repulsion(d_vec, gain, floor):
     return gain * d_vec / (d * d * d)
 
 
-@ti.kernel
+@kernel
 def robot_accel_kernel(
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
@@ -123,7 +124,7 @@ def nav_rows(scenarios):
                        for s in scenarios], np.float64)
 
 
-@ti.kernel
+@kernel
 def grid_navigation_force_kernel(
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n)

@@ -1,0 +1,124 @@
+"""Kernel launches that reuse their argument set-up: :func:`kernel` is ``ti.kernel`` with a cache
+of launch contexts.
+
+Taichi 1.7.4's ``kernel(*args)`` inspects every argument on every call (type, dtype, contiguity,
+shape, the compiled-kernel lookup, a fresh launch context): measured at ~20 µs per array argument
+and ~70 µs per call on a 2-core VM, so a step of a dozen launches with 5-40 arrays each spent
+~3 ms in Python, against ~0.7 ms of arithmetic for one run of 250 humans. The workspace's arrays
+live as long as the simulator, so a launch context filled once for a given set of arrays stays
+valid: on the next call with the same arrays (the same objects) only the scalar arguments are set
+again before the launch (~10 µs in all).
+
+A context is reused only when every array argument is the very object it was filled from (checked
+through weak references, so a freed array's recycled ``id`` never matches) and only for C-contiguous
+NumPy arrays on the CPU; anything else (``ti.ndarray`` s on a GPU, views, another layout) goes
+through Taichi's own call, unchanged. :func:`taichi_evac.runtime.ensure` bumps a generation counter
+when it re-initialises Taichi, which drops every cached context. The kernel that runs is the one
+Taichi compiled for these arguments, with the same arguments: results are those of the plain call
+(tested bit for bit in tests/test_kernels.py).
+"""
+from __future__ import annotations
+
+import functools
+import weakref
+
+import numpy as np
+import taichi as ti
+from taichi.lang import impl
+
+from .. import runtime as rt
+
+_MAX_ENTRIES = 16  # contexts per kernel (a few simulators at once); beyond, the cache restarts
+#: False: every call goes through Taichi's own argument handling (for tests and benchmarks)
+ENABLED = True
+
+
+class _Kind:
+    ARRAY, FLOAT, INT, TEMPLATE = range(4)
+
+
+def _kind(annotation) -> int:
+    if isinstance(annotation, ti.template):
+        return _Kind.TEMPLATE
+    if isinstance(annotation, ti.types.ndarray_type.NdarrayType):
+        # element types (vector/matrix ndarrays) change the shape passed: not handled here
+        return _Kind.ARRAY if annotation.dtype is None or not hasattr(annotation.dtype, "ndim") \
+            else -1
+    if annotation is float or annotation in (ti.f32, ti.f64):
+        return _Kind.FLOAT
+    if annotation is int or annotation in (ti.i32, ti.i64):
+        return _Kind.INT
+    return -1
+
+
+class PlannedKernel:
+    """A Taichi kernel whose launch contexts are cached per set of array arguments."""
+
+    def __init__(self, fn):
+        self._fn = fn
+        self._primal = fn._primal
+        self._cache: dict = {}
+        self._layout = None  # (kinds, array positions, template positions, scalar slots)
+        functools.update_wrapper(self, fn)
+
+    def _plan_layout(self):
+        kinds = [_kind(a.annotation) for a in self._primal.arguments]
+        arrays = tuple(i for i, k in enumerate(kinds) if k == _Kind.ARRAY)
+        templates = tuple(i for i, k in enumerate(kinds) if k == _Kind.TEMPLATE)
+        # Taichi's argument slots skip the template parameters
+        slot, scalars, slots = 0, [], {}
+        for i, k in enumerate(kinds):
+            if k == _Kind.TEMPLATE:
+                continue
+            slots[i] = slot
+            if k in (_Kind.FLOAT, _Kind.INT):
+                scalars.append((i, (slot,), k == _Kind.FLOAT))
+            slot += 1
+        supported = all(k >= 0 for k in kinds)
+        self._layout = (supported, arrays, templates, tuple(scalars), slots)
+
+    def __call__(self, *args):
+        if self._layout is None:
+            self._plan_layout()
+        supported, arrays, templates, scalars, slots = self._layout
+        if not (ENABLED and supported) or len(args) != len(slots) + len(templates):
+            return self._fn(*args)
+        key = (tuple(id(args[i]) for i in arrays), tuple(args[i] for i in templates))
+        entry = self._cache.get(key)
+        if entry is None or entry[0] != rt.GENERATION or any(
+                w() is not args[i] for w, i in zip(entry[1], arrays)):
+            entry = self._build(args, arrays, slots)
+            if entry is None:
+                return self._fn(*args)
+            if len(self._cache) >= _MAX_ENTRIES:
+                self._cache.clear()
+            self._cache[key] = entry
+        _, _, ctx, compiled, prog = entry
+        for i, index, is_float in scalars:
+            if is_float:
+                ctx.set_arg_float(index, float(args[i]))
+            else:
+                ctx.set_arg_int(index, int(args[i]))
+        prog.launch_kernel(compiled, ctx)
+
+    def _build(self, args, arrays, slots):
+        for i in arrays:
+            a = args[i]
+            if not (isinstance(a, np.ndarray) and a.flags.c_contiguous):
+                return None
+        primal = self._primal
+        t_kernel = primal.compiled_kernels[primal.ensure_compiled(*args)]
+        prog = impl.get_runtime().prog
+        compiled = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
+        ctx = t_kernel.make_launch_context()
+        for i in arrays:
+            a = args[i]
+            ctx.set_arg_external_array_with_shape((slots[i],), int(a.ctypes.data), a.nbytes,
+                                                  a.shape, 0)
+        refs = tuple(weakref.ref(args[i]) for i in arrays)
+        return (rt.GENERATION, refs, ctx, compiled, prog)
+
+
+def kernel(fn):
+    """``@ti.kernel`` whose calls reuse their launch context (see the module docstring)."""
+    return PlannedKernel(ti.kernel(fn))
