@@ -47,7 +47,8 @@ class Workspace:
             ("human_pos", (B, N, 2)), ("human_vel", (B, N, 2)), ("human_acc", (B, N, 2)),
             # structure-of-arrays scratch and KDE weight rows (kernels/humans.py, fields.py)
             ("human_x", (B, Np)), ("human_y", (B, Np)), ("human_vx", (B, Np)),
-            ("human_vy", (B, Np)), ("robot_e", (B, n, 2)),
+            ("human_vy", (B, Np)), ("pair_x", (B, Np)), ("pair_y", (B, Np)),
+            ("robot_e", (B, n, 2)),
             ("kde_wx", (B, G, Np)), ("kde_wy", (B, G, Np)),
             ("robot_pos", (B, n, 2)), ("robot_vel", (B, n, 2)), ("robot_acc", (B, n, 2)),
             ("robot_theta", (B, n)), ("robot_eta", (B, n)),
@@ -170,7 +171,8 @@ class Simulator:
         self.seed = int(seed)
         self.run_indices = np.asarray(idx)
         self.ws = Workspace(scenario, len(idx))
-        for name, rows in (("human_par", khumans.human_rows), ("robot_par", krobots.robot_rows),
+        for name, rows in (("human_par", khumans.human_rows), ("pair_par", khumans.pair_rows),
+                           ("robot_par", krobots.robot_rows),
                            ("nav_par", krobots.nav_rows), ("kde_par", kfields.kde_rows),
                            ("obs_par", kobstacles.motion_rows)):
             self.ws.put(name, rows(per_run))

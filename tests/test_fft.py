@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import SEEDS
-from taichi_evac import Scenario, Simulator, tables
+from taichi_evac import HumanParams, Scenario, Simulator, tables
 from taichi_evac import reference as ref
 from taichi_evac.kernels import fft as kfft
 from taichi_evac.kernels import fields as kf
@@ -166,6 +166,29 @@ def test_fast_pair_gather(precision, seed):
         assert _rel(fast[b], want) < tol, f"seed {seed} run {b}: vs reference"
         assert _rel(fast[b], plain[b]) < tol, f"seed {seed} run {b}: vs pair_accel_kernel"
     assert np.isfinite(fast).all()
+
+
+@pytest.mark.parametrize("N", [1, 31, 33, 64])
+@pytest.mark.parametrize("sigmas", [(0.1, 0.2), (0.1, 0.35), (3000.0, 6000.0)])
+def test_blocked_pair_loop_sizes_and_paths(precision, N, sigmas):
+    """Every block shape (one human, a partial block, a block and one, whole blocks), both the
+    one- and the two-exponential paths, and ranges so long that the padding humans at FAR would
+    not vanish by themselves (the mask must remove them)."""
+    sr, sa = sigmas
+    hp = HumanParams(sigma_r=sr, sigma_a=sa)
+    sim = Simulator(Scenario(precision=precision, humans=N, robots=1, controller="none",
+                             human=hp), runs=2, seed=0)
+    ws = sim.ws
+    ws.human_pos[:] = np.random.default_rng(N).random(ws.human_pos.shape).astype(ws.dtype)
+    out = np.zeros_like(ws.human_pos)
+    kh.pair_accel(sim.scenario, ws, out)
+    if N == 1:  # alone: no force at all
+        assert np.all(out == 0)
+        return
+    tol = {"f64": 1e-12, "f32": 2e-5}[precision]
+    for b in range(ws.batch):
+        want = ref.pair_accel(ws.human_pos[b].astype(float), hp)
+        assert _rel(out[b], want) < tol, f"N {N} sigmas {sigmas} run {b}"
 
 
 @pytest.mark.parametrize("seed", SEEDS)

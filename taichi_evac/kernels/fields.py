@@ -142,13 +142,17 @@ def soa_padded(src: ti.template(), dst_x: ti.template(), dst_y: ti.template(), p
         dst_y[b, j] = ti.select(inside, src[b, jj, 1], pad)
 
 
-KDE_CHUNK = 16  # humans per weight chunk = f32 lanes of AVX-512; N_pad is a multiple of it
+KDE_CHUNK = 16  # humans per weight chunk = f32 lanes of AVX-512
 KDE_TILE = (2, 3)  # cells per thread in the density sums (18 accumulators fit the registers)
 
 
+PAD = 32  # N_pad is a multiple of this: of KDE_CHUNK and of humans.PAIR_BLOCK
+
+
 def kde_padded(N: int) -> int:
-    """N_pad: N rounded up to a multiple of KDE_CHUNK (the weight rows' length)."""
-    return -(-N // KDE_CHUNK) * KDE_CHUNK
+    """N_pad: N rounded up to a multiple of PAD (the length of the weight rows and of the
+    structure-of-arrays copies)."""
+    return -(-N // PAD) * PAD
 
 
 @kernel

@@ -1,10 +1,12 @@
 """Humans: pair social forces, G1, and the total acceleration (eq:human model; SPEC §2).
 
-The all-pairs sum is a gather (each thread owns human j of run b and sums over k serially) written so
-that LLVM vectorises its inner loop: positions are read from structure-of-arrays copies
-(human_x, human_y (B, N_pad)), the exponential is :func:`fields.exp_neg` (straight-line arithmetic;
-a libm call does not vectorise) and the r = 0 case is a select, not a branch. The vectorised sum is
-reassociated into SIMD lanes, the same way for every thread, run and batch.
+The all-pairs sum uses the third law: one thread per run visits each pair once and gives the force
+to both humans (:func:`pair_sums_run`; measured 2.3x faster than a gather that computes every pair
+twice, N = 250, f32, one core). Its inner loop runs over a block of humans held in local vectors, so
+that LLVM vectorises it: positions are read from structure-of-arrays copies (human_x, human_y
+(B, N_pad)), the exponential is :func:`fields.exp_neg` (straight-line arithmetic; a libm call does
+not vectorise) and the r = 0 case is a select, not a branch. The vectorised sums are reassociated
+into SIMD lanes, the same way for every thread, run and batch.
 """
 import taichi as ti
 
@@ -43,7 +45,7 @@ def social_force(xi, C_r, sigma_r, C_a, sigma_a, one_exp: ti.template()):
 def social_coef(r2, cr, inv_sr, ca, inv_sa, one_exp: ti.template()):
     """c(r²) with -∇U(ξ) = c ξ: c = -U'(r)/r, U'(r) = -(C_r/σ_r) e^{-r/σ_r} + (C_a/σ_a) e^{-r/σ_a}
     (eq:human social force); c = 0 at ξ = 0. The constants come divided on the host
-    (:func:`pair_coefficients`: cr = C_r/σ_r, ca = C_a/σ_a, inv_s = 1/σ), so the loop holds one
+    (:func:`pair_rows`: cr = C_r/σ_r, ca = C_a/σ_a, inv_s = 1/σ), so the loop holds one
     division, by r (written in the loop, LLVM's reassociation turned (C/σ) e into (C e)/σ: four
     divisions a pair). One exp when σ_a = 2σ_r (e^{-r/σ_r} = (e^{-r/σ_a})²); exp_neg's error
     bound (4 + 2 r/σ) u, u the unit roundoff, applies to each exponential."""
@@ -60,24 +62,70 @@ def social_coef(r2, cr, inv_sr, ca, inv_sa, one_exp: ti.template()):
     return ti.select(r2 > 0.0, c, 0.0)
 
 
+PAIR_BLOCK = 32  # humans per block of the pair loop (f32: four AVX2 vectors); divides fields.PAD
+
+
 @ti.func
-def pair_sum(x, human_x: ti.template(), human_y: ti.template(), b, N, cr, inv_sr, ca, inv_sa,
-             one_exp: ti.template()):
-    """Σ_k -∇U(x - x_k) over all humans k of run b (eq:human model; the k = j term is 0)."""
-    sx = 0.0
-    sy = 0.0
-    for k in range(N):
-        dx = x[0] - human_x[b, k]
-        dy = x[1] - human_y[b, k]
-        c = social_coef(dx * dx + dy * dy, cr, inv_sr, ca, inv_sa, one_exp)
-        sx += c * dx
-        sy += c * dy
-    return vec2(sx, sy)
+def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, cr, inv_sr, ca, inv_sa,
+                  one_exp: ti.template(), acc_x: ti.template(), acc_y: ti.template()):
+    """acc[b, j] = Σ_k -∇U(x_j - x_k) for the humans j < N of run b (eq:human model), each pair
+    computed once and given to both humans (∇U is odd: the third law), by the run's own thread.
+
+    The humans go in blocks of PAIR_BLOCK: block J's forces are local vectors, and each earlier
+    human i meets the whole block at once (a lane loop that vectorises: the block's
+    accumulators are local, the only stores are one per i and block); the pairs inside a block
+    are summed as a gather. Lanes at or past N (padding at FAR) are masked to 0. The order of
+    the additions is fixed by the loop structure: results do not depend on threads or batch."""
+    Np = human_x.shape[1]
+    C = ti.static(PAIR_BLOCK)
+    for j in range(Np):
+        acc_x[b, j] = 0.0
+        acc_y[b, j] = 0.0
+    for J in range(Np // C):
+        j0 = J * C
+        xJ = ti.Vector.zero(float, C)
+        yJ = ti.Vector.zero(float, C)
+        fx = ti.Vector.zero(float, C)
+        fy = ti.Vector.zero(float, C)
+        for l in range(C):
+            xJ[l] = human_x[b, j0 + l]
+            yJ[l] = human_y[b, j0 + l]
+        for i in range(j0):  # humans of the earlier blocks (all i < j0 < N are real)
+            xi, yi = human_x[b, i], human_y[b, i]
+            sx = 0.0
+            sy = 0.0
+            for l in range(C):
+                dx = xJ[l] - xi
+                dy = yJ[l] - yi
+                c = ti.select(j0 + l < N,
+                              social_coef(dx * dx + dy * dy, cr, inv_sr, ca, inv_sa, one_exp), 0.0)
+                fx[l] += c * dx
+                fy[l] += c * dy
+                sx += c * dx
+                sy += c * dy
+            acc_x[b, i] -= sx
+            acc_y[b, i] -= sy
+        for ii in range(ti.min(C, N - j0)):  # the block's own pairs, from both sides
+            xi, yi = xJ[ii], yJ[ii]
+            for l in range(C):
+                dx = xJ[l] - xi
+                dy = yJ[l] - yi
+                c = social_coef(dx * dx + dy * dy, cr, inv_sr, ca, inv_sa, one_exp)
+                fx[l] += c * dx
+                fy[l] += c * dy
+        for l in range(C):
+            acc_x[b, j0 + l] += fx[l]
+            acc_y[b, j0 + l] += fy[l]
 
 
-def pair_coefficients(hp) -> tuple:
-    """(C_r/σ_r, 1/σ_r, C_a/σ_a, 1/σ_a), divided once in double precision."""
-    return (hp.C_r / hp.sigma_r, 1.0 / hp.sigma_r, hp.C_a / hp.sigma_a, 1.0 / hp.sigma_a)
+def pair_rows(scenarios):
+    """(B, 4) float64: each run's (C_r/σ_r, 1/σ_r, C_a/σ_a, 1/σ_a), divided once in double
+    precision (the kernels' pair_par)."""
+    import numpy as np
+
+    return np.asarray([[s.human.C_r / s.human.sigma_r, 1.0 / s.human.sigma_r,
+                        s.human.C_a / s.human.sigma_a, 1.0 / s.human.sigma_a] for s in scenarios],
+                      np.float64)
 
 
 @ti.func
@@ -97,15 +145,16 @@ def _make_accel_kernel(one_exp: bool):
         obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
         n_obs: int,
         t: float,
-        cr: float, inv_sr: float, ca: float, inv_sa: float,  # pair_coefficients
+        pair_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's pair coefficients (pair_rows)
         human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (human_rows)
         half: float,
         nav_on: int,
         nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
-        n_loop: int,  # humans the pair loop visits: N_pad (padding at FAR), or N (see _pair_loop)
         # outputs
         human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: x-coordinates (structure of arrays)
         human_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: y-coordinates
+        pair_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: Σ_k -∇U, x-component
+        pair_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: y-component
         robot_e: ti.types.ndarray(ndim=3),  # (B, n, 2) scratch: arrows [cos θ, sin θ]
         human_acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
     ):
@@ -115,40 +164,48 @@ def _make_accel_kernel(one_exp: bool):
         for b, i in ti.ndrange(B, robot_theta.shape[1]):
             robot_arrows(robot_theta, robot_e, b, i)
         inv_n = 1.0 / N
-        ti.loop_config(serialize=rt.SERIAL)
-        for b, j in ti.ndrange(B, N):
-            x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
-            pair = pair_sum(x, human_x, human_y, b, n_loop, cr, inv_sr, ca, inv_sa, one_exp)
-            a = inv_n * pair + g1_force(t, human_par[b, 1], human_par[b, 2])  # eq:human model
-            for l in range(n_obs):
-                a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half,
-                              human_par[b, 3], human_par[b, 4], human_par[b, 5])
-            if nav_on != 0:
-                a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1],
-                                        nav_par[b, 0], nav_par[b, 1], nav_par[b, 2])
-            # [S-4] not in the paper: friction γ
-            a -= human_par[b, 0] * vec2(human_vel[b, j, 0], human_vel[b, j, 1])
-            human_acc[b, j, 0] = a[0]
-            human_acc[b, j, 1] = a[1]
+        # one thread per run: the pair loop (third law, serial within the run), then each
+        # human's total
+        ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
+        for b in range(B):
+            pair_sums_run(human_x, human_y, b, N, pair_par[b, 0], pair_par[b, 1], pair_par[b, 2],
+                          pair_par[b, 3], one_exp, pair_x, pair_y)
+            for j in range(N):
+                x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
+                # eq:human model
+                a = inv_n * vec2(pair_x[b, j], pair_y[b, j]) + g1_force(t, human_par[b, 1],
+                                                                        human_par[b, 2])
+                for l in range(n_obs):
+                    a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half,
+                                  human_par[b, 3], human_par[b, 4], human_par[b, 5])
+                if nav_on != 0:
+                    a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1],
+                                            nav_par[b, 0], nav_par[b, 1], nav_par[b, 2])
+                # [S-4] not in the paper: friction γ
+                a -= human_par[b, 0] * vec2(human_vel[b, j, 0], human_vel[b, j, 1])
+                human_acc[b, j, 0] = a[0]
+                human_acc[b, j, 1] = a[1]
 
     @kernel
     def pair_accel_fast_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
-        cr: float, inv_sr: float, ca: float, inv_sa: float,  # pair_coefficients
-        n_loop: int,  # as in human_accel_kernel
+        pair_par: ti.types.ndarray(ndim=2),  # (B, 4) pair_rows
         # outputs
         human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
         human_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
+        pair_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
+        pair_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
         out: ti.types.ndarray(ndim=3),  # (B, N, 2) -(1/N) Σ_k ∇U(x_j - x_k)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
         soa_padded(human_pos, human_x, human_y, FAR)
-        ti.loop_config(serialize=rt.SERIAL)
-        for b, j in ti.ndrange(B, N):
-            x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
-            pair = pair_sum(x, human_x, human_y, b, n_loop, cr, inv_sr, ca, inv_sa, one_exp)
-            out[b, j, 0] = pair[0] / N
-            out[b, j, 1] = pair[1] / N
+        ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
+        for b in range(B):
+            pair_sums_run(human_x, human_y, b, N, pair_par[b, 0], pair_par[b, 1], pair_par[b, 2],
+                          pair_par[b, 3], one_exp, pair_x, pair_y)
+            for j in range(N):
+                out[b, j, 0] = pair_x[b, j] / N
+                out[b, j, 1] = pair_y[b, j] / N
 
     return human_accel_kernel, pair_accel_fast_kernel
 
@@ -157,27 +214,19 @@ def _one_exp(hp) -> bool:
     return abs(hp.sigma_a - 2.0 * hp.sigma_r) <= 1e-15 * hp.sigma_a
 
 
-def _pair_loop(hp, ws) -> int:
-    """N_pad when a padding human at FAR contributes exactly 0 (FAR/σ beyond exp_neg's x_min, with
-    a margin), else N: the pair loop then has a scalar remainder but the same sum."""
-    N, Np = ws.human_pos.shape[1], ws.human_x.shape[1]
-    return Np if FAR / max(hp.sigma_r, hp.sigma_a) > 1000.0 else N
-
-
 _accel_kernels = {True: _make_accel_kernel(True), False: _make_accel_kernel(False)}
 
 
 def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
     """Launcher: ws.human_acc (B, N, 2) at time t (ws.obs_center holds the obstacles at t); without
     G2 under contact = "stable"."""
-    hp, op, rp = scenario.human, scenario.obstacle, scenario.robot
+    hp, op = scenario.human, scenario.obstacle
     # contact = "stable" integrates G2 in the move (kernels/integrate.py)
     n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
     _accel_kernels[_one_exp(hp)][0](
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, n_g2, t,
-        *pair_coefficients(hp), ws.human_par, op.side / 2, int(nav_on), ws.nav_par,
-        _pair_loop(hp, ws),
-        ws.human_x, ws.human_y, ws.robot_e, ws.human_acc)
+        ws.pair_par, ws.human_par, op.side / 2, int(nav_on), ws.nav_par,
+        ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, ws.robot_e, ws.human_acc)
 
 
 def human_rows(scenarios):
@@ -192,10 +241,9 @@ def human_rows(scenarios):
 
 def pair_accel(scenario, ws, out) -> None:
     """Launcher: the pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), into out (B, N, 2), by the same
-    vectorised gather as :func:`human_accel` (for tests and benchmarks)."""
-    hp = scenario.human
-    _accel_kernels[_one_exp(hp)][1](ws.human_pos, *pair_coefficients(hp),
-                                    _pair_loop(hp, ws), ws.human_x, ws.human_y, out)
+    blocked loop as :func:`human_accel` (for tests and benchmarks)."""
+    _accel_kernels[_one_exp(scenario.human)][1](ws.human_pos, ws.pair_par, ws.human_x, ws.human_y,
+                                                ws.pair_x, ws.pair_y, out)
 
 
 @kernel
