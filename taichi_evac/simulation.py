@@ -46,10 +46,11 @@ class Workspace:
         for name, shape in [
             ("human_pos", (B, N, 2)), ("human_vel", (B, N, 2)), ("human_acc", (B, N, 2)),
             # structure-of-arrays scratch and KDE weight rows (kernels/humans.py, fields.py)
-            ("human_x", (B, Np)), ("human_y", (B, Np)), ("human_vx", (B, Np)),
-            ("human_vy", (B, Np)), ("pair_x", (B, Np)), ("pair_y", (B, Np)),
+            # flat rows of N_pad per run (fields.soa_padded)
+            ("human_x", (B * Np,)), ("human_y", (B * Np,)), ("human_vx", (B * Np,)),
+            ("human_vy", (B * Np,)), ("pair_x", (B * Np,)), ("pair_y", (B * Np,)),
             ("robot_e", (B, n, 2)),
-            ("kde_wx", (B, G, Np)), ("kde_wy", (B, G, Np)),
+            ("kde_wx", (B * G * Np,)), ("kde_wy", (B * G * Np,)),
             ("robot_pos", (B, n, 2)), ("robot_vel", (B, n, 2)), ("robot_acc", (B, n, 2)),
             ("robot_theta", (B, n)), ("robot_eta", (B, n)),
             ("robot_cmd", (B, n, 2)), ("robot_cover", (B, n)),

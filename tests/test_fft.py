@@ -198,9 +198,11 @@ def test_fast_kde(precision, seed):
     est = s.estimator
     kf.estimate(s, ws)
     N, G = s.humans, s.grid
-    assert ws.kde_wx.shape[2] % kf.KDE_CHUNK == 0 and ws.kde_wx.shape[2] >= N
+    Np = ws.human_x.shape[0] // ws.batch
+    assert Np % kf.KDE_CHUNK == 0 and Np % kh.PAIR_BLOCK == 0 and Np >= N
     for name in ("kde_wx", "kde_wy"):
-        assert np.all(getattr(ws, name)[:, :, N:] == 0), f"{name}: padded tail not zero"
+        rows = getattr(ws, name).reshape(ws.batch, G, Np)
+        assert np.all(rows[:, :, N:] == 0), f"{name}: padded tail not zero"
     wx = np.zeros((ws.batch, N, G), ws.dtype)
     wy = np.zeros_like(wx)
     rho = np.zeros_like(ws.rho)

@@ -5,7 +5,7 @@ The Gaussian KDE factorises in x and y: exp(-|x_a - x_j|²/2h²) = wx[j, i] wy[j
 are two rows of G numbers per human and the grid sum is a small product per cell (a gather).
 
 The simulator uses :func:`kde_kernel` (one launch, one thread per run): the weights are stored as
-(B, G, N_pad) rows, N_pad = N rounded up to KDE_CHUNK with padding humans far away (exact zero
+flat rows of N_pad numbers, N_pad = N rounded up to PAD with padding humans far away (exact zero
 weights), so that every cell's sum over humans is a contiguous, store-free inner loop that LLVM
 vectorises; the exponentials are :func:`exp_neg`.
 :func:`kde_weights_kernel` and :func:`kde_fields_kernel` are the plain (B, N, G) version of the same
@@ -129,23 +129,28 @@ FAR = 1.0e6  # where padding humans j >= N sit: their KDE weights and pair force
 
 @ti.func
 def soa_padded(src: ti.template(), dst_x: ti.template(), dst_y: ti.template(), pad):
-    """Structure-of-arrays copies (B, N_pad) of the two components of src (B, N, 2), entries
-    j >= N set to `pad`. Positions are padded with FAR (humans at rest far away), so loops over
-    humans run over N_pad (a multiple of the vector width) with no scalar remainder and no bounds
-    test: every term of a padding human is an exact 0 (exp_neg returns 0 below its x_min)."""
-    N = src.shape[1]
+    """Structure-of-arrays copies of the two components of src (B, N, 2) into flat rows
+    dst (B·N_pad,), run b at [b N_pad, (b+1) N_pad), entries j >= N set to `pad`. Positions are
+    padded with FAR (humans at rest far away), so loops over humans run over N_pad (a multiple of
+    the vector width) with no scalar remainder and no bounds test: every term of a padding human
+    is an exact 0 (exp_neg returns 0 below its x_min)."""
+    B, N = src.shape[0], src.shape[1]
+    Np = dst_x.shape[0] // B
     ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b, j in ti.ndrange(dst_x.shape[0], dst_x.shape[1]):
+    for b, j in ti.ndrange(B, Np):
         inside = j < N
         jj = ti.min(j, N - 1)
-        dst_x[b, j] = ti.select(inside, src[b, jj, 0], pad)
-        dst_y[b, j] = ti.select(inside, src[b, jj, 1], pad)
+        dst_x[b * Np + j] = ti.select(inside, src[b, jj, 0], pad)
+        dst_y[b * Np + j] = ti.select(inside, src[b, jj, 1], pad)
 
 
-KDE_CHUNK = 16  # humans per weight chunk = f32 lanes of AVX-512
-KDE_TILE = (2, 3)  # cells per thread in the density sums (18 accumulators fit the registers)
-
-
+# Flat rows. The heavy loops read their arrays as 1-D rows with the row's start computed outside
+# the loop: with an index [b, i, j] into a (B, G, N_pad) array of run-time shape, LLVM does not see
+# consecutive addresses in j and does not vectorise (measured: the KDE sums 100 µs a run with
+# [b, i, j], 51 with flat rows; N = 250, f32, one core).
+KDE_CHUNK = 16  # humans per weight chunk (AVX-512's f32 lanes)
+KDE_TILE = (1, 3)  # cells per tile of the density sums: 9 accumulators (2 × 3's 18 accumulators
+# spill AVX2's 16 vector registers: 113 µs a run against 51)
 PAD = 32  # N_pad is a multiple of this: of KDE_CHUNK and of humans.PAIR_BLOCK
 
 
@@ -161,21 +166,23 @@ def kde_kernel(
     human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
     kde_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's bandwidth h and ε (kde_rows)
     # outputs
-    human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: positions and velocities as
-    human_y: ti.types.ndarray(ndim=2),  # (B, N_pad)   structure of arrays (soa_padded)
-    human_vx: ti.types.ndarray(ndim=2),  # (B, N_pad)
-    human_vy: ti.types.ndarray(ndim=2),  # (B, N_pad)
-    wx: ti.types.ndarray(ndim=3),  # (B, G, N_pad) e^{-(x_i - x_j)²/2h²}; 0 for the padding
-    wy: ti.types.ndarray(ndim=3),  # (B, G, N_pad) e^{-(y_k - y_j)²/2h²}
+    human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: positions and velocities as
+    human_y: ti.types.ndarray(ndim=1),  # (B·N_pad,)   structure of arrays (soa_padded)
+    human_vx: ti.types.ndarray(ndim=1),  # (B·N_pad,)
+    human_vy: ti.types.ndarray(ndim=1),  # (B·N_pad,)
+    wx: ti.types.ndarray(ndim=1),  # (B·G·N_pad,) e^{-(x_i - x_j)²/2h²} at [(b G + i) N_pad + j]
+    wy: ti.types.ndarray(ndim=1),  # (B·G·N_pad,) e^{-(y_k - y_j)²/2h²}; 0 for the padding
     rho: ti.types.ndarray(ndim=3),  # (B, G, G) eq:KDE
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2) [S-15]
 ):
     B, N = human_pos.shape[0], human_pos.shape[1]
-    G, Np = wx.shape[1], wx.shape[2]
+    G = rho.shape[1]
+    Np = human_x.shape[0] // B
     soa_padded(human_pos, human_x, human_y, FAR)
     soa_padded(human_vel, human_vx, human_vy, 0.0)
     TI = ti.static(KDE_TILE[0])
     TK = ti.static(KDE_TILE[1])
+    C = ti.static(KDE_CHUNK)
     # one thread per run: its weight rows (2 G N_pad numbers) stay in the core's cache between
     # the two phases
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
@@ -183,24 +190,25 @@ def kde_kernel(
         h, eps = kde_par[b, 0], kde_par[b, 1]
         norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
         c2 = -0.5 / (h * h)  # once a run: a division in the loop costs as much as the rest
+        vb = b * Np
         # 1-D weights, a chunk of humans at a time: computed into local vectors (a loop that
-        # vectorises: loads only), then stored; the padding humans sit at FAR, so their weights
-        # are exactly 0
+        # vectorises: loads only), then stored (unrolled stores: a store loop does not vectorise);
+        # the padding humans sit at FAR, so their weights are exactly 0
         for i in range(G):
             xc = (i + 0.5) / G
-            for c in range(Np // KDE_CHUNK):
-                cx = ti.Vector.zero(float, KDE_CHUNK)
-                cy = ti.Vector.zero(float, KDE_CHUNK)
-                for jj in range(KDE_CHUNK):
-                    j = c * KDE_CHUNK + jj
-                    dx = xc - human_x[b, j]
-                    dy = xc - human_y[b, j]
+            rb = (b * G + i) * Np
+            for c in range(Np // C):
+                cx = ti.Vector.zero(float, C)
+                cy = ti.Vector.zero(float, C)
+                for jj in range(C):
+                    dx = xc - human_x[vb + c * C + jj]
+                    dy = xc - human_y[vb + c * C + jj]
                     cx[jj] = exp_neg(c2 * dx * dx)  # gaussian_1d, eq:KDE
                     cy[jj] = exp_neg(c2 * dy * dy)
-                for jj in range(KDE_CHUNK):  # stores to an ndarray do not vectorise: keep them few
-                    j = c * KDE_CHUNK + jj
-                    wx[b, i, j] = cx[jj]
-                    wy[b, i, j] = cy[jj]
+                for jj in ti.static(range(C)):
+                    wx[rb + c * C + jj] = cx[jj]
+                for jj in ti.static(range(C)):
+                    wy[rb + c * C + jj] = cy[jj]
         # the sums, a tile of KDE_TILE[0] × KDE_TILE[1] cells at a time: each weight row loaded
         # serves several cells (register reuse, as in a matrix product); the sum over humans is a
         # contiguous, store-free loop that vectorises; the padding adds exact zeros. The momentum
@@ -209,14 +217,16 @@ def kde_kernel(
             r = ti.Matrix.zero(float, TI, TK)
             m0 = ti.Matrix.zero(float, TI, TK)
             m1 = ti.Matrix.zero(float, TI, TK)
-            rows = ti.Vector([ti.min(ti_ * TI + a, G - 1) for a in ti.static(range(TI))])
-            cols = ti.Vector([ti.min(tk * TK + c, G - 1) for c in ti.static(range(TK))])
+            rows = ti.Vector([(b * G + ti.min(ti_ * TI + a, G - 1)) * Np
+                              for a in ti.static(range(TI))])
+            cols = ti.Vector([(b * G + ti.min(tk * TK + c, G - 1)) * Np
+                              for c in ti.static(range(TK))])
             for j in range(Np):
-                vx, vy = human_vx[b, j], human_vy[b, j]
+                vx, vy = human_vx[vb + j], human_vy[vb + j]
                 for a in ti.static(range(TI)):
-                    x = wx[b, rows[a], j]
+                    x = wx[rows[a] + j]
                     for c in ti.static(range(TK)):
-                        w = x * wy[b, cols[c], j]
+                        w = x * wy[cols[c] + j]
                         r[a, c] += w
                         m0[a, c] += w * vx
                         m1[a, c] += w * vy

@@ -66,9 +66,10 @@ PAIR_BLOCK = 32  # humans per block of the pair loop (f32: four AVX2 vectors); d
 
 
 @ti.func
-def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, cr, inv_sr, ca, inv_sa,
+def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, Np, cr, inv_sr, ca, inv_sa,
                   one_exp: ti.template(), acc_x: ti.template(), acc_y: ti.template()):
-    """acc[b, j] = Σ_k -∇U(x_j - x_k) for the humans j < N of run b (eq:human model), each pair
+    """acc[b N_pad + j] = Σ_k -∇U(x_j - x_k) for the humans j < N of run b (eq:human model), on
+    the flat rows of fields.soa_padded (x, y and the sums alike), each pair
     computed once and given to both humans (∇U is odd: the third law), by the run's own thread.
 
     The humans go in blocks of PAIR_BLOCK: block J's forces are local vectors, and each earlier
@@ -76,11 +77,11 @@ def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, cr, inv_
     accumulators are local, the only stores are one per i and block); the pairs inside a block
     are summed as a gather. Lanes at or past N (padding at FAR) are masked to 0. The order of
     the additions is fixed by the loop structure: results do not depend on threads or batch."""
-    Np = human_x.shape[1]
     C = ti.static(PAIR_BLOCK)
+    vb = b * Np  # the run's flat rows (fields.soa_padded)
     for j in range(Np):
-        acc_x[b, j] = 0.0
-        acc_y[b, j] = 0.0
+        acc_x[vb + j] = 0.0
+        acc_y[vb + j] = 0.0
     for J in range(Np // C):
         j0 = J * C
         xJ = ti.Vector.zero(float, C)
@@ -88,10 +89,10 @@ def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, cr, inv_
         fx = ti.Vector.zero(float, C)
         fy = ti.Vector.zero(float, C)
         for l in range(C):
-            xJ[l] = human_x[b, j0 + l]
-            yJ[l] = human_y[b, j0 + l]
+            xJ[l] = human_x[vb + j0 + l]
+            yJ[l] = human_y[vb + j0 + l]
         for i in range(j0):  # humans of the earlier blocks (all i < j0 < N are real)
-            xi, yi = human_x[b, i], human_y[b, i]
+            xi, yi = human_x[vb + i], human_y[vb + i]
             sx = 0.0
             sy = 0.0
             for l in range(C):
@@ -103,8 +104,8 @@ def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, cr, inv_
                 fy[l] += c * dy
                 sx += c * dx
                 sy += c * dy
-            acc_x[b, i] -= sx
-            acc_y[b, i] -= sy
+            acc_x[vb + i] -= sx
+            acc_y[vb + i] -= sy
         for ii in range(ti.min(C, N - j0)):  # the block's own pairs, from both sides
             xi, yi = xJ[ii], yJ[ii]
             for l in range(C):
@@ -114,8 +115,8 @@ def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, cr, inv_
                 fx[l] += c * dx
                 fy[l] += c * dy
         for l in range(C):
-            acc_x[b, j0 + l] += fx[l]
-            acc_y[b, j0 + l] += fy[l]
+            acc_x[vb + j0 + l] += fx[l]
+            acc_y[vb + j0 + l] += fy[l]
 
 
 def pair_rows(scenarios):
@@ -151,14 +152,15 @@ def _make_accel_kernel(one_exp: bool):
         nav_on: int,
         nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
         # outputs
-        human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: x-coordinates (structure of arrays)
-        human_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: y-coordinates
-        pair_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: Σ_k -∇U, x-component
-        pair_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch: y-component
+        human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: x-coordinates (fields.soa_padded)
+        human_y: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: y-coordinates
+        pair_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: Σ_k -∇U, x-component
+        pair_y: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: y-component
         robot_e: ti.types.ndarray(ndim=3),  # (B, n, 2) scratch: arrows [cos θ, sin θ]
         human_acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
+        Np = human_x.shape[0] // B
         soa_padded(human_pos, human_x, human_y, FAR)
         ti.loop_config(serialize=rt.SERIAL_SMALL)
         for b, i in ti.ndrange(B, robot_theta.shape[1]):
@@ -168,13 +170,13 @@ def _make_accel_kernel(one_exp: bool):
         # human's total
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(B):
-            pair_sums_run(human_x, human_y, b, N, pair_par[b, 0], pair_par[b, 1], pair_par[b, 2],
-                          pair_par[b, 3], one_exp, pair_x, pair_y)
+            pair_sums_run(human_x, human_y, b, N, Np, pair_par[b, 0], pair_par[b, 1],
+                          pair_par[b, 2], pair_par[b, 3], one_exp, pair_x, pair_y)
             for j in range(N):
                 x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
                 # eq:human model
-                a = inv_n * vec2(pair_x[b, j], pair_y[b, j]) + g1_force(t, human_par[b, 1],
-                                                                        human_par[b, 2])
+                a = (inv_n * vec2(pair_x[b * Np + j], pair_y[b * Np + j])
+                     + g1_force(t, human_par[b, 1], human_par[b, 2]))
                 for l in range(n_obs):
                     a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half,
                                   human_par[b, 3], human_par[b, 4], human_par[b, 5])
@@ -191,21 +193,22 @@ def _make_accel_kernel(one_exp: bool):
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
         pair_par: ti.types.ndarray(ndim=2),  # (B, 4) pair_rows
         # outputs
-        human_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
-        human_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
-        pair_x: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
-        pair_y: ti.types.ndarray(ndim=2),  # (B, N_pad) scratch
+        human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch
+        human_y: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch
+        pair_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch
+        pair_y: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch
         out: ti.types.ndarray(ndim=3),  # (B, N, 2) -(1/N) Σ_k ∇U(x_j - x_k)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
+        Np = human_x.shape[0] // B
         soa_padded(human_pos, human_x, human_y, FAR)
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(B):
-            pair_sums_run(human_x, human_y, b, N, pair_par[b, 0], pair_par[b, 1], pair_par[b, 2],
-                          pair_par[b, 3], one_exp, pair_x, pair_y)
+            pair_sums_run(human_x, human_y, b, N, Np, pair_par[b, 0], pair_par[b, 1],
+                          pair_par[b, 2], pair_par[b, 3], one_exp, pair_x, pair_y)
             for j in range(N):
-                out[b, j, 0] = pair_x[b, j] / N
-                out[b, j, 1] = pair_y[b, j] / N
+                out[b, j, 0] = pair_x[b * Np + j] / N
+                out[b, j, 1] = pair_y[b * Np + j] / N
 
     return human_accel_kernel, pair_accel_fast_kernel
 
