@@ -6,7 +6,8 @@ its per-run time multiplied by B. Both are timed after a warm-up, as the median 
 interquartile range (IQR) of at least 5 repeats; the Taichi kernels' JIT compile time (or
 offline-cache load) is the first call minus the median, reported separately.
 
-Pieces ("kernel"): ``pair_forces`` (-(1/N) Σ_k ∇U, all pairs), ``kde_velocity`` (ρ by eq:KDE and the
+Pieces ("kernel"): ``pair_forces`` (-(1/N) Σ_k ∇U, all pairs; its ``pairs_per_s`` counts the
+B N² force terms j ← k served, of which the third law computes half), ``kde_velocity`` (ρ by eq:KDE and the
 kernel velocity field u [S-15], computed in one pass), ``conv_gradU`` (∇U∗ρ [S-17]; the Taichi side
 is the FFT convolution, ``conv_gradU_direct`` the direct sum it replaced), ``direction_controller``
 (the paper's controller, SPEC §8, ∇U∗ρ included), ``robot_controller`` (eq:position controller) and
@@ -675,7 +676,7 @@ def print_table(recs: List[dict], precision: str) -> None:
         line += f" {c:9.2f}" if c is not None else f" {'':>9s}"
         extra = ""
         if t and "pairs_per_s" in t:
-            extra = f"  {t['pairs_per_s'] / 1e6:.0f} M pairs/s"
+            extra = f"  {t['pairs_per_s'] / 1e6:.0f} M pair terms/s"
             if "pairs_per_s_per_core" in t:
                 extra += f" ({t['pairs_per_s_per_core'] / 1e6:.0f} M/s per core)"
         print(line + extra)

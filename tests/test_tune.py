@@ -19,6 +19,7 @@ import pandas as pd
 import pytest
 
 from taichi_evac.config import ConfigError, load_toml, scenario_from_dict
+from taichi_evac.report.tune import render_tune_report
 from taichi_evac.study import tune as tn
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -151,7 +152,7 @@ def test_synthetic_objective_finds_the_optimum(tmp_path):
 
     d = tiny(budget=25, population=6, cells={},
              search={"gains.k_u": [0.001, 10.0, "log"], "gains.k_eta": [0.001, 1.0, "log"]})
-    out = tn.run_tune(d, tmp_path / "s", progress=False, report=False, evaluate=evaluate)
+    out = tn.run_tune(d, tmp_path / "s", progress=False, evaluate=evaluate)
     best = out.best["values"]
     assert math.log10(best["gains.k_u"]) == pytest.approx(-0.5, abs=0.1)
     assert math.log10(best["gains.k_eta"] / 0.02) == pytest.approx(0.0, abs=0.1)
@@ -168,7 +169,7 @@ def searched(tmp_path_factory):
     root = tmp_path_factory.mktemp("tune")
     cfg = write_toml(root / "tiny.toml", tiny(budget=3))
     t0 = time.perf_counter()
-    out = tn.run_tune(cfg, root / "ref", progress=False, report=True)
+    out = tn.run_tune(cfg, root / "ref", progress=False, render=render_tune_report)
     out.elapsed = time.perf_counter() - t0
     return root, cfg, out
 
@@ -227,13 +228,13 @@ def test_best_toml_is_a_scenario_file(searched, capsys):
 def test_directory_of_another_config_is_refused(searched, tmp_path):
     root, cfg, out = searched
     with pytest.raises(ConfigError, match="another config"):
-        tn.run_tune(tiny(seeds=3), out.out_dir, progress=False, report=False)
+        tn.run_tune(tiny(seeds=3), out.out_dir, progress=False)
     (tmp_path / "x").mkdir()
     (tmp_path / "x" / "config.json").write_text("{}")
     with pytest.raises(ConfigError, match="not a tune directory"):
-        tn.run_tune(tiny(), tmp_path / "x", progress=False, report=False)
+        tn.run_tune(tiny(), tmp_path / "x", progress=False)
     # the same config again: nothing to compute
-    again = tn.run_tune(cfg, out.out_dir, progress=False, report=False)
+    again = tn.run_tune(cfg, out.out_dir, progress=False)
     assert again.generations_computed == 0 and again.best == out.best
 
 
@@ -271,7 +272,7 @@ def test_sigkill_then_resume_gives_the_same_trace(searched, tmp_path):
     done = pickle.loads(state.read_bytes())["generation"]
     assert 1 <= done < 3
     assert not (d / "best.toml").exists()
-    resumed = tn.run_tune(cfg, d, progress=False, report=False)
+    resumed = tn.run_tune(cfg, d, progress=False)
     assert resumed.generations_computed == 3 - done
     _same_trace(out.out_dir, d)
 
@@ -282,13 +283,13 @@ def test_resume_after_a_save_cut_between_trace_and_state(searched, tmp_path):
     root, cfg, out = searched
     d = tmp_path / "cut"
     one = write_toml(tmp_path / "one.toml", tiny(budget=1))
-    tn.run_tune(one, d, progress=False, report=False)
+    tn.run_tune(one, d, progress=False)
     old_state = (d / "state.pkl").read_bytes()
     assert pickle.loads(old_state)["generation"] == 1
-    tn.run_tune(write_toml(tmp_path / "two.toml", tiny(budget=2)), d, progress=False, report=False)
+    tn.run_tune(write_toml(tmp_path / "two.toml", tiny(budget=2)), d, progress=False)
     assert pd.read_parquet(d / "trials.parquet")["generation"].max() == 1
     (d / "state.pkl").write_bytes(old_state)  # as if killed between the two writes
-    final = tn.run_tune(cfg, d, progress=False, report=False)
+    final = tn.run_tune(cfg, d, progress=False)
     assert final.generations_computed == 2
     _same_trace(out.out_dir, d)
 

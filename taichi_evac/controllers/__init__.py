@@ -25,37 +25,7 @@ speed write its body as Taichi kernels over the workspace arrays, like :mod:`.pa
 """
 from __future__ import annotations
 
-from typing import Callable, Dict, Type
-
-from .base import Controller
-
-_REGISTRY: Dict[str, Type[Controller]] = {}
-
-
-def register(name: str) -> Callable[[Type[Controller]], Type[Controller]]:
-    """Class decorator: make a controller available under `name`."""
-
-    def deco(cls: Type[Controller]) -> Type[Controller]:
-        if not (isinstance(cls, type) and issubclass(cls, Controller)):
-            raise TypeError("register: a controller is a subclass of taichi_evac.controllers.Controller")
-        cls.name = name
-        _REGISTRY[name] = cls
-        return cls
-
-    return deco
-
-
-def available() -> tuple:
-    return tuple(_REGISTRY)
-
-
-def get(name: str) -> Type[Controller]:
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"controller: unknown value {name!r}; allowed: {', '.join(_REGISTRY)}") from None
-
-
-from . import paper, baselines, herd  # noqa: E402,F401  (register the built-in controllers)
+from .base import Controller, available, get, register
+from . import paper, baselines, herd  # noqa: F401,I001  (registers the built-in controllers, in this order)
 
 __all__ = ["Controller", "register", "available", "get"]

@@ -2,8 +2,7 @@
 from __future__ import annotations
 
 from ..kernels.control import naive_theta_kernel
-from . import register
-from .base import Controller
+from .base import Controller, register
 
 
 @register("naive")

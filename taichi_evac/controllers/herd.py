@@ -3,8 +3,7 @@ arrows ("herd") or with the paper's direction controller ("paper-herd")."""
 from __future__ import annotations
 
 from ..kernels import herd as kherd
-from . import register
-from .base import Controller
+from .base import Controller, register
 from .paper import Paper
 
 

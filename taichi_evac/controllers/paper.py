@@ -4,8 +4,7 @@ from __future__ import annotations
 from .. import tables
 from ..kernels import control as K
 from ..kernels import fft as kfft
-from . import register
-from .base import Controller
+from .base import Controller, register
 
 
 @register("paper")

@@ -4,8 +4,8 @@ store with resume (:mod:`.store`) and the runner (:mod:`.runner`).
     >>> from taichi_evac.study import run_sweep
     >>> run_sweep("configs/quick.toml", "out/quick")            # doctest: +SKIP
 """
-from .executors import (Executor, InlineExecutor, LocalExecutor, available_executors, make_executor,
-                        register_executor)
+from .backends import available_executors, make_executor, register_executor
+from .executors import Executor, InlineExecutor, LocalExecutor
 from .grid import Cell, Sweep, load_sweep, parse_sweep
 from .results import ChunkResult, ChunkTask, run_chunk
 from .runner import SweepOutcome, plan_chunks, run_sweep

@@ -82,11 +82,12 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_tune(args) -> int:
+    from ..report.tune import render_tune_report
     from .tune import format_outcome, run_tune
 
     try:
         out = run_tune(args.config, args.out, progress=not args.no_progress,
-                       report=not args.no_report)
+                       render=None if args.no_report else render_tune_report)
     except KeyboardInterrupt:
         sys.stderr.write(f"taichi-evac tune: interrupted; every finished generation is saved in "
                          f"{args.out}: run the same command again to resume\n")
@@ -107,7 +108,7 @@ def _executor_of(args) -> tuple:
         raise ValueError("--workers: a Dask cluster needs >= 1 worker, got 0")
     import importlib.util
 
-    from .executors import DASK_INSTALL
+    from .backends import DASK_INSTALL
 
     if importlib.util.find_spec("distributed") is None:
         raise RuntimeError(f"--executor dask needs Dask distributed: {DASK_INSTALL}")

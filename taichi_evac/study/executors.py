@@ -2,7 +2,7 @@
 
 An :class:`Executor` has three verbs: ``submit(task) -> future``, ``as_completed(futures)`` and
 ``close()``. The runner uses nothing else, so another backend (a Dask cluster) is one more
-subclass registered with :func:`register_executor`; its workers call the same
+subclass registered with :func:`taichi_evac.study.backends.register_executor`; its workers call the same
 :func:`taichi_evac.study.results.run_chunk` and send back a picklable
 :class:`~taichi_evac.study.results.ChunkResult`; only the parent process writes the store.
 
@@ -46,7 +46,7 @@ import os
 import signal
 import threading
 import time
-from typing import Any, Callable, Iterable, Iterator, Optional
+from typing import Any, Iterable, Iterator, Optional
 
 from .results import ChunkTask, run_chunk
 
@@ -183,38 +183,3 @@ class InlineExecutor(Executor):
         d = super().describe()
         d["workers"] = 1
         return d
-
-
-DASK_INSTALL = "pip install 'taichi-evac[dask]'"
-
-
-def _dask_executor(**options) -> Executor:
-    """The "dask" executor (:mod:`.dask_executor`), imported only when asked for: ``import
-    taichi_evac`` never imports Dask. Runs one Taichi thread per worker unless ``worker_threads``."""
-    try:
-        from .dask_executor import DaskExecutor
-    except ModuleNotFoundError as e:
-        if (e.name or "").split(".")[0] in ("dask", "distributed"):
-            raise RuntimeError(f"executor 'dask' needs Dask distributed: {DASK_INSTALL}") from None
-        raise
-    options.pop("threads_per_worker", None)  # the runner's share of this machine's cores
-    return DaskExecutor(threads_per_worker=options.pop("worker_threads", 1), **options)
-
-
-_REGISTRY: dict = {"local": LocalExecutor, "inline": InlineExecutor, "dask": _dask_executor}
-
-
-def register_executor(name: str, factory: Callable[..., Executor]) -> None:
-    """Make ``factory(workers=..., threads_per_worker=..., arch=..., precision=..., **options)``
-    available to :func:`make_executor` (and to ``run_sweep(executor=name)``)."""
-    _REGISTRY[name] = factory
-
-
-def available_executors() -> tuple:
-    return tuple(_REGISTRY)
-
-
-def make_executor(name: str = "local", **options) -> Executor:
-    if name not in _REGISTRY:
-        raise ValueError(f"executor: unknown {name!r}; available: {', '.join(_REGISTRY)}")
-    return _REGISTRY[name](**options)

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
-from .executors import Executor, cpu_cores, make_executor, threads_for
+from .backends import make_executor
+from .executors import Executor, cpu_cores, threads_for
 from .grid import Sweep, load_sweep
 from ..params import batch_key
 from .results import BatchTask, ChunkTask

@@ -983,10 +983,12 @@ def _record_session(cfg: TuneConfig, tdir: TuneDir, started: float, computed: in
     _atomic_write(p, _json_bytes(sessions))
 
 
-def run_tune(config, out_dir, progress: bool = True, report: bool = True,
+def run_tune(config, out_dir, progress: bool = True,
+             render: Optional[Callable[[Path], Path]] = None,
              evaluate: Optional[Evaluate] = None) -> TuneOutcome:
     """Run or resume the search of ``config`` in ``out_dir``, then the held-out comparison, then
-    ``best.toml`` and (``report``) ``report.html``."""
+    ``best.toml``; then ``render(out_dir)`` when given (the CLI passes
+    :func:`taichi_evac.report.tune.render_tune_report`, which writes ``report.html``)."""
     t0 = time.perf_counter()
     started = time.time()
     cfg = load_tune(config)
@@ -998,11 +1000,7 @@ def run_tune(config, out_dir, progress: bool = True, report: bool = True,
         df = run_holdout(cfg, tdir, best, evaluate=evaluate, progress=progress)
         summary = holdout_summary(cfg, df)
         best_path = write_best(cfg, tdir, best, summary)
-        report_path = None
-        if report:
-            from ..report.tune import render_tune_report
-
-            report_path = render_tune_report(tdir.root)
+        report_path = render(tdir.root) if render is not None else None
     finally:
         tdir.close()
     return TuneOutcome(out_dir=tdir.root, config=cfg, generations_done=state["generation"],
