@@ -428,10 +428,10 @@ def measure(cfg: dict) -> List[dict]:
                 ud_prev, Fd_prev = ws.get("ud"), ws.get("Fd")
                 rec("direction_controller", "taichi", N, B, _time(
                     lambda: sim.controller.update(sim, False), cfg["repeats"], sync))
-                rs = ws.rho_star_np.astype(dt)
+                rs = ws.rho_star_np.astype(dt)  # (B, G, G)
                 if np_ok:
                     numpy_line("direction_controller", lambda b: ref.paper_direction(
-                        rho[b], u[b], rs, host["robot_pos"][b], host["robot_theta"][b],
+                        rho[b], u[b], rs[b], host["robot_pos"][b], host["robot_theta"][b],
                         host["robot_vel"][b], host["w_hat"][b], ud_prev[b], Fd_prev[b], s))
             if "robot_controller" in ks:
                 rec("robot_controller", "taichi", N, B, _time(lambda: kr.robot_accel(s, ws),

@@ -33,7 +33,9 @@ class Workspace:
     """Every array a batch needs, allocated once. On the CPU these are NumPy arrays that the kernels
     read and write in place (no copies); on a GPU they are ``ti.ndarray`` s."""
 
-    def __init__(self, scenario: Scenario, batch: int):
+    def __init__(self, scenario: Scenario, batch: int,
+                 run_scenarios: Optional[Sequence[Scenario]] = None):
+        run_scenarios = tuple(run_scenarios) if run_scenarios is not None else (scenario,) * batch
         self.scenario = scenario
         self.batch = batch
         self.dtype = runtime.numpy_dtype(scenario.precision)
@@ -62,10 +64,12 @@ class Workspace:
             self.alloc(name, shape)
         self.alloc("human_events", (B, N), int_=True)
         self.alloc("robot_events", (B, n), int_=True)
-        self.rho_star_np = tables.target_density(scenario)
-        grad_rs = np.stack(np.gradient(self.rho_star_np, 1.0 / G), axis=-1)
+        # ρ* (B, G, G) and ∇ρ* (B, G, G, 2), one table per run (estimator.target_sigma is per run);
+        # rho_star_flat (B*G*G,) the same ρ* for l2_error_kernel
+        self.rho_star_np = tables.per_run(tables.target_density, run_scenarios)
         self.put("rho_star", self.rho_star_np)
-        self.put("grad_rho_star", grad_rs)
+        self.put("rho_star_flat", self.rho_star_np.reshape(-1))
+        self.put("grad_rho_star", tables.per_run(tables.target_gradient, run_scenarios))
         self.put("gradU_tab", tables.gradU_table(scenario))
         self.put("safe", np.asarray(scenario.safe_locations, dtype=float))
 
@@ -116,7 +120,7 @@ class SimResult:
     kinetic_energy: np.ndarray  # (B,) the humans' mean ½|v|² over the run's iterations
     seconds: float  # wall time of the batch (compilation included on a cold process)
     snapshots: dict = field(default_factory=dict)  # see Simulator.snapshot; leading axis S
-    rho_star: Optional[np.ndarray] = None  # (G, G)
+    rho_star: Optional[np.ndarray] = None  # (B, G, G) each run's ρ*
 
     @property
     def n_obstacles(self) -> int:
@@ -169,7 +173,7 @@ class Simulator:
         self.run_scenarios = per_run
         self.seed = int(seed)
         self.run_indices = np.asarray(idx)
-        self.ws = Workspace(scenario, len(idx))
+        self.ws = Workspace(scenario, len(idx), per_run)
         for name, rows in (("human_par", khumans.human_rows), ("robot_par", krobots.robot_rows),
                            ("nav_par", krobots.nav_rows), ("kde_par", kfields.kde_rows),
                            ("obs_par", kobstacles.motion_rows)):
@@ -225,7 +229,7 @@ class Simulator:
         kfields.estimate(s, ws)
         if s.estimator.velocity == "linear" and self._needs_u:
             self._linear_velocity()
-        kfields.l2_error_kernel(ws.rho, ws.rho_star, self.iteration, ws.l2)
+        kfields.l2_error_kernel(ws.rho, ws.rho_star_flat, self.iteration, ws.l2)
         self._estimated_at = self.iteration
 
     def _linear_velocity(self) -> None:

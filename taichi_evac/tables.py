@@ -2,9 +2,21 @@
 ∇U at every cell offset (SPEC §7-8). Small (G² or (2G-1)² entries) and outside the time loop."""
 from __future__ import annotations
 
+from typing import Callable, Sequence
+
 import numpy as np
 
 from .params import Scenario
+
+
+def per_run(table: Callable[[Scenario], np.ndarray], scenarios: Sequence[Scenario]) -> np.ndarray:
+    """(B, ...) ``table(s)`` of each run's scenario, stacked; computed once per distinct scenario
+    (the runs of one sweep cell share theirs)."""
+    done: dict = {}
+    for s in scenarios:
+        if s not in done:
+            done[s] = table(s)
+    return np.stack([done[s] for s in scenarios])
 
 
 def cell_centers(G: int) -> np.ndarray:
@@ -24,6 +36,12 @@ def target_density(s: Scenario) -> np.ndarray:
         g = np.exp(-((X - mx) ** 2 + (Y - my) ** 2) / (2 * sig**2))
         out += g / (g.sum() / G**2)
     return out / len(s.safe_locations)
+
+
+def target_gradient(s: Scenario) -> np.ndarray:
+    """(G, G, 2) ∇ρ* by the grid derivative [S-2] (numpy.gradient: central inside, one-sided at
+    the edges)."""
+    return np.stack(np.gradient(target_density(s), 1.0 / s.grid), axis=-1)
 
 
 def rbf_basis(s: Scenario) -> np.ndarray:

@@ -168,7 +168,7 @@ def _check_direction_controller(precision, seed, controller, **kw):
         for b in range(ws.batch):
             c = ctrl[b]
             out = ref.paper_direction(ws.rho[b].astype(float), ws.u[b].astype(float),
-                                      ws.rho_star_np, ws.robot_pos[b].astype(float),
+                                      ws.rho_star_np[b], ws.robot_pos[b].astype(float),
                                       ws.robot_theta[b].astype(float), ws.robot_vel[b].astype(float),
                                       c["w"], c["ud"], c["Fd"], s, adaptive=(controller == "paper"))
             c.update(w=out["w_hat"], ud=out["ud"], Fd=out["Fd"])

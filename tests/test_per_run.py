@@ -82,3 +82,50 @@ def test_sweep_over_gains_shares_batches(tmp_path):
         got = df.sort_values("seed_index")
         np.testing.assert_array_equal(got["evacuation_rate"].to_numpy(), alone.evacuation_rate)
         np.testing.assert_array_equal(got["l2_error_final"].to_numpy(), alone.l2_error[:, -1])
+
+
+# Values behind per-run tables (ρ*, the RBF factors) and the obstacles' layout and contact: for
+# each key, two values in one batch (two seeds each) against each value simulated alone.
+_TABLE_KEYS = [
+    ("estimator.target_sigma", (0.085, 0.12), {"controller": "paper"}),
+]
+
+_STATE = ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta", "obs_center0",
+          "obs_dir", "w_hat")
+
+
+def _with(base: dict, key: str, value) -> dict:
+    table, _, name = key.rpartition(".")
+    if not table:
+        return {**base, key: value}
+    return {**base, table: {**base.get(table, {}), name: value}}
+
+
+@pytest.mark.parametrize("key, values, extra", _TABLE_KEYS, ids=[k for k, _, _ in _TABLE_KEYS])
+def test_table_key_mixed_batch_equals_runs_alone(key, values, extra):
+    base = {"humans": 30, "robots": 4, "setup": "dynamic", "T": 1.0, **extra}
+    scen = [scenario_from_dict(_with(base, key, v)) for v in values]
+    assert key in PER_RUN_KEYS and batch_key(scen[0]) == batch_key(scen[1])
+    runs = [s for s in scen for _ in range(2)]
+    idx = [k for _ in scen for k in range(2)]
+    mixed = Simulator(scen[0], seed=5, run_indices=idx, run_scenarios=runs)
+    mixed.step(scen[0].steps)
+    got = mixed.result()
+    finals = []
+    for v, s in enumerate(scen):
+        alone = Simulator(s, runs=2, seed=5)
+        alone.step(s.steps)
+        want = alone.result()
+        for k in range(2):
+            b = 2 * v + k
+            for name in _STATE:
+                assert np.array_equal(getattr(mixed.state, name)[b],
+                                      getattr(alone.state, name)[k]), (key, v, k, name)
+            assert np.array_equal(got.l2_error[b], want.l2_error[k]), (key, v, k)
+            assert np.array_equal(got.rho_star[b], want.rho_star[k]), (key, v, k)
+            assert got.safeguard_events[b] == want.safeguard_events[k]
+            assert got.peak_speed[b] == want.peak_speed[k]
+        finals.append(mixed.state.human_pos[2 * v].copy())
+    # the two values really give different runs
+    assert not np.array_equal(finals[0], finals[1]) or not np.array_equal(got.l2_error[0],
+                                                                         got.l2_error[2])

@@ -65,7 +65,7 @@ def _table(name: str, t: dict) -> str:
     ("robots", [2, 8, "linear"], "not a per-run value"),
     ("grid", [10, 40, "linear"], "not a per-run value"),
     ("gains.rbf_lattice", [3, 7, "linear"], "not a per-run value"),
-    ("estimator.target_sigma", [0.01, 0.1, "log"], "not a per-run value"),
+    ("dt", [0.05, 0.2, "linear"], "not a per-run value"),
     ("T", [1.0, 10.0, "linear"], "not a per-run value"),
     ("gains.k_u", [1.0, 1.0, "log"], "must be < upper"),
     ("gains.k_u", [1.0, 0.5, "linear"], "must be < upper"),

@@ -38,9 +38,9 @@ def desired_velocity(grad_rt, k_rho, grad_floor):
 def ud_cell(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), k_rho, grad_floor,
             dt, first, grad_rt: ti.template(), ud: ti.template(), dt_ud: ti.template(),
             ut_flat: ti.template(), b, i, k, im, ip, den_i, km, kp, den_k, G):
-    # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed
-    g = vec2((rho[b, ip, k] - rho[b, im, k]) / den_i - grad_rho_star[i, k, 0],
-             (rho[b, i, kp] - rho[b, i, km]) / den_k - grad_rho_star[i, k, 1])
+    # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed (run b's)
+    g = vec2((rho[b, ip, k] - rho[b, im, k]) / den_i - grad_rho_star[b, i, k, 0],
+             (rho[b, i, kp] - rho[b, i, km]) / den_k - grad_rho_star[b, i, k, 1])
     d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
     for c in ti.static(range(2)):
         grad_rt[b, i, k, c] = g[c]
@@ -73,7 +73,7 @@ def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti
 def desired_velocity_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
-    grad_rho_star: ti.types.ndarray(ndim=3),  # (G, G, 2)
+    grad_rho_star: ti.types.ndarray(ndim=4),  # (B, G, G, 2) each run's ∇ρ*
     k_rho: float,
     grad_floor: float,
     dt: float,
@@ -368,7 +368,7 @@ def gain_rows(scenarios) -> "np.ndarray":
 def paper_controller_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
-    grad_rho_star: ti.types.ndarray(ndim=3),  # (G, G, 2)
+    grad_rho_star: ti.types.ndarray(ndim=4),  # (B, G, G, 2) each run's ∇ρ*
     rbf_e: ti.types.ndarray(ndim=2),  # (L, G) RBF factors
     conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU_fft, before)
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)

@@ -292,7 +292,7 @@ def conv_gradU_kernel(
 @ti.kernel
 def l2_error_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
-    rho_star: ti.types.ndarray(ndim=2),  # (G, G)
+    rho_star: ti.types.ndarray(ndim=1),  # (B*G*G,) each run's ρ*, flat: ρ*[b, i, k] at (b G + i) G + k
     it: int,
     # outputs
     l2: ti.types.ndarray(ndim=2),  # (B, K+1), column `it` written
@@ -303,7 +303,10 @@ def l2_error_kernel(
     for b in range(rho.shape[0]):
         s = 0.0
         for i, k in ti.ndrange(G, G):
-            d = rho[b, i, k] - rho_star[i, k]
+            # ρ* read at ρ's own linear offset: one index computation serves both loads (a second
+            # one, for a (B, G, G) table, halves the interleave of the vectorised sum, which then
+            # adds in another order)
+            d = rho[b, i, k] - rho_star[(b * rho.shape[1] + i) * rho.shape[2] + k]
             s += d * d
         l2[b, it] = ti.sqrt(s * dx * dx)  # ‖ρ̃‖_{L²(Ω)} (SPEC §10)
 

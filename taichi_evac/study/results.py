@@ -134,7 +134,7 @@ def representative_snapshot(res: Any, position: int) -> dict:
     for key, arr in snaps.items():
         a = np.asarray(arr)
         out[key] = a if key == "t" else a[:, position]
-    out["rho_star"] = np.asarray(res.rho_star)
+    out["rho_star"] = np.asarray(res.rho_star)[position]
     out["l2_error"] = np.asarray(res.l2_error)[position]
     out["times"] = np.asarray(res.times)
     out["n_obstacles"] = np.asarray(int(res.n_obstacles))
@@ -231,7 +231,7 @@ def _slice_result(res: Any, positions: np.ndarray, part: ChunkTask) -> Any:
     import dataclasses
 
     per_run = ("run_indices", "evacuation_rate", "l2_error", "safeguard_events", "eta_max_raw",
-               "nonfinite", "peak_speed", "kinetic_energy")
+               "nonfinite", "peak_speed", "kinetic_energy", "rho_star")
     kw = {name: np.asarray(getattr(res, name))[positions] for name in per_run}
     snaps = {}
     if part.has_representative and part.snapshot_times:
