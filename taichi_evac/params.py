@@ -189,7 +189,7 @@ TABLES = {
 #: the setup, controller, contact, velocity estimator, precision and arch, the safe locations;
 #: and values behind tables precomputed once per batch or compile-time paths: the human–human
 #: force (C_r, σ_r, C_a, σ_a: the spectrum of ∇U for ∇U∗ρ, and the one-exponential pair loop
-#: when σ_a = 2σ_r), the RBF width (gains.rbf_width), the
+#: when σ_a = 2σ_r), the
 #: squares' side, gap and clear box (their layout), obstacle.contact_substeps.
 PER_RUN_KEYS = (
     "evac_radius", "human.friction", "human.g1_amplitude", "human.g1_omega",
@@ -200,7 +200,7 @@ PER_RUN_KEYS = (
     "robot.K_amplitude", "robot.K_width", "robot.K_radius",
     "estimator.bandwidth", "estimator.velocity_eps", "estimator.target_sigma",
     "gains.k_rho", "gains.grad_floor", "gains.Gamma", "gains.k_w", "gains.k_u", "gains.k_eta",
-    "gains.active_tol", "gains.eta_max",
+    "gains.active_tol", "gains.eta_max", "gains.rbf_width",
     *(f"herd.{f.name}" for f in fields(HerdParams)),
 )
 

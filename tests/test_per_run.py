@@ -88,6 +88,9 @@ def test_sweep_over_gains_shares_batches(tmp_path):
 # each key, two values in one batch (two seeds each) against each value simulated alone.
 _TABLE_KEYS = [
     ("estimator.target_sigma", (0.085, 0.12), {"controller": "paper"}),
+    ("gains.rbf_width", (0.2, 0.3), {"controller": "paper"}),
+    ("gains.rbf_width", (0.2, 0.3), {"controller": "paper-herd",
+                                     "herd": {"spread_time": 0.5, "herders": 0.5}}),
 ]
 
 _STATE = ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta", "obs_center0",
@@ -101,7 +104,8 @@ def _with(base: dict, key: str, value) -> dict:
     return {**base, table: {**base.get(table, {}), name: value}}
 
 
-@pytest.mark.parametrize("key, values, extra", _TABLE_KEYS, ids=[k for k, _, _ in _TABLE_KEYS])
+@pytest.mark.parametrize("key, values, extra", _TABLE_KEYS,
+                         ids=[f"{k}-{x.get('controller', 'paper')}" for k, _, x in _TABLE_KEYS])
 def test_table_key_mixed_batch_equals_runs_alone(key, values, extra):
     base = {"humans": 30, "robots": 4, "setup": "dynamic", "T": 1.0, **extra}
     scen = [scenario_from_dict(_with(base, key, v)) for v in values]
@@ -125,7 +129,7 @@ def test_table_key_mixed_batch_equals_runs_alone(key, values, extra):
             assert np.array_equal(got.rho_star[b], want.rho_star[k]), (key, v, k)
             assert got.safeguard_events[b] == want.safeguard_events[k]
             assert got.peak_speed[b] == want.peak_speed[k]
-        finals.append(mixed.state.human_pos[2 * v].copy())
+        finals.append([getattr(mixed.state, name)[2 * v].copy() for name in _STATE]
+                      + [got.l2_error[2 * v]])
     # the two values really give different runs
-    assert not np.array_equal(finals[0], finals[1]) or not np.array_equal(got.l2_error[0],
-                                                                         got.l2_error[2])
+    assert not all(np.array_equal(x, y) for x, y in zip(*finals)), key

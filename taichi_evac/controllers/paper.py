@@ -27,7 +27,8 @@ class Paper(Controller):
         ws.alloc("ut_flat", (B, 2, G * G))
         L = self.scenario.gains.rbf_lattice
         ws.alloc("g_est", (B, 2, G * G))  # stays 0 without adaptation (ŵ ≡ 0)
-        ws.put("rbf_e", tables.rbf_factors(self.scenario))  # (L, G): φ is separable
+        # (B, L, G): φ is separable; one table per run (gains.rbf_width is per run)
+        ws.put("rbf_e", tables.per_run(tables.rbf_factors, sim.run_scenarios))
         ws.alloc("rbf_t", (B, 2, G, L))
         ws.alloc("rbf_v", (B, 2, L, G))
         ws.alloc("robot_D", (B, self.scenario.robots))

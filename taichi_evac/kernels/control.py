@@ -97,19 +97,19 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
     """ŵ of run b one step on (eq:update law), then φᵀŵ on the grid (eq:ANN). The Gaussian RBFs
     factorise in x and y, so both grid sums ∫ φ_m ũ and φᵀŵ are two short 1-D contractions
     (L G² + L² G products each instead of L² G²)."""
-    G = rbf_e.shape[1]
+    G = rbf_e.shape[2]
     dx2 = 1.0 / (G * G)
     for c, i in ti.ndrange(2, G):
         for q in ti.static(range(L)):
             s = 0.0
             for k in range(G):
-                s += rbf_e[q, k] * ut_flat[b, c, i * G + k]
+                s += rbf_e[b, q, k] * ut_flat[b, c, i * G + k]
             rbf_t[b, c, i, q] = s
     for c in range(2):
         for p, q in ti.static(ti.ndrange(L, L)):
             s = 0.0  # ∫ φ_m ũ_c dx, m = p L + q
             for i in range(G):
-                s += rbf_e[p, i] * rbf_t[b, c, i, q]
+                s += rbf_e[b, p, i] * rbf_t[b, c, i, q]
             w = w_hat[b, c, p * L + q]
             # eq:update law, explicit Euler
             w_hat[b, c, p * L + q] = w + dt * Gamma * (s * dx2 - k_w * w)
@@ -117,20 +117,20 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
             for k in range(G):
                 v = 0.0
                 for q in ti.static(range(L)):
-                    v += w_hat[b, c, p * L + q] * rbf_e[q, k]
+                    v += w_hat[b, c, p * L + q] * rbf_e[b, q, k]
                 rbf_v[b, c, p, k] = v
     for c, i in ti.ndrange(2, G):
         for k in range(G):
             g = 0.0  # φᵀŵ (eq:ANN)
             for p in ti.static(range(L)):
-                g += rbf_e[p, i] * rbf_v[b, c, p, k]
+                g += rbf_e[b, p, i] * rbf_v[b, c, p, k]
             g_est[b, c, i * G + k] = g
 
 
 @ti.kernel
 def update_weights_kernel(
     ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ, component-major, cell a = i G + k
-    rbf_e: ti.types.ndarray(ndim=2),  # (L, G) 1-D factors: φ_{pL+q}(x_i, y_k) = e[p,i] e[q,k]
+    rbf_e: ti.types.ndarray(ndim=3),  # (B, L, G) run b's φ_{pL+q}(x_i, y_k) = e[b,p,i] e[b,q,k]
     L: ti.template(),
     Gamma: float,
     k_w: float,
@@ -369,7 +369,7 @@ def paper_controller_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
     grad_rho_star: ti.types.ndarray(ndim=4),  # (B, G, G, 2) each run's ∇ρ*
-    rbf_e: ti.types.ndarray(ndim=2),  # (L, G) RBF factors
+    rbf_e: ti.types.ndarray(ndim=3),  # (B, L, G) each run's RBF factors
     conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU_fft, before)
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)

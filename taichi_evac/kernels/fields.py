@@ -292,7 +292,7 @@ def conv_gradU_kernel(
 @ti.kernel
 def l2_error_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
-    rho_star: ti.types.ndarray(ndim=1),  # (B*G*G,) each run's ρ*, flat: ρ*[b, i, k] at (b G + i) G + k
+    rho_star: ti.types.ndarray(ndim=1),  # (B*G*G,) each run's ρ*, flat: [b, i, k] at (bG + i)G + k
     it: int,
     # outputs
     l2: ti.types.ndarray(ndim=2),  # (B, K+1), column `it` written
