@@ -108,6 +108,32 @@ def test_fft_conv_batch_independent(precision):
     assert np.array_equal(one[0], fft_out[3])
 
 
+def test_fft_conv_per_run_spectrum(precision):
+    """Run b is convolved with its own spectrum (ws.conv_khat (B, P, P, 2)): runs of other
+    human–human forces, each against the reference with its own values, and bitwise the same as
+    the run in a batch of its own."""
+    from dataclasses import replace
+
+    sim = Simulator(Scenario(precision=precision, humans=20, robots=2), runs=3, seed=0)
+    ws, s = sim.ws, sim.scenario
+    humans = [s.human, replace(s.human, C_r=0.05, sigma_r=0.03),
+              replace(s.human, C_a=0.02, sigma_a=0.2)]
+    tabs = [tables.gradU_table(replace(s, human=h)) for h in humans]
+    ws.put("conv_khat", kfft.gradU_spectra(tabs, s.grid))
+    assert ws.conv_khat.shape == (3, kfft.fft_size(s.grid), kfft.fft_size(s.grid), 2)
+    ws.rho[:] = (5.0 * np.random.default_rng(8).random(ws.rho.shape)).astype(ws.dtype)
+    out = np.zeros(ws.rho.shape + (2,), ws.dtype)
+    kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, out)
+    for b, h in enumerate(humans):
+        want = ref.conv_gradU(ws.rho[b].astype(float), h, s.grid)
+        assert _rel(out[b], want) < FFT_TOL[precision], f"run {b}"
+        one = np.zeros_like(out[b:b + 1])
+        kfft.conv_gradU_fft(np.ascontiguousarray(ws.rho[b:b + 1]),
+                            np.ascontiguousarray(ws.conv_khat[b:b + 1]), ws.conv_tw,
+                            np.zeros_like(ws.conv_work[b:b + 1]), one)
+        assert np.array_equal(one[0], out[b]), f"run {b}"
+
+
 def test_paper_controller_uses_fft(precision):
     """Paper.update writes the FFT convolution into ws.conv."""
     sim = Simulator(Scenario(precision=precision, humans=50, robots=4), runs=2, seed=2)

@@ -33,8 +33,8 @@ class Paper(Controller):
         ws.alloc("rbf_v", (B, 2, L, G))
         ws.alloc("robot_D", (B, self.scenario.robots))
         ws.alloc("robot_active", (B, self.scenario.robots), int_=True)
-        # ∇U∗ρ by FFT (kernels/fft.py): spectrum of ∇U and scratch, once per simulator
-        kfft.alloc(ws, tables.gradU_table(self.scenario), G)
+        # ∇U∗ρ by FFT (kernels/fft.py): each run's spectrum of ∇U and scratch, once per simulator
+        kfft.alloc(ws, tables.per_run(tables.gradU_table, sim.run_scenarios), G)
         ws.put("ctrl_gains", K.gain_rows(sim.run_scenarios))  # per-run gains (B, len(GAINS))
 
     def update(self, sim, first):

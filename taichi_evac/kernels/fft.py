@@ -6,7 +6,7 @@ makes the circular convolution of size P equal to the linear one on the G×G out
 is the same sum, not an approximation; only the rounding differs. The two components are packed as
 one complex kernel K = ∂₁U + i ∂₂U: ρ is real, so one inverse transform of FFT(ρ)·FFT(K) yields
 (∂₁U∗ρ) + i (∂₂U∗ρ). FFT(K)·Δx²/P² is computed once on the host in float64
-(:func:`gradU_spectrum`).
+(:func:`gradU_spectrum`), one per run (:func:`gradU_spectra`): run b is convolved with its own ∇U.
 
 Per run, three passes, all done by the run's own thread (one launch, one parallel loop over the
 runs: the run's (G, P) scratch stays in cache; no atomics, so results do not depend on thread count
@@ -83,6 +83,20 @@ def gradU_spectrum(gradU_tab: np.ndarray, G: int) -> np.ndarray:
     wrapped[np.ix_(idx, idx)] = tab[..., 0] + 1j * tab[..., 1]
     spec = np.fft.fft2(wrapped) * ((1.0 / G) ** 2 / P ** 2)
     return np.stack([spec.real, spec.imag], axis=-1)
+
+
+def gradU_spectra(gradU_tabs, G: int) -> np.ndarray:
+    """(B, P, P, 2) :func:`gradU_spectrum` of each run's table gradU_tabs[b] (2G-1, 2G-1, 2);
+    equal tables are transformed once."""
+    done: dict = {}
+    out = []
+    for tab in gradU_tabs:
+        tab = np.asarray(tab, dtype=np.float64)
+        key = tab.tobytes()
+        if key not in done:
+            done[key] = gradU_spectrum(tab, G)
+        out.append(done[key])
+    return np.stack(out)
 
 
 def twiddles(P: int) -> np.ndarray:
@@ -193,7 +207,7 @@ def conv_gradU_fft_run(rho: ti.template(), khat: ti.template(), tw: ti.template(
                     if side == 1:
                         m = (P - u) % P
                         ar, ai = yr[m], -yi[m]
-                    br, bi = khat[u, col, 0], khat[u, col, 1]
+                    br, bi = khat[b, u, col, 0], khat[b, u, col, 1]  # run b's FFT(K)
                     xr[u] = ar * br - ai * bi
                     xi[u] = ar * bi + ai * br
                 xr, xi = fft_line(xr, xi, tw, P, R1, R2, 1)
@@ -216,7 +230,7 @@ def conv_gradU_fft_run(rho: ti.template(), khat: ti.template(), tw: ti.template(
 @ti.kernel
 def conv_gradU_fft_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
-    khat: ti.types.ndarray(ndim=3),  # (P, P, 2) FFT(∂₁U + i∂₂U) Δx²/P², from gradU_spectrum
+    khat: ti.types.ndarray(ndim=4),  # (B, P, P, 2) run b's FFT(∂₁U + i∂₂U) Δx²/P² (gradU_spectra)
     tw: ti.types.ndarray(ndim=2),  # (P, 2) cos, sin of 2πm/P
     G: ti.template(),
     P: ti.template(),
@@ -232,18 +246,19 @@ def conv_gradU_fft_kernel(
 
 
 def conv_gradU_fft(rho, khat, tw, work, out) -> None:
-    """Launcher: ∇U∗ρ of every run into `out` (B, G, G, 2). `khat` (P, P, 2) from
-    :func:`gradU_spectrum`, `tw` (P, 2) from :func:`twiddles`, `work` a (B, G, P, 2) scratch array,
+    """Launcher: ∇U∗ρ of every run into `out` (B, G, G, 2). `khat` (B, P, P, 2) from
+    :func:`gradU_spectra`, `tw` (P, 2) from :func:`twiddles`, `work` a (B, G, P, 2) scratch array,
     all allocated once (see :func:`alloc`)."""
-    G, P = int(rho.shape[1]), int(khat.shape[0])
+    G, P = int(rho.shape[1]), int(khat.shape[1])
     R1, R2 = fft_split(P)
     conv_gradU_fft_kernel(rho, khat, tw, G, P, R1, R2, work, out)
 
 
-def alloc(ws, gradU_tab64: np.ndarray, G: int) -> None:
+def alloc(ws, gradU_tabs, G: int) -> None:
     """Put the FFT tables into workspace `ws` and allocate its scratch (once per Simulator):
-    ws.conv_khat (P, P, 2), ws.conv_tw (P, 2), ws.conv_work (B, G, P, 2)."""
+    ws.conv_khat (B, P, P, 2) from each run's ∇U table gradU_tabs[b] (2G-1, 2G-1, 2),
+    ws.conv_tw (P, 2), ws.conv_work (B, G, P, 2)."""
     P = fft_size(G)
-    ws.put("conv_khat", gradU_spectrum(gradU_tab64, G))
+    ws.put("conv_khat", gradU_spectra(gradU_tabs, G))
     ws.put("conv_tw", twiddles(P))
     ws.alloc("conv_work", (ws.batch, G, P, 2))
