@@ -193,8 +193,9 @@ TABLES = {
 #: squares' side, gap and clear box (their layout), obstacle.contact_substeps.
 PER_RUN_KEYS = (
     "evac_radius", "human.friction", "human.g1_amplitude", "human.g1_omega",
+    "obstacle.gap", "obstacle.robot_box",
     "obstacle.amplitude", "obstacle.omega", "obstacle.g2_strength", "obstacle.g2_range",
-    "obstacle.g2_floor",
+    "obstacle.g2_floor", "obstacle.contact_substeps",
     "robot.k_r", "robot.k_o", "robot.nu", "robot.mass", "robot.distance_floor",
     "robot.start_origin", "robot.start_spacing",
     "robot.K_amplitude", "robot.K_width", "robot.K_radius",

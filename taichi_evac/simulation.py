@@ -176,7 +176,7 @@ class Simulator:
         self.ws = Workspace(scenario, len(idx), per_run)
         for name, rows in (("human_par", khumans.human_rows), ("robot_par", krobots.robot_rows),
                            ("nav_par", krobots.nav_rows), ("kde_par", kfields.kde_rows),
-                           ("obs_par", kobstacles.motion_rows)):
+                           ("obs_par", kobstacles.obstacle_rows)):
             self.ws.put(name, rows(per_run))
         self._evac_radius = np.asarray([rs.evac_radius for rs in per_run], np.float64)
         self.controller = ctrl_cls(scenario)

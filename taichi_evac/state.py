@@ -153,8 +153,8 @@ def initial_run(s: Scenario, seed: int, run: int) -> dict:
 def initial_state(s: Scenario, seed: int, runs: int | Sequence[int] = 1,
                   dtype=np.float64, run_scenarios: Sequence[Scenario] | None = None) -> State:
     """The batch of initial states for runs ``range(runs)`` (or the given run indices); run b
-    drawn for ``run_scenarios[b]`` when given (per-run values such as the obstacles' amplitude
-    shape the layout)."""
+    drawn for ``run_scenarios[b]`` when given (the obstacles' side, gap, clear box and amplitude
+    shape run b's layout, the robots' start values its start)."""
     idx = tuple(range(runs)) if isinstance(runs, (int, np.integer)) else tuple(int(r) for r in runs)
     if len(idx) == 0:
         raise ValueError("runs: must be a positive integer (>= 1)")

@@ -208,7 +208,7 @@ def test_integrate_walls(precision, seed):
     x0, v0 = ws.human_pos.astype(float), ws.human_vel.astype(float)
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
     ki.integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 0,
-                               s.obstacle.side / 2, s.dt, events)
+                               ws.obs_par, s.dt, events)
     for b in range(ws.batch):
         v = v0[b] + s.dt * ws.human_acc[b].astype(float)
         x = x0[b] + s.dt * v
@@ -266,7 +266,7 @@ def test_safeguard_matches_reference(precision, seed):
     x0, v0 = ws.human_pos.copy(), ws.human_vel.copy()
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
     ki.integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 5,
-                               s.obstacle.side / 2, 1e-30, events)
+                               ws.obs_par, 1e-30, events)
     total = 0
     for b in range(ws.batch):
         x, v = ref.reflect_walls(x0[b] + 1e-30 * v0[b], v0[b])
@@ -365,7 +365,7 @@ def test_stable_contact_move(precision, seed):
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
     ki.integrate_humans_stable_kernel(
         ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_next, 5,
-        s.obstacle.side / 2, t, s.dt, ws.obs_par, ws.human_par, s.obstacle.contact_substeps, events)
+        t, s.dt, ws.obs_par, ws.human_par, events)
     for b in range(ws.batch):
         st = {k: getattr(ws, k)[b].astype(x0.dtype) for k in ("obs_center0", "obs_dir")}
         x, v = ref.stable_contact(x0[b], v0[b], a0[b], st, t, s)

@@ -91,6 +91,9 @@ _TABLE_KEYS = [
     ("gains.rbf_width", (0.2, 0.3), {"controller": "paper"}),
     ("gains.rbf_width", (0.2, 0.3), {"controller": "paper-herd",
                                      "herd": {"spread_time": 0.5, "herders": 0.5}}),
+    ("obstacle.gap", (0.02, 0.06), {"controller": "naive"}),
+    ("obstacle.robot_box", (0.35, 0.5), {"controller": "naive"}),
+    ("obstacle.contact_substeps", (32, 4), {"controller": "naive", "contact": "stable"}),
 ]
 
 _STATE = ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta", "obs_center0",
@@ -105,7 +108,7 @@ def _with(base: dict, key: str, value) -> dict:
 
 
 @pytest.mark.parametrize("key, values, extra", _TABLE_KEYS,
-                         ids=[f"{k}-{x.get('controller', 'paper')}" for k, _, x in _TABLE_KEYS])
+                         ids=[f"{k}-{x['controller']}" for k, _, x in _TABLE_KEYS])
 def test_table_key_mixed_batch_equals_runs_alone(key, values, extra):
     base = {"humans": 30, "robots": 4, "setup": "dynamic", "T": 1.0, **extra}
     scen = [scenario_from_dict(_with(base, key, v)) for v in values]
@@ -133,3 +136,75 @@ def test_table_key_mixed_batch_equals_runs_alone(key, values, extra):
                       + [got.l2_error[2 * v]])
     # the two values really give different runs
     assert not all(np.array_equal(x, y) for x, y in zip(*finals)), key
+
+
+def test_obstacle_side_is_read_per_run_but_the_human_force():
+    """obstacle.side stays out of PER_RUN_KEYS: the human force kernel takes half the side as a
+    scalar. Every other kernel reads it per run (obs_par): under contact = "stable" (G2 then
+    lives in the move) a batch whose runs carry their own side in obs_par equals each run
+    simulated alone, bit for bit; and the initial state is drawn with each run's side."""
+    from taichi_evac.kernels.obstacles import HALF
+    from taichi_evac.state import initial_state
+
+    assert "obstacle.side" not in PER_RUN_KEYS
+    base = {"humans": 40, "robots": 5, "setup": "dynamic", "controller": "naive",
+            "contact": "stable", "T": 1.0}
+    scen = [scenario_from_dict({**base, "obstacle": {"side": side}}) for side in (0.05, 0.09)]
+    assert batch_key(scen[0]) != batch_key(scen[1])
+    mixed_init = initial_state(scen[0], 6, [0, 0], run_scenarios=scen)
+    alone = [Simulator(s, runs=1, seed=6) for s in scen]
+    for b, sim in enumerate(alone):
+        for name in _STATE:
+            assert np.array_equal(getattr(mixed_init, name)[b], getattr(sim.state, name)[0])
+    assert not np.array_equal(mixed_init.obs_center0[0], mixed_init.obs_center0[1])
+    outs = []
+    for own_side in (True, False):
+        mixed = Simulator(scen[0], runs=2, seed=6, run_indices=[0, 0])
+        for name in _STATE:
+            getattr(mixed.ws, name)[:] = getattr(mixed_init, name)
+        if own_side:
+            mixed.ws.obs_par[1, HALF] = alone[1].ws.obs_par[0, HALF]
+        mixed.step(scen[0].steps)
+        outs.append(mixed)
+    for sim in alone:
+        sim.step(sim.scenario.steps)
+    for b, sim in enumerate(alone):
+        for name in _STATE:
+            assert np.array_equal(getattr(outs[0].state, name)[b], getattr(sim.state, name)[0]), (
+                b, name)
+        assert (outs[0].ws.human_events[b] == sim.ws.human_events[0]).all()
+    # run 1 with run 0's side moves differently: the kernels do read obs_par's side
+    assert not np.array_equal(outs[1].state.robot_pos[1], alone[1].state.robot_pos[0])
+
+
+def test_table_keys_share_batches():
+    """Cells that differ only in ρ*'s width, the RBF width, the obstacles' layout values and the
+    contact sub-steps are planned as one batch."""
+    from taichi_evac.study.grid import parse_sweep
+    from taichi_evac.study.results import BatchTask
+    from taichi_evac.study.runner import plan_chunks
+
+    cfg = {"name": "tables", "seeds": 1, "chunk": 64,
+           "base": {"humans": 30, "robots": 4, "T": 1.0, "setup": "dynamic", "contact": "stable"},
+           "axes": {"estimator.target_sigma": [0.085, 0.1], "gains.rbf_width": [0.2, 0.3],
+                    "obstacle.gap": [0.02, 0.04], "obstacle.robot_box": [0.35, 0.4],
+                    "obstacle.contact_substeps": [16, 32]}}
+    sweep = parse_sweep(cfg)
+    assert len(sweep.cells) == 32 and len({batch_key(c.scenario) for c in sweep.cells}) == 1
+    tasks = plan_chunks(sweep, set(), 64, None)
+    assert len(tasks) == 1 and isinstance(tasks[0], BatchTask) and tasks[0].runs == 32
+
+
+def test_each_run_keeps_its_own_rho_star():
+    """SimResult.rho_star is (B, G, G); a sweep's representative snapshot takes its run's ρ*."""
+    from taichi_evac import tables
+    from taichi_evac.study.results import representative_snapshot
+
+    scen = [scenario_from_dict({"humans": 20, "robots": 3, "T": 0.3, "controller": "naive",
+                                "estimator": {"target_sigma": sig}}) for sig in (0.085, 0.12)]
+    res = simulate_runs(scen, snapshot_times=(0.1,))
+    assert res.rho_star.shape == (2, scen[0].grid, scen[0].grid)
+    for b, s in enumerate(scen):
+        assert np.array_equal(res.rho_star[b], tables.target_density(s))
+        assert np.array_equal(representative_snapshot(res, b)["rho_star"],
+                              tables.target_density(s))

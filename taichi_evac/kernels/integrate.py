@@ -15,7 +15,8 @@ import math
 import taichi as ti
 
 from .. import runtime as rt
-from .obstacles import g2_force, nearest_point_on_square, push_out_of_square
+from .obstacles import (AMPLITUDE, HALF, OMEGA, SUBSTEPS, g2_force, nearest_point_on_square,
+                        push_out_of_square)
 
 
 vec2 = ti.math.vec2
@@ -59,7 +60,7 @@ def integrate_points_kernel(
     acc: ti.types.ndarray(ndim=3),  # (B, P, 2)
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
     n_obs: int,
-    half: float,
+    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
     dt: float,
     # outputs (pos, vel updated in place)
     events: ti.types.ndarray(ndim=2),  # (B, P) int32 running count of safeguard events
@@ -68,7 +69,7 @@ def integrate_points_kernel(
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
         v = vec2(vel[b, j, 0], vel[b, j, 1]) + dt * vec2(acc[b, j, 0], acc[b, j, 1])  # [S-13]
         p = vec2(pos[b, j, 0], pos[b, j, 1]) + dt * v
-        finish_move(p, v, obs_center, n_obs, half, pos, vel, events, b, j)
+        finish_move(p, v, obs_center, n_obs, obs_par[b, HALF], pos, vel, events, b, j)
 
 
 @ti.kernel
@@ -80,18 +81,19 @@ def integrate_humans_stable_kernel(
     obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2) axis of motion (zeros when static)
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at t + dt (the safeguard's)
     n_obs: int,
-    half: float,
     t: float,
     dt: float,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, 2) amplitude, ω: c(t) = c0 + amplitude sin(ω t) dir
+    # (B, N_OBS_PAR) obstacles.obstacle_rows: amplitude, ω (c(t) = c0 + amplitude sin(ω t) dir),
+    # half side, sub-steps near a square
+    obs_par: ti.types.ndarray(ndim=2),
     human_par: ti.types.ndarray(ndim=2),  # (B, 6) humans.human_rows: G2 in columns 3, 4, 5
-    substeps: int,
     # outputs (pos, vel updated in place)
     events: ti.types.ndarray(ndim=2),  # (B, N) int32 running count of safeguard events
 ):
     ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
-        amplitude, omega = obs_par[b, 0], obs_par[b, 1]
+        amplitude, omega, half = obs_par[b, AMPLITUDE], obs_par[b, OMEGA], obs_par[b, HALF]
+        substeps = ti.cast(obs_par[b, SUBSTEPS], ti.i32)  # stored as a float: a whole number
         g2_strength, g2_range, g2_floor = human_par[b, 3], human_par[b, 4], human_par[b, 5]
         a0 = vec2(acc[b, j, 0], acc[b, j, 1])
         v = vec2(vel[b, j, 0], vel[b, j, 1])
@@ -160,17 +162,15 @@ def integrate(scenario, ws, t: float) -> None:
     """Move humans and robots from t to t + dt (ws.obs_next holds the obstacles at t + dt) and
     update the kinetic diagnostics. Under contact = "stable", ws.human_acc holds every force but G2
     (:func:`humans.human_accel`), which is integrated here."""
-    op = scenario.obstacle
-    half, dt = op.side / 2, scenario.dt
+    dt = scenario.dt
     if scenario.contact == "stable":
         integrate_humans_stable_kernel(
             ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_next,
-            ws.n_obstacles,
-            half, t, dt, ws.obs_par, ws.human_par, op.contact_substeps, ws.human_events)
+            ws.n_obstacles, t, dt, ws.obs_par, ws.human_par, ws.human_events)
     else:
         integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next,
-                                ws.n_obstacles, half, dt, ws.human_events)
+                                ws.n_obstacles, ws.obs_par, dt, ws.human_events)
     integrate_points_kernel(ws.robot_pos, ws.robot_vel, ws.robot_acc, ws.obs_next, ws.n_obstacles,
-                            half, dt, ws.robot_events)
+                            ws.obs_par, dt, ws.robot_events)
     integrate_theta_kernel(ws.robot_eta, dt, ws.robot_theta)
     kinetics_kernel(ws.human_vel, ws.speed_peak, ws.ke_sum)

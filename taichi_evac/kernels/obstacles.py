@@ -7,6 +7,10 @@ from .fields import _f64
 
 vec2 = ti.math.vec2
 
+# columns of the per-run obstacle rows obs_par (B, N_OBS_PAR), filled by obstacle_rows()
+AMPLITUDE, OMEGA, HALF, SUBSTEPS = range(4)
+N_OBS_PAR = 4
+
 
 @ti.func
 def next_float(x, up: ti.template()):
@@ -90,13 +94,13 @@ def obstacle_centers_kernel(
     obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2)
     obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2)
     t: float,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's amplitude and ω (motion_rows)
+    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: amplitude, ω read here
     # outputs
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2)
 ):
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, l in ti.ndrange(obs_center0.shape[0], obs_center0.shape[1]):
-        s = obs_par[b, 0] * ti.sin(obs_par[b, 1] * t)
+        s = obs_par[b, AMPLITUDE] * ti.sin(obs_par[b, OMEGA] * t)
         for c in ti.static(range(2)):
             # dynamic: c(t) = c(0) ± 0.1 sin(0.2 t) e_axis (Simulation study, Dynamic obstacle)
             obs_center[b, l, c] = obs_center0[b, l, c] + s * obs_dir[b, l, c]
@@ -106,8 +110,12 @@ def obstacle_centers(scenario, ws, t: float, out) -> None:
     obstacle_centers_kernel(ws.obs_center0, ws.obs_dir, t, ws.obs_par, out)
 
 
-def motion_rows(scenarios):
-    """(B, 2) float64: each run's obstacle amplitude and ω, c(t) = c0 + amplitude sin(ω t) dir."""
+def obstacle_rows(scenarios):
+    """(B, N_OBS_PAR) float64, each run's obstacle values in the column order above: amplitude
+    and ω of the motion c(t) = c0 + amplitude sin(ω t) dir, half the squares' side, and
+    contact_substeps (a whole number, exact in float32 too; the kernels cast it back)."""
     import numpy as np
 
-    return np.asarray([[s.obstacle.amplitude, s.obstacle.omega] for s in scenarios], np.float64)
+    rows = [[s.obstacle.amplitude, s.obstacle.omega, s.obstacle.side / 2,
+             s.obstacle.contact_substeps] for s in scenarios]
+    return np.asarray(rows, np.float64)

@@ -2,7 +2,7 @@
 import taichi as ti
 
 from .. import runtime as rt
-from .obstacles import nearest_point_on_square
+from .obstacles import HALF, nearest_point_on_square
 
 
 vec2 = ti.math.vec2
@@ -66,7 +66,7 @@ def robot_accel_kernel(
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     n_obs: int,
-    half: float,
+    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
     robot_par: ti.types.ndarray(ndim=2),  # (B, 5) each run's k_r, k_o, ν, m, floor (robot_rows)
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
     robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion (1: the paper's)
@@ -78,6 +78,7 @@ def robot_accel_kernel(
     for b, i in ti.ndrange(robot_pos.shape[0], n_rob):
         k_r, k_o, nu, mass = robot_par[b, 0], robot_par[b, 1], robot_par[b, 2], robot_par[b, 3]
         floor = robot_par[b, 4]
+        half = obs_par[b, HALF]
         r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
         f = vec2(0.0, 0.0)
         for k in range(n_rob):
@@ -101,8 +102,8 @@ def robot_accel_kernel(
 
 
 def robot_accel(scenario, ws) -> None:
-    robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles,
-                       scenario.obstacle.side / 2, ws.robot_par,
+    robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles, ws.obs_par,
+                       ws.robot_par,
                        ws.robot_cmd, ws.robot_cover, ws.robot_acc)
 
 
