@@ -184,13 +184,18 @@ TABLES = {
 }
 
 
-#: Values that may differ between the runs of one batch (dotted: table.field). The rest defines a
-#: batch: array shapes (humans, robots, grid, rbf_lattice, obstacle.count), the time grid (T, dt),
-#: the setup, controller, contact, velocity estimator, precision and arch, the safe locations;
-#: and values behind tables precomputed once per batch or compile-time paths: the human–human
-#: force (C_r, σ_r, C_a, σ_a: the spectrum of ∇U for ∇U∗ρ, and the one-exponential pair loop
-#: when σ_a = 2σ_r), the
-#: squares' side, gap and clear box (their layout), obstacle.contact_substeps.
+#: Values that may differ between the runs of one batch (dotted: table.field). The kernels read
+#: them from (B, ·) rows (human_par, robot_par, nav_par, kde_par, obs_par, ctrl_gains, herd_par)
+#: and from tables with one entry per run (ρ*, ∇ρ*, the RBF factors, ∇U's spectrum); gap and
+#: robot_box shape each run's initial layout. The rest defines a batch, because the batch shares it:
+#: - array shapes: humans, robots, grid, gains.rbf_lattice, obstacle.count, the safe locations
+#:   (one (S, 2) table);
+#: - the time grid, T and dt: every run takes the same steps at the same times;
+#: - compiled paths: setup, controller, contact, the velocity estimator, precision, arch;
+#: - the human–human force (C_r, σ_r, C_a, σ_a): the pair kernel (kernels/humans.py) takes them as
+#:   scalars and compiles a one-exponential loop when σ_a = 2σ_r (∇U's spectrum is per run);
+#: - obstacle.side: the human force kernel takes half the side as a scalar (G2 under contact =
+#:   "paper"); every other kernel and the initial state read it per run.
 PER_RUN_KEYS = (
     "evac_radius", "human.friction", "human.g1_amplitude", "human.g1_omega",
     "obstacle.gap", "obstacle.robot_box",
