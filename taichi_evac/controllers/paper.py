@@ -26,13 +26,14 @@ class Paper(Controller):
         ws.alloc("ut_flat", (B, 2, G * G))
         L = self.scenario.gains.rbf_lattice
         ws.alloc("g_est", (B, 2, G * G))  # stays 0 without adaptation (ŵ ≡ 0)
-        ws.put("rbf_e", tables.rbf_factors(self.scenario))  # (L, G): φ is separable
+        # (B, L, G): φ is separable; one table per run (gains.rbf_width is per run)
+        ws.put("rbf_e", tables.per_run(tables.rbf_factors, sim.run_scenarios))
         ws.alloc("rbf_t", (B, 2, G, L))
         ws.alloc("rbf_v", (B, 2, L, G))
         ws.alloc("robot_D", (B, self.scenario.robots))
         ws.alloc("robot_active", (B, self.scenario.robots), int_=True)
-        # ∇U∗ρ by FFT (kernels/fft.py): spectrum of ∇U and scratch, once per simulator
-        kfft.alloc(ws, tables.gradU_table(self.scenario), G)
+        # ∇U∗ρ by FFT (kernels/fft.py): each run's spectrum of ∇U and scratch, once per simulator
+        kfft.alloc(ws, tables.per_run(tables.gradU_table, sim.run_scenarios), G)
         ws.put("ctrl_gains", K.gain_rows(sim.run_scenarios))  # per-run gains (B, len(GAINS))
 
     def update(self, sim, first):

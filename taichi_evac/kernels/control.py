@@ -39,9 +39,9 @@ def desired_velocity(grad_rt, k_rho, grad_floor):
 def ud_cell(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), k_rho, grad_floor,
             dt, first, grad_rt: ti.template(), ud: ti.template(), dt_ud: ti.template(),
             ut_flat: ti.template(), b, i, k, im, ip, den_i, km, kp, den_k, G):
-    # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed
-    g = vec2((rho[b, ip, k] - rho[b, im, k]) / den_i - grad_rho_star[i, k, 0],
-             (rho[b, i, kp] - rho[b, i, km]) / den_k - grad_rho_star[i, k, 1])
+    # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed (run b's)
+    g = vec2((rho[b, ip, k] - rho[b, im, k]) / den_i - grad_rho_star[b, i, k, 0],
+             (rho[b, i, kp] - rho[b, i, km]) / den_k - grad_rho_star[b, i, k, 1])
     d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
     for c in ti.static(range(2)):
         grad_rt[b, i, k, c] = g[c]
@@ -74,7 +74,7 @@ def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti
 def desired_velocity_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
-    grad_rho_star: ti.types.ndarray(ndim=3),  # (G, G, 2)
+    grad_rho_star: ti.types.ndarray(ndim=4),  # (B, G, G, 2) each run's ∇ρ*
     k_rho: float,
     grad_floor: float,
     dt: float,
@@ -98,19 +98,19 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
     """ŵ of run b one step on (eq:update law), then φᵀŵ on the grid (eq:ANN). The Gaussian RBFs
     factorise in x and y, so both grid sums ∫ φ_m ũ and φᵀŵ are two short 1-D contractions
     (L G² + L² G products each instead of L² G²)."""
-    G = rbf_e.shape[1]
+    G = rbf_e.shape[2]
     dx2 = 1.0 / (G * G)
     for c, i in ti.ndrange(2, G):
         for q in ti.static(range(L)):
             s = 0.0
             for k in range(G):
-                s += rbf_e[q, k] * ut_flat[b, c, i * G + k]
+                s += rbf_e[b, q, k] * ut_flat[b, c, i * G + k]
             rbf_t[b, c, i, q] = s
     for c in range(2):
         for p, q in ti.static(ti.ndrange(L, L)):
             s = 0.0  # ∫ φ_m ũ_c dx, m = p L + q
             for i in range(G):
-                s += rbf_e[p, i] * rbf_t[b, c, i, q]
+                s += rbf_e[b, p, i] * rbf_t[b, c, i, q]
             w = w_hat[b, c, p * L + q]
             # eq:update law, explicit Euler
             w_hat[b, c, p * L + q] = w + dt * Gamma * (s * dx2 - k_w * w)
@@ -118,20 +118,20 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
             for k in range(G):
                 v = 0.0
                 for q in ti.static(range(L)):
-                    v += w_hat[b, c, p * L + q] * rbf_e[q, k]
+                    v += w_hat[b, c, p * L + q] * rbf_e[b, q, k]
                 rbf_v[b, c, p, k] = v
     for c, i in ti.ndrange(2, G):
         for k in range(G):
             g = 0.0  # φᵀŵ (eq:ANN)
             for p in ti.static(range(L)):
-                g += rbf_e[p, i] * rbf_v[b, c, p, k]
+                g += rbf_e[b, p, i] * rbf_v[b, c, p, k]
             g_est[b, c, i * G + k] = g
 
 
 @kernel
 def update_weights_kernel(
     ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ, component-major, cell a = i G + k
-    rbf_e: ti.types.ndarray(ndim=2),  # (L, G) 1-D factors: φ_{pL+q}(x_i, y_k) = e[p,i] e[q,k]
+    rbf_e: ti.types.ndarray(ndim=3),  # (B, L, G) run b's φ_{pL+q}(x_i, y_k) = e[b,p,i] e[b,q,k]
     L: ti.template(),
     Gamma: float,
     k_w: float,
@@ -369,8 +369,8 @@ def gain_rows(scenarios) -> "np.ndarray":
 def paper_controller_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
-    grad_rho_star: ti.types.ndarray(ndim=3),  # (G, G, 2)
-    rbf_e: ti.types.ndarray(ndim=2),  # (L, G) RBF factors
+    grad_rho_star: ti.types.ndarray(ndim=4),  # (B, G, G, 2) each run's ∇ρ*
+    rbf_e: ti.types.ndarray(ndim=3),  # (B, L, G) each run's RBF factors
     conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU_fft, before)
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
