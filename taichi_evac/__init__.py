@@ -21,7 +21,7 @@ from .params import (PER_RUN_KEYS, ControllerGains, EstimatorParams, HerdParams,
 from .simulation import SimResult, Simulator, simulate, simulate_runs
 from .state import State, initial_state
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 __all__ = [
     "Scenario", "HumanParams", "ObstacleParams", "RobotParams", "EstimatorParams",

@@ -31,7 +31,6 @@ kernel ``step_static``); without JuPedSim installed it prints one line saying it
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -205,7 +204,7 @@ def machine_record(arch: str, threads: Optional[int]) -> dict:
     import numpy
     import scipy
 
-    from . import __version__
+    from ._version import __version__
 
     from .runtime import cpu_model
 
@@ -625,7 +624,7 @@ def compare_rows(old: List[dict], new: List[dict]) -> tuple:
 def print_compare(old: List[dict], new: List[dict], old_name: str, new_name: str) -> None:
     """Per kernel and configuration: old and new median (ms per call) and new/old."""
     both, only_old, only_new = compare_rows(old, new)
-    print(f"\ncompare: new/old of the median time per call (< 1: faster now)")
+    print("\ncompare: new/old of the median time per call (< 1: faster now)")
     print(f"  old: {old_name}: {_machine_line(old)}")
     print(f"  new: {new_name}: {_machine_line(new)}")
     head = (f"{'kernel':22s} {'impl':8s} {'N':>5s} {'B':>4s} {'prec':4s} {'arch':4s} "
@@ -683,12 +682,7 @@ def print_table(recs: List[dict], precision: str) -> None:
     sys.stdout.flush()
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """``python -m taichi_evac.bench``: the same as ``taichi-evac bench``."""
+if __name__ == "__main__":  # ``python -m taichi_evac.bench``: the same as ``taichi-evac bench``
     from .cli import main as cli_main
 
-    return cli_main(["bench", *(argv if argv is not None else sys.argv[1:])])
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli_main(["bench", *sys.argv[1:]]))

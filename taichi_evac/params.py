@@ -29,6 +29,12 @@ class HumanParams:
     g1_amplitude: float = 0.01  # G1(x,t) = -a sin(ω t) [1, 1]
     g1_omega: float = math.pi / 5
 
+    @property
+    def one_exponential(self) -> bool:
+        """σ_a = 2σ_r (the paper's values): e^{-r/σ_r} = (e^{-r/σ_a})², and the pair loop is
+        compiled with one exponential a pair. Runs of one batch share this (see batch_key)."""
+        return abs(self.sigma_a - 2.0 * self.sigma_r) <= 1e-15 * self.sigma_a
+
 
 @dataclass(frozen=True, kw_only=True)
 class ObstacleParams:
@@ -192,13 +198,12 @@ TABLES = {
 #:   (one (S, 2) table);
 #: - the time grid, T and dt: every run takes the same steps at the same times;
 #: - compiled paths: setup, controller, contact, the velocity estimator, precision, arch;
-#: - the human–human force (C_r, σ_r, C_a, σ_a): the pair kernel (kernels/humans.py) takes them as
-#:   scalars and compiles a one-exponential loop when σ_a = 2σ_r (∇U's spectrum is per run);
-#: - obstacle.side: the human force kernel takes half the side as a scalar (G2 under contact =
-#:   "paper"); every other kernel and the initial state read it per run.
+#:   among them whether σ_a = 2σ_r (HumanParams.one_exponential), for which the pair loop has a
+#:   one-exponential path: runs may differ in C_r, σ_r, C_a, σ_a but not in that.
 PER_RUN_KEYS = (
     "evac_radius", "human.friction", "human.g1_amplitude", "human.g1_omega",
-    "obstacle.gap", "obstacle.robot_box",
+    "human.C_r", "human.sigma_r", "human.C_a", "human.sigma_a",
+    "obstacle.side", "obstacle.gap", "obstacle.robot_box",
     "obstacle.amplitude", "obstacle.omega", "obstacle.g2_strength", "obstacle.g2_range",
     "obstacle.g2_floor", "obstacle.contact_substeps",
     "robot.k_r", "robot.k_o", "robot.nu", "robot.mass", "robot.distance_floor",
@@ -233,6 +238,7 @@ def batch_key(s: Scenario) -> tuple:
         elif f.name in per_run:
             continue
         items.append((f.name, v))
+    items.append(("one_exponential", s.human.one_exponential))
     return tuple(items)
 
 

@@ -166,6 +166,10 @@ class Simulator:
             other = batch_key(rs)
             if other != key:
                 name = next(a[0] for a, b in zip(key, other) if a != b)
+                if name == "one_exponential":
+                    raise ValueError(f"run_scenarios[{k}]: σ_a = 2σ_r holds in one of it and the "
+                                     "batch's scenario and not in the other (the pair loop's "
+                                     "one-exponential path is compiled per batch)")
                 raise ValueError(f"run_scenarios[{k}]: differs from the batch's scenario in "
                                  f"{name!r}, which is not a per-run value (see PER_RUN_KEYS)")
         ctrl_cls = controllers.get(scenario.controller)

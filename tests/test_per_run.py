@@ -94,6 +94,13 @@ _TABLE_KEYS = [
     ("obstacle.gap", (0.02, 0.06), {"controller": "naive"}),
     ("obstacle.robot_box", (0.35, 0.5), {"controller": "naive"}),
     ("obstacle.contact_substeps", (32, 4), {"controller": "naive", "contact": "stable"}),
+    ("obstacle.side", (0.05, 0.09), {"controller": "naive"}),
+    ("obstacle.side", (0.05, 0.09), {"controller": "naive", "contact": "stable"}),
+    ("human.C_r", (0.02, 0.03), {"controller": "paper"}),
+    ("human.C_a", (0.01, 0.005), {"controller": "paper"}),
+    # σ_r and σ_a together, keeping σ_a = 2σ_r (the one-exponential path), and apart
+    ("human.sigma_r", (0.05, 0.07), {"controller": "paper", "human": {"sigma_a": 0.15}}),
+    ("human.sigma_a", (0.1, 0.14), {"controller": "naive", "human": {"sigma_r": 0.06}}),
 ]
 
 _STATE = ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta", "obs_center0",
@@ -138,43 +145,13 @@ def test_table_key_mixed_batch_equals_runs_alone(key, values, extra):
     assert not all(np.array_equal(x, y) for x, y in zip(*finals)), key
 
 
-def test_obstacle_side_is_read_per_run_but_the_human_force():
-    """obstacle.side stays out of PER_RUN_KEYS: the human force kernel takes half the side as a
-    scalar. Every other kernel reads it per run (obs_par): under contact = "stable" (G2 then
-    lives in the move) a batch whose runs carry their own side in obs_par equals each run
-    simulated alone, bit for bit; and the initial state is drawn with each run's side."""
-    from taichi_evac.kernels.obstacles import HALF
-    from taichi_evac.state import initial_state
-
-    assert "obstacle.side" not in PER_RUN_KEYS
-    base = {"humans": 40, "robots": 5, "setup": "dynamic", "controller": "naive",
-            "contact": "stable", "T": 1.0}
-    scen = [scenario_from_dict({**base, "obstacle": {"side": side}}) for side in (0.05, 0.09)]
-    assert batch_key(scen[0]) != batch_key(scen[1])
-    mixed_init = initial_state(scen[0], 6, [0, 0], run_scenarios=scen)
-    alone = [Simulator(s, runs=1, seed=6) for s in scen]
-    for b, sim in enumerate(alone):
-        for name in _STATE:
-            assert np.array_equal(getattr(mixed_init, name)[b], getattr(sim.state, name)[0])
-    assert not np.array_equal(mixed_init.obs_center0[0], mixed_init.obs_center0[1])
-    outs = []
-    for own_side in (True, False):
-        mixed = Simulator(scen[0], runs=2, seed=6, run_indices=[0, 0])
-        for name in _STATE:
-            getattr(mixed.ws, name)[:] = getattr(mixed_init, name)
-        if own_side:
-            mixed.ws.obs_par[1, HALF] = alone[1].ws.obs_par[0, HALF]
-        mixed.step(scen[0].steps)
-        outs.append(mixed)
-    for sim in alone:
-        sim.step(sim.scenario.steps)
-    for b, sim in enumerate(alone):
-        for name in _STATE:
-            assert np.array_equal(getattr(outs[0].state, name)[b], getattr(sim.state, name)[0]), (
-                b, name)
-        assert (outs[0].ws.human_events[b] == sim.ws.human_events[0]).all()
-    # run 1 with run 0's side moves differently: the kernels do read obs_par's side
-    assert not np.array_equal(outs[1].state.robot_pos[1], alone[1].state.robot_pos[0])
+def test_one_exponential_path_defines_the_batch():
+    """Runs may differ in C_r, σ_r, C_a, σ_a, but σ_a = 2σ_r must hold in all or none of them."""
+    one, two = Scenario(), scenario_from_dict({"human": {"sigma_a": 0.12}})
+    assert one.human.one_exponential and not two.human.one_exponential
+    assert batch_key(one) != batch_key(two)
+    with pytest.raises(ValueError, match=r"run_scenarios\[1\]: σ_a = 2σ_r"):
+        Simulator(one, run_scenarios=[one, two])
 
 
 def test_table_keys_share_batches():

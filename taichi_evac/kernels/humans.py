@@ -13,7 +13,7 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from .fields import FAR, exp_neg, soa_padded
-from .obstacles import g2_force
+from .obstacles import HALF, g2_force
 from .robots import navigation_force_e, robot_arrows
 
 
@@ -148,7 +148,7 @@ def _make_accel_kernel(one_exp: bool):
         t: float,
         pair_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's pair coefficients (pair_rows)
         human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (human_rows)
-        half: float,
+        obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacles.obstacle_rows: half side read
         nav_on: int,
         nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
         # outputs
@@ -178,8 +178,9 @@ def _make_accel_kernel(one_exp: bool):
                 a = (inv_n * vec2(pair_x[b * Np + j], pair_y[b * Np + j])
                      + g1_force(t, human_par[b, 1], human_par[b, 2]))
                 for l in range(n_obs):
-                    a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half,
-                                  human_par[b, 3], human_par[b, 4], human_par[b, 5])
+                    a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]),
+                                  obs_par[b, HALF], human_par[b, 3], human_par[b, 4],
+                                  human_par[b, 5])
                 if nav_on != 0:
                     a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1],
                                             nav_par[b, 0], nav_par[b, 1], nav_par[b, 2])
@@ -213,22 +214,17 @@ def _make_accel_kernel(one_exp: bool):
     return human_accel_kernel, pair_accel_fast_kernel
 
 
-def _one_exp(hp) -> bool:
-    return abs(hp.sigma_a - 2.0 * hp.sigma_r) <= 1e-15 * hp.sigma_a
-
-
 _accel_kernels = {True: _make_accel_kernel(True), False: _make_accel_kernel(False)}
 
 
 def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
     """Launcher: ws.human_acc (B, N, 2) at time t (ws.obs_center holds the obstacles at t); without
     G2 under contact = "stable"."""
-    hp, op = scenario.human, scenario.obstacle
     # contact = "stable" integrates G2 in the move (kernels/integrate.py)
     n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
-    _accel_kernels[_one_exp(hp)][0](
+    _accel_kernels[scenario.human.one_exponential][0](
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, n_g2, t,
-        ws.pair_par, ws.human_par, op.side / 2, int(nav_on), ws.nav_par,
+        ws.pair_par, ws.human_par, ws.obs_par, int(nav_on), ws.nav_par,
         ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, ws.robot_e, ws.human_acc)
 
 
@@ -245,7 +241,7 @@ def human_rows(scenarios):
 def pair_accel(scenario, ws, out) -> None:
     """Launcher: the pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), into out (B, N, 2), by the same
     blocked loop as :func:`human_accel` (for tests and benchmarks)."""
-    _accel_kernels[_one_exp(scenario.human)][1](ws.human_pos, ws.pair_par, ws.human_x, ws.human_y,
+    _accel_kernels[scenario.human.one_exponential][1](ws.human_pos, ws.pair_par, ws.human_x, ws.human_y,
                                                 ws.pair_x, ws.pair_y, out)
 
 

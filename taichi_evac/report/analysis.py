@@ -846,7 +846,7 @@ def provenance(study: Study) -> dict:
         except metadata.PackageNotFoundError:
             versions[pkg] = "not installed"
     if versions["taichi-evac"] == "not installed":
-        from .. import __version__
+        from .._version import __version__
 
         versions["taichi-evac"] = f"{__version__} (source tree)"
     versions["python"] = platform.python_version()

@@ -182,7 +182,7 @@ def run_chunk(task):
     """Simulate one chunk (in whatever process the executor chose) and reduce its result: a
     ChunkResult for a ChunkTask, a list of them (one per part) for a BatchTask."""
     from .. import runtime
-    from .. import simulate  # the batched simulator
+    from ..simulation import simulate  # the batched simulator
 
     if isinstance(task, BatchTask):
         return _run_batch(task)
