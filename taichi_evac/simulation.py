@@ -67,7 +67,7 @@ class Workspace:
         self.alloc("human_events", (B, N), int_=True)
         self.alloc("robot_events", (B, n), int_=True)
         # ρ* (B, G, G) and ∇ρ* (B, G, G, 2), one table per run (estimator.target_sigma is per run);
-        # rho_star_flat (B*G*G,) the same ρ* for l2_error_kernel
+        # rho_star_flat (B*G*G,) the same ρ* for the KDE kernel's ‖ρ - ρ*‖
         self.rho_star_np = tables.per_run(tables.target_density, run_scenarios)
         self.put("rho_star", self.rho_star_np)
         self.put("rho_star_flat", self.rho_star_np.reshape(-1))
@@ -233,10 +233,9 @@ class Simulator:
         if self._estimated_at == self.iteration:
             return
         s, ws = self.scenario, self.ws
-        kfields.estimate(s, ws)
+        kfields.estimate(s, ws, self.iteration)  # ρ, u and ‖ρ̃‖_{L²} at this iteration
         if s.estimator.velocity == "linear" and self._needs_u:
             self._linear_velocity()
-        kfields.l2_error_kernel(ws.rho, ws.rho_star_flat, self.iteration, ws.l2)
         self._estimated_at = self.iteration
 
     def _linear_velocity(self) -> None:

@@ -128,16 +128,15 @@ FAR = 1.0e6  # where padding humans j >= N sit: their KDE weights and pair force
 
 
 @ti.func
-def soa_padded(src: ti.template(), dst_x: ti.template(), dst_y: ti.template(), pad):
-    """Structure-of-arrays copies of the two components of src (B, N, 2) into flat rows
-    dst (B·N_pad,), run b at [b N_pad, (b+1) N_pad), entries j >= N set to `pad`. Positions are
-    padded with FAR (humans at rest far away), so loops over humans run over N_pad (a multiple of
-    the vector width) with no scalar remainder and no bounds test: every term of a padding human
-    is an exact 0 (exp_neg returns 0 below its x_min)."""
-    B, N = src.shape[0], src.shape[1]
-    Np = dst_x.shape[0] // B
-    ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b, j in ti.ndrange(B, Np):
+def soa_row(src: ti.template(), dst_x: ti.template(), dst_y: ti.template(), pad, b, Np):
+    """Structure-of-arrays copy of run b's two components of src (B, N, 2) into its flat rows
+    dst[b N_pad, (b+1) N_pad) (dst (B·N_pad,)), entries j >= N set to `pad`. Positions are padded
+    with FAR (humans at rest far away), so loops over humans run over N_pad (a multiple of the
+    vector width) with no scalar remainder and no bounds test: every term of a padding human is
+    an exact 0 (exp_neg returns 0 below its x_min). Called by the run's own thread, inside the
+    loop over runs: no extra parallel loop (a thread hand-off) and no serial section."""
+    N = src.shape[1]
+    for j in range(Np):
         inside = j < N
         jj = ti.min(j, N - 1)
         dst_x[b * Np + j] = ti.select(inside, src[b, jj, 0], pad)
@@ -165,21 +164,22 @@ def kde_kernel(
     human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
     human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
     kde_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's bandwidth h and ε (kde_rows)
+    rho_star: ti.types.ndarray(ndim=1),  # (B·G·G,) each run's ρ*, flat
+    it: int,  # iteration whose ‖ρ - ρ*‖ goes to l2[:, it]; -1: none
     # outputs
     human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: positions and velocities as
-    human_y: ti.types.ndarray(ndim=1),  # (B·N_pad,)   structure of arrays (soa_padded)
+    human_y: ti.types.ndarray(ndim=1),  # (B·N_pad,)   structure of arrays (soa_row)
     human_vx: ti.types.ndarray(ndim=1),  # (B·N_pad,)
     human_vy: ti.types.ndarray(ndim=1),  # (B·N_pad,)
     wx: ti.types.ndarray(ndim=1),  # (B·G·N_pad,) e^{-(x_i - x_j)²/2h²} at [(b G + i) N_pad + j]
     wy: ti.types.ndarray(ndim=1),  # (B·G·N_pad,) e^{-(y_k - y_j)²/2h²}; 0 for the padding
     rho: ti.types.ndarray(ndim=3),  # (B, G, G) eq:KDE
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2) [S-15]
+    l2: ti.types.ndarray(ndim=2),  # (B, K+1) ‖ρ̃‖_{L²} per iteration (SPEC §10)
 ):
     B, N = human_pos.shape[0], human_pos.shape[1]
     G = rho.shape[1]
     Np = human_x.shape[0] // B
-    soa_padded(human_pos, human_x, human_y, FAR)
-    soa_padded(human_vel, human_vx, human_vy, 0.0)
     TI = ti.static(KDE_TILE[0])
     TK = ti.static(KDE_TILE[1])
     C = ti.static(KDE_CHUNK)
@@ -187,6 +187,8 @@ def kde_kernel(
     # the two phases
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(B):
+        soa_row(human_pos, human_x, human_y, FAR, b, Np)
+        soa_row(human_vel, human_vx, human_vy, 0.0, b, Np)
         h, eps = kde_par[b, 0], kde_par[b, 1]
         norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
         c2 = -0.5 / (h * h)  # once a run: a division in the loop costs as much as the rest
@@ -239,6 +241,8 @@ def kde_kernel(
                         # Nadaraya-Watson u = m/(ρ + ε) [S-15]
                         u[b, i, k, 0] = (norm * m0[a, c]) / d
                         u[b, i, k, 1] = (norm * m1[a, c]) / d
+        if it >= 0:
+            l2_error_run(rho, rho_star, b, it, l2)
 
 
 @ti.func
@@ -304,26 +308,19 @@ def conv_gradU_kernel(
         out[b, i, k, 1] = c[1]
 
 
-@kernel
-def l2_error_kernel(
-    rho: ti.types.ndarray(ndim=3),  # (B, G, G)
-    rho_star: ti.types.ndarray(ndim=1),  # (B*G*G,) each run's ρ*, flat: [b, i, k] at (bG + i)G + k
-    it: int,
-    # outputs
-    l2: ti.types.ndarray(ndim=2),  # (B, K+1), column `it` written
-):
+@ti.func
+def l2_error_run(rho: ti.template(), rho_star: ti.template(), b, it, l2: ti.template()):
+    """l2[b, it] = ‖ρ - ρ*‖_{L²(Ω)} of run b (SPEC §10), ρ* flat (B·G·G,)."""
     G = rho.shape[1]
     dx = 1.0 / G
-    ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b in range(rho.shape[0]):
-        s = 0.0
-        for i, k in ti.ndrange(G, G):
-            # ρ* read at ρ's own linear offset: one index computation serves both loads (a second
-            # one, for a (B, G, G) table, halves the interleave of the vectorised sum, which then
-            # adds in another order)
-            d = rho[b, i, k] - rho_star[(b * rho.shape[1] + i) * rho.shape[2] + k]
-            s += d * d
-        l2[b, it] = ti.sqrt(s * dx * dx)  # ‖ρ̃‖_{L²(Ω)} (SPEC §10)
+    s = 0.0
+    for i, k in ti.ndrange(G, G):
+        # ρ* read at ρ's own linear offset: one index computation serves both loads (a second
+        # one, for a (B, G, G) table, halves the interleave of the vectorised sum, which then
+        # adds in another order)
+        d = rho[b, i, k] - rho_star[(b * rho.shape[1] + i) * rho.shape[2] + k]
+        s += d * d
+    l2[b, it] = ti.sqrt(s * dx * dx)
 
 
 def kde_rows(scenarios):
@@ -334,8 +331,9 @@ def kde_rows(scenarios):
                       np.float64)
 
 
-def estimate(scenario, ws) -> None:
-    """ρ and u of the current human state into ws.rho, ws.u (eq:KDE, [S-15])."""
-    kde_kernel(ws.human_pos, ws.human_vel, ws.kde_par,
-               ws.human_x, ws.human_y, ws.human_vx, ws.human_vy,
-               ws.kde_wx, ws.kde_wy, ws.rho, ws.u)
+def estimate(scenario, ws, it: int = -1) -> None:
+    """ρ and u of the current human state into ws.rho, ws.u (eq:KDE, [S-15]); with it >= 0,
+    also ‖ρ - ρ*‖_{L²} into ws.l2[:, it]."""
+    kde_kernel(ws.human_pos, ws.human_vel, ws.kde_par, ws.rho_star_flat, int(it),
+               ws.human_x, ws.human_y, ws.human_vx, ws.human_vy, ws.kde_wx, ws.kde_wy,
+               ws.rho, ws.u, ws.l2)

@@ -12,7 +12,7 @@ import taichi as ti
 
 from .. import runtime as rt
 from .launch import kernel
-from .fields import FAR, exp_neg, soa_padded
+from .fields import FAR, exp_neg, soa_row
 from .obstacles import HALF, g2_force
 from .robots import navigation_force_e, robot_arrows
 
@@ -69,7 +69,7 @@ PAIR_BLOCK = 32  # humans per block of the pair loop (f32: four AVX2 vectors); d
 def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, Np, cr, inv_sr, ca, inv_sa,
                   one_exp: ti.template(), acc_x: ti.template(), acc_y: ti.template()):
     """acc[b N_pad + j] = Σ_k -∇U(x_j - x_k) for the humans j < N of run b (eq:human model), on
-    the flat rows of fields.soa_padded (x, y and the sums alike), each pair
+    the flat rows of fields.soa_row (x, y and the sums alike), each pair
     computed once and given to both humans (∇U is odd: the third law), by the run's own thread.
 
     The humans go in blocks of PAIR_BLOCK: block J's forces are local vectors, and each earlier
@@ -78,7 +78,7 @@ def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, Np, cr, 
     are summed as a gather. Lanes at or past N (padding at FAR) are masked to 0. The order of
     the additions is fixed by the loop structure: results do not depend on threads or batch."""
     C = ti.static(PAIR_BLOCK)
-    vb = b * Np  # the run's flat rows (fields.soa_padded)
+    vb = b * Np  # the run's flat rows (fields.soa_row)
     for j in range(Np):
         acc_x[vb + j] = 0.0
         acc_y[vb + j] = 0.0
@@ -152,7 +152,7 @@ def _make_accel_kernel(one_exp: bool):
         nav_on: int,
         nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
         # outputs
-        human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: x-coordinates (fields.soa_padded)
+        human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: x-coordinates (fields.soa_row)
         human_y: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: y-coordinates
         pair_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: Σ_k -∇U, x-component
         pair_y: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: y-component
@@ -161,7 +161,6 @@ def _make_accel_kernel(one_exp: bool):
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
         Np = human_x.shape[0] // B
-        soa_padded(human_pos, human_x, human_y, FAR)
         ti.loop_config(serialize=rt.SERIAL_SMALL)
         for b, i in ti.ndrange(B, robot_theta.shape[1]):
             robot_arrows(robot_theta, robot_e, b, i)
@@ -170,6 +169,7 @@ def _make_accel_kernel(one_exp: bool):
         # human's total
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(B):
+            soa_row(human_pos, human_x, human_y, FAR, b, Np)
             pair_sums_run(human_x, human_y, b, N, Np, pair_par[b, 0], pair_par[b, 1],
                           pair_par[b, 2], pair_par[b, 3], one_exp, pair_x, pair_y)
             for j in range(N):
@@ -202,9 +202,9 @@ def _make_accel_kernel(one_exp: bool):
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
         Np = human_x.shape[0] // B
-        soa_padded(human_pos, human_x, human_y, FAR)
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(B):
+            soa_row(human_pos, human_x, human_y, FAR, b, Np)
             pair_sums_run(human_x, human_y, b, N, Np, pair_par[b, 0], pair_par[b, 1],
                           pair_par[b, 2], pair_par[b, 3], one_exp, pair_x, pair_y)
             for j in range(N):
