@@ -51,6 +51,22 @@ GENERATION = 0
 CACHE_TAG = "taichi-evac-1"  # our offline-cache folder: change it with the options in ensure()
 
 
+@contextlib.contextmanager
+def serial_compilation(on: bool = True):
+    """Within this block, kernels compile with every loop serial (SERIAL), whatever the thread
+    count: kernels/launch.py compiles a serial twin of each kernel for batches of one run."""
+    global SERIAL
+    if not on:
+        yield
+        return
+    saved = SERIAL
+    SERIAL = True
+    try:
+        yield
+    finally:
+        SERIAL = saved
+
+
 def numpy_dtype(precision: str) -> type:
     return np.float32 if precision == "f32" else np.float64
 

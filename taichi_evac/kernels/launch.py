@@ -9,6 +9,12 @@ live as long as the simulator, so a launch context filled once for a given set o
 valid: on the next call with the same arrays (the same objects) only the scalar arguments are set
 again before the launch (~10 µs in all).
 
+A batch of one run (the leading axis of the kernel's first array argument is 1) launches a second
+compilation of the same kernel with every loop serial (:data:`taichi_evac.runtime.SERIAL`): a
+parallel loop over one run gains nothing from a second thread and pays a thread-pool hand-off
+(measured at N = 1,000: 2.5 ms a step serial against 3.7 ms with two threads). Both compilations
+do the same arithmetic in the same order, so results do not change.
+
 A context is reused only when every array argument is the very object it was filled from (checked
 through weak references, so a freed array's recycled ``id`` never matches) and only for C-contiguous
 NumPy arrays on the CPU; anything else (``ti.ndarray`` s on a GPU, views, another layout) goes
@@ -52,17 +58,23 @@ def _kind(annotation) -> int:
 
 
 class PlannedKernel:
-    """A Taichi kernel whose launch contexts are cached per set of array arguments."""
+    """A Taichi kernel whose launch contexts are cached per set of array arguments, with a serial
+    compilation for batches of one run."""
 
-    def __init__(self, fn):
-        self._fn = fn
-        self._primal = fn._primal
-        self._cache: dict = {}
-        self._layout = None  # (kinds, array positions, template positions, scalar slots)
-        functools.update_wrapper(self, fn)
+    def __init__(self, py_fn):
+        self._py_fn = py_fn
+        self._variants = {False: _Variant(ti.kernel(py_fn))}  # serial -> compiled kernel
+        self._layout = None  # (supported, array positions, template positions, scalars, slots)
+        functools.update_wrapper(self, py_fn)
+
+    def _variant(self, serial: bool) -> "_Variant":
+        v = self._variants.get(serial)
+        if v is None:
+            v = self._variants[serial] = _Variant(ti.kernel(self._py_fn))
+        return v
 
     def _plan_layout(self):
-        kinds = [_kind(a.annotation) for a in self._primal.arguments]
+        kinds = [_kind(a.annotation) for a in self._variants[False].primal.arguments]
         arrays = tuple(i for i, k in enumerate(kinds) if k == _Kind.ARRAY)
         templates = tuple(i for i, k in enumerate(kinds) if k == _Kind.TEMPLATE)
         # Taichi's argument slots skip the template parameters
@@ -81,18 +93,23 @@ class PlannedKernel:
         if self._layout is None:
             self._plan_layout()
         supported, arrays, templates, scalars, slots = self._layout
-        if not (ENABLED and supported) or len(args) != len(slots) + len(templates):
-            return self._fn(*args)
-        key = (tuple(id(args[i]) for i in arrays), tuple(args[i] for i in templates))
-        entry = self._cache.get(key)
-        if entry is None or entry[0] != rt.GENERATION or any(
-                w() is not args[i] for w, i in zip(entry[1], arrays)):
-            entry = self._build(args, arrays, slots)
-            if entry is None:
-                return self._fn(*args)
-            if len(self._cache) >= _MAX_ENTRIES:
-                self._cache.clear()
-            self._cache[key] = entry
+        # one run: the serial compilation (on the CPU with several threads only)
+        serial = (not rt.SERIAL and rt.SERIAL_SMALL and bool(arrays)
+                  and getattr(args[arrays[0]], "shape", (2,))[0] == 1)
+        variant = self._variant(serial)
+        with rt.serial_compilation(serial):
+            if not (ENABLED and supported) or len(args) != len(slots) + len(templates):
+                return variant.fn(*args)
+            key = (tuple(id(args[i]) for i in arrays), tuple(args[i] for i in templates))
+            entry = variant.cache.get(key)
+            if entry is None or entry[0] != rt.GENERATION or any(
+                    w() is not args[i] for w, i in zip(entry[1], arrays)):
+                entry = variant.build(args, arrays, slots)
+                if entry is None:
+                    return variant.fn(*args)
+                if len(variant.cache) >= _MAX_ENTRIES:
+                    variant.cache.clear()
+                variant.cache[key] = entry
         _, _, ctx, compiled, prog = entry
         for i, index, is_float in scalars:
             if is_float:
@@ -101,12 +118,21 @@ class PlannedKernel:
                 ctx.set_arg_int(index, int(args[i]))
         prog.launch_kernel(compiled, ctx)
 
-    def _build(self, args, arrays, slots):
+
+class _Variant:
+    """One compilation of a kernel (ti.kernel object) and its cached launch contexts."""
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.primal = fn._primal
+        self.cache: dict = {}
+
+    def build(self, args, arrays, slots):
         for i in arrays:
             a = args[i]
             if not (isinstance(a, np.ndarray) and a.flags.c_contiguous):
                 return None
-        primal = self._primal
+        primal = self.primal
         t_kernel = primal.compiled_kernels[primal.ensure_compiled(*args)]
         prog = impl.get_runtime().prog
         compiled = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
@@ -121,4 +147,4 @@ class PlannedKernel:
 
 def kernel(fn):
     """``@ti.kernel`` whose calls reuse their launch context (see the module docstring)."""
-    return PlannedKernel(ti.kernel(fn))
+    return PlannedKernel(fn)
