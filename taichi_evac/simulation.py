@@ -256,8 +256,7 @@ class Simulator:
             t = self.t
             self._estimate()  # 1. ρ, u, ‖ρ̃‖ at t
             self.controller.update(self, self.iteration == 0)  # 2. arrows
-            kobstacles.obstacle_centers(s, ws, t, ws.obs_center)  # 3. forces at t
-            kobstacles.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
+            kobstacles.obstacle_centers(s, ws, t, ws.obs_center, s.dt, ws.obs_next)  # 3. at t
             khumans.human_accel(s, ws, t, self.controller.navigation)
             krobots.robot_accel(s, ws)
             kintegrate.integrate(s, ws, t)  # 4. move

@@ -365,7 +365,8 @@ def test_stable_contact_move(precision, seed):
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
     ki.integrate_humans_stable_kernel(
         ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_next, 5,
-        t, s.dt, ws.obs_par, ws.human_par, events)
+        t, s.dt, ws.obs_par, ws.human_par, events, np.zeros(ws.batch, ws.dtype),
+        np.zeros(ws.batch, ws.dtype))
     for b in range(ws.batch):
         st = {k: getattr(ws, k)[b].astype(x0.dtype) for k in ("obs_center0", "obs_dir")}
         x, v = ref.stable_contact(x0[b], v0[b], a0[b], st, t, s)

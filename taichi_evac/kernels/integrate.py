@@ -54,6 +54,30 @@ def finish_move(p, v, obs: ti.template(), n_obs, half, pos: ti.template(), vel: 
     vel[b, j, 1] = v[1]
 
 
+@ti.func
+def move_point(pos: ti.template(), vel: ti.template(), acc: ti.template(), obs: ti.template(),
+               n_obs, half, dt, events: ti.template(), b, j):
+    """Semi-implicit Euler [S-13] of point j of run b, then walls and safeguard (finish_move)."""
+    v = vec2(vel[b, j, 0], vel[b, j, 1]) + dt * vec2(acc[b, j, 0], acc[b, j, 1])  # [S-13]
+    p = vec2(pos[b, j, 0], pos[b, j, 1]) + dt * v
+    finish_move(p, v, obs, n_obs, half, pos, vel, events, b, j)
+
+
+@ti.func
+def kinetics_run(vel: ti.template(), speed_peak: ti.template(), ke_sum: ti.template(), b):
+    """Run b's running diagnostics after a move: its largest human speed so far, and the sum over
+    moves of the humans' mean ½|v|²."""
+    N = vel.shape[1]
+    peak2 = 0.0
+    e = 0.0
+    for j in range(N):
+        s2 = vel[b, j, 0] * vel[b, j, 0] + vel[b, j, 1] * vel[b, j, 1]
+        peak2 = ti.max(peak2, s2)
+        e += s2
+    speed_peak[b] = ti.max(speed_peak[b], ti.sqrt(peak2))
+    ke_sum[b] += 0.5 * e / N
+
+
 @kernel
 def integrate_points_kernel(
     pos: ti.types.ndarray(ndim=3),  # (B, P, 2) humans or robots
@@ -68,9 +92,56 @@ def integrate_points_kernel(
 ):
     ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
-        v = vec2(vel[b, j, 0], vel[b, j, 1]) + dt * vec2(acc[b, j, 0], acc[b, j, 1])  # [S-13]
-        p = vec2(pos[b, j, 0], pos[b, j, 1]) + dt * v
-        finish_move(p, v, obs_center, n_obs, obs_par[b, HALF], pos, vel, events, b, j)
+        move_point(pos, vel, acc, obs_center, n_obs, obs_par[b, HALF], dt, events, b, j)
+
+
+@kernel
+def move_humans_kernel(
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
+    n_obs: int,
+    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
+    dt: float,
+    # outputs (pos, vel updated in place)
+    events: ti.types.ndarray(ndim=2),  # (B, N) int32 running count of safeguard events
+    speed_peak: ti.types.ndarray(ndim=1),  # (B,) kinetics_run
+    ke_sum: ti.types.ndarray(ndim=1),  # (B,)
+):
+    """integrate_points_kernel for the humans, then their kinetics: one launch."""
+    ti.loop_config(serialize=rt.SERIAL)
+    for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
+        move_point(pos, vel, acc, obs_center, n_obs, obs_par[b, HALF], dt, events, b, j)
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
+    for b in range(pos.shape[0]):
+        kinetics_run(vel, speed_peak, ke_sum, b)
+
+
+@kernel
+def move_robots_kernel(
+    pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    acc: ti.types.ndarray(ndim=3),  # (B, n, 2)
+    obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
+    n_obs: int,
+    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
+    robot_eta: ti.types.ndarray(ndim=2),  # (B, n) θ̇
+    dt: float,
+    # outputs (pos, vel, robot_theta updated in place)
+    events: ti.types.ndarray(ndim=2),  # (B, n) int32 running count of safeguard events
+    robot_theta: ti.types.ndarray(ndim=2),  # (B, n), kept in [0, 2π)
+):
+    """integrate_points_kernel for the robots, then their arrows θ: one launch."""
+    two_pi = 2.0 * math.pi
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
+    for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
+        move_point(pos, vel, acc, obs_center, n_obs, obs_par[b, HALF], dt, events, b, i)
+        th = robot_theta[b, i] + dt * robot_eta[b, i]  # eq:robot model, θ̇ = η
+        th -= two_pi * ti.floor(th / two_pi)
+        if th >= two_pi:  # rounding
+            th -= two_pi
+        robot_theta[b, i] = th
 
 
 @kernel
@@ -90,6 +161,8 @@ def integrate_humans_stable_kernel(
     human_par: ti.types.ndarray(ndim=2),  # (B, 6) humans.human_rows: G2 in columns 3, 4, 5
     # outputs (pos, vel updated in place)
     events: ti.types.ndarray(ndim=2),  # (B, N) int32 running count of safeguard events
+    speed_peak: ti.types.ndarray(ndim=1),  # (B,) kinetics_run
+    ke_sum: ti.types.ndarray(ndim=1),  # (B,)
 ):
     ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
@@ -120,43 +193,9 @@ def integrate_humans_stable_kernel(
             v = v + h * (a0 + g)  # [S-13] per sub-step
             p = p + h * v
         finish_move(p, v, obs_next, n_obs, half, pos, vel, events, b, j)  # [S-8] at t + dt
-
-
-@kernel
-def kinetics_kernel(
-    vel: ti.types.ndarray(ndim=3),  # (B, N, 2) human velocities after a move
-    # outputs (running, per run)
-    speed_peak: ti.types.ndarray(ndim=1),  # (B,) largest |v_j| so far
-    ke_sum: ti.types.ndarray(ndim=1),  # (B,) Σ over moves of the mean ½|v_j|²
-):
     ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b in range(vel.shape[0]):
-        N = vel.shape[1]
-        peak2 = 0.0
-        e = 0.0
-        for j in range(N):
-            s2 = vel[b, j, 0] * vel[b, j, 0] + vel[b, j, 1] * vel[b, j, 1]
-            peak2 = ti.max(peak2, s2)
-            e += s2
-        speed_peak[b] = ti.max(speed_peak[b], ti.sqrt(peak2))
-        ke_sum[b] += 0.5 * e / N
-
-
-@kernel
-def integrate_theta_kernel(
-    robot_eta: ti.types.ndarray(ndim=2),  # (B, n)
-    dt: float,
-    # outputs
-    robot_theta: ti.types.ndarray(ndim=2),  # (B, n), updated in place, kept in [0, 2π)
-):
-    two_pi = 2.0 * math.pi
-    ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b, i in ti.ndrange(robot_theta.shape[0], robot_theta.shape[1]):
-        th = robot_theta[b, i] + dt * robot_eta[b, i]  # eq:robot model, θ̇ = η
-        th -= two_pi * ti.floor(th / two_pi)
-        if th >= two_pi:  # rounding
-            th -= two_pi
-        robot_theta[b, i] = th
+    for b in range(pos.shape[0]):
+        kinetics_run(vel, speed_peak, ke_sum, b)
 
 
 def integrate(scenario, ws, t: float) -> None:
@@ -167,11 +206,10 @@ def integrate(scenario, ws, t: float) -> None:
     if scenario.contact == "stable":
         integrate_humans_stable_kernel(
             ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_next,
-            ws.n_obstacles, t, dt, ws.obs_par, ws.human_par, ws.human_events)
+            ws.n_obstacles, t, dt, ws.obs_par, ws.human_par, ws.human_events, ws.speed_peak,
+            ws.ke_sum)
     else:
-        integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next,
-                                ws.n_obstacles, ws.obs_par, dt, ws.human_events)
-    integrate_points_kernel(ws.robot_pos, ws.robot_vel, ws.robot_acc, ws.obs_next, ws.n_obstacles,
-                            ws.obs_par, dt, ws.robot_events)
-    integrate_theta_kernel(ws.robot_eta, dt, ws.robot_theta)
-    kinetics_kernel(ws.human_vel, ws.speed_peak, ws.ke_sum)
+        move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, ws.n_obstacles,
+                           ws.obs_par, dt, ws.human_events, ws.speed_peak, ws.ke_sum)
+    move_robots_kernel(ws.robot_pos, ws.robot_vel, ws.robot_acc, ws.obs_next, ws.n_obstacles,
+                       ws.obs_par, ws.robot_eta, dt, ws.robot_events, ws.robot_theta)

@@ -97,19 +97,20 @@ class PlannedKernel:
         serial = (not rt.SERIAL and rt.SERIAL_SMALL and bool(arrays)
                   and getattr(args[arrays[0]], "shape", (2,))[0] == 1)
         variant = self._variant(serial)
-        with rt.serial_compilation(serial):
-            if not (ENABLED and supported) or len(args) != len(slots) + len(templates):
+        if not (ENABLED and supported) or len(args) != len(slots) + len(templates):
+            with rt.serial_compilation(serial):
                 return variant.fn(*args)
-            key = (tuple(id(args[i]) for i in arrays), tuple(args[i] for i in templates))
-            entry = variant.cache.get(key)
-            if entry is None or entry[0] != rt.GENERATION or any(
-                    w() is not args[i] for w, i in zip(entry[1], arrays)):
+        key = (tuple(id(args[i]) for i in arrays), tuple(args[i] for i in templates))
+        entry = variant.cache.get(key)
+        if entry is None or entry[0] != rt.GENERATION or any(
+                w() is not args[i] for w, i in zip(entry[1], arrays)):
+            with rt.serial_compilation(serial):  # a compilation, if any, happens here
                 entry = variant.build(args, arrays, slots)
                 if entry is None:
                     return variant.fn(*args)
-                if len(variant.cache) >= _MAX_ENTRIES:
-                    variant.cache.clear()
-                variant.cache[key] = entry
+            if len(variant.cache) >= _MAX_ENTRIES:
+                variant.cache.clear()
+            variant.cache[key] = entry
         _, _, ctx, compiled, prog = entry
         for i, index, is_float in scalars:
             if is_float:
