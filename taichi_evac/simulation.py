@@ -256,10 +256,9 @@ class Simulator:
             t = self.t
             self._estimate()  # 1. ρ, u, ‖ρ̃‖ at t
             self.controller.update(self, self.iteration == 0)  # 2. arrows
-            kobstacles.obstacle_centers(s, ws, t, ws.obs_center, s.dt, ws.obs_next)  # 3. at t
+            # 3. the squares at t and t + dt, the humans' forces at t
             khumans.human_accel(s, ws, t, self.controller.navigation)
-            krobots.robot_accel(s, ws)
-            kintegrate.integrate(s, ws, t)  # 4. move
+            kintegrate.integrate(s, ws, t)  # the robots' forces at t, then 4. move
             self.iteration += 1
 
     def fields(self) -> dict:

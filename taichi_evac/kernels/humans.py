@@ -13,7 +13,7 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from .fields import FAR, exp_neg, soa_row
-from .obstacles import HALF, g2_force
+from .obstacles import HALF, g2_force, obstacle_center
 from .robots import navigation_force_e, robot_arrows
 
 
@@ -143,9 +143,11 @@ def _make_accel_kernel(one_exp: bool):
         human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
         robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
         robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
-        obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
-        n_obs: int,
+        obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacle centres at t = 0
+        obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2) their axes of motion
+        n_obs: int,  # squares whose G2 acts here (0 under contact = "stable")
         t: float,
+        dt: float,
         pair_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's pair coefficients (pair_rows)
         human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (human_rows)
         obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacles.obstacle_rows: half side read
@@ -157,10 +159,19 @@ def _make_accel_kernel(one_exp: bool):
         pair_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: Σ_k -∇U, x-component
         pair_y: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: y-component
         robot_e: ti.types.ndarray(ndim=3),  # (B, n, 2) scratch: arrows [cos θ, sin θ]
+        obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) the squares at t (for this step's
+        obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2)   forces) and at t + dt (its safeguard)
         human_acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
         Np = human_x.shape[0] // B
+        ti.loop_config(serialize=rt.SERIAL_SMALL)
+        for b, l in ti.ndrange(B, obs_center0.shape[1]):
+            c = obstacle_center(obs_center0, obs_dir, obs_par, t, b, l)
+            d = obstacle_center(obs_center0, obs_dir, obs_par, t + dt, b, l)
+            for k in ti.static(range(2)):
+                obs_center[b, l, k] = c[k]
+                obs_next[b, l, k] = d[k]
         ti.loop_config(serialize=rt.SERIAL_SMALL)
         for b, i in ti.ndrange(B, robot_theta.shape[1]):
             robot_arrows(robot_theta, robot_e, b, i)
@@ -218,14 +229,15 @@ _accel_kernels = {True: _make_accel_kernel(True), False: _make_accel_kernel(Fals
 
 
 def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
-    """Launcher: ws.human_acc (B, N, 2) at time t (ws.obs_center holds the obstacles at t); without
-    G2 under contact = "stable"."""
+    """Launcher: ws.human_acc (B, N, 2) at time t, without G2 under contact = "stable"; and, in the
+    same launch, the squares at t and t + dt into ws.obs_center and ws.obs_next."""
     # contact = "stable" integrates G2 in the move (kernels/integrate.py)
     n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
     _accel_kernels[scenario.human.one_exponential][0](
-        ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center, n_g2, t,
-        ws.pair_par, ws.human_par, ws.obs_par, int(nav_on), ws.nav_par,
-        ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, ws.robot_e, ws.human_acc)
+        ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center0, ws.obs_dir,
+        n_g2, t, scenario.dt, ws.pair_par, ws.human_par, ws.obs_par, int(nav_on), ws.nav_par,
+        ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, ws.robot_e, ws.obs_center, ws.obs_next,
+        ws.human_acc)
 
 
 def human_rows(scenarios):

@@ -18,6 +18,7 @@ from .. import runtime as rt
 from .launch import kernel
 from .obstacles import (AMPLITUDE, HALF, OMEGA, SUBSTEPS, g2_force, nearest_point_on_square,
                         push_out_of_square)
+from .robots import robot_accel_at
 
 
 vec2 = ti.math.vec2
@@ -122,21 +123,31 @@ def move_humans_kernel(
 def move_robots_kernel(
     pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
-    acc: ti.types.ndarray(ndim=3),  # (B, n, 2)
-    obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
+    obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
+    obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
     n_obs: int,
     obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
+    robot_par: ti.types.ndarray(ndim=2),  # (B, 5) robots.robot_rows
+    robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
+    robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n) θ̇
     dt: float,
     # outputs (pos, vel, robot_theta updated in place)
+    acc: ti.types.ndarray(ndim=3),  # (B, n, 2) the robots' acceleration at t
     events: ti.types.ndarray(ndim=2),  # (B, n) int32 running count of safeguard events
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n), kept in [0, 2π)
 ):
-    """integrate_points_kernel for the robots, then their arrows θ: one launch."""
+    """The robots' step in one launch: their accelerations at t (robots.robot_accel_at, every
+    robot at once: the first loop ends before the second starts), then the move and the
+    arrows θ."""
     two_pi = 2.0 * math.pi
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
-        move_point(pos, vel, acc, obs_center, n_obs, obs_par[b, HALF], dt, events, b, i)
+        robot_accel_at(pos, vel, obs_center, n_obs, obs_par, robot_par, robot_cmd, robot_cover,
+                       acc, b, i)
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
+    for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
+        move_point(pos, vel, acc, obs_next, n_obs, obs_par[b, HALF], dt, events, b, i)
         th = robot_theta[b, i] + dt * robot_eta[b, i]  # eq:robot model, θ̇ = η
         th -= two_pi * ti.floor(th / two_pi)
         if th >= two_pi:  # rounding
@@ -199,8 +210,9 @@ def integrate_humans_stable_kernel(
 
 
 def integrate(scenario, ws, t: float) -> None:
-    """Move humans and robots from t to t + dt (ws.obs_next holds the obstacles at t + dt) and
-    update the kinetic diagnostics. Under contact = "stable", ws.human_acc holds every force but G2
+    """Move humans and robots from t to t + dt (ws.obs_center, ws.obs_next hold the obstacles at
+    t and t + dt; the robots' accelerations at t are computed here) and update the kinetic
+    diagnostics. Under contact = "stable", ws.human_acc holds every force but G2
     (:func:`humans.human_accel`), which is integrated here."""
     dt = scenario.dt
     if scenario.contact == "stable":
@@ -211,5 +223,6 @@ def integrate(scenario, ws, t: float) -> None:
     else:
         move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, ws.n_obstacles,
                            ws.obs_par, dt, ws.human_events, ws.speed_peak, ws.ke_sum)
-    move_robots_kernel(ws.robot_pos, ws.robot_vel, ws.robot_acc, ws.obs_next, ws.n_obstacles,
-                       ws.obs_par, ws.robot_eta, dt, ws.robot_events, ws.robot_theta)
+    move_robots_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.obs_next, ws.n_obstacles,
+                       ws.obs_par, ws.robot_par, ws.robot_cmd, ws.robot_cover, ws.robot_eta, dt,
+                       ws.robot_acc, ws.robot_events, ws.robot_theta)

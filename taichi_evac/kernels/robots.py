@@ -61,6 +61,38 @@ def coverage_repulsion(d_vec, gain, floor):
     return gain * d_vec / (d * d * d)
 
 
+@ti.func
+def robot_accel_at(robot_pos: ti.template(), robot_vel: ti.template(), obs_center: ti.template(),
+                   n_obs, obs_par: ti.template(), robot_par: ti.template(),
+                   robot_cmd: ti.template(), robot_cover: ti.template(),
+                   robot_acc: ti.template(), b, i):
+    """robot_acc[b, i]: robot i of run b at time t (eq:position controller, [S-12])."""
+    n_rob = robot_pos.shape[1]
+    k_r, k_o, nu, mass = robot_par[b, 0], robot_par[b, 1], robot_par[b, 2], robot_par[b, 3]
+    floor = robot_par[b, 4]
+    half = obs_par[b, HALF]
+    r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
+    f = vec2(0.0, 0.0)
+    for k in range(n_rob):
+        if k != i:
+            f += coverage_repulsion(r - vec2(robot_pos[b, k, 0], robot_pos[b, k, 1]), k_r, floor)
+    for l in range(n_obs):
+        s = nearest_point_on_square(r, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half)
+        f += coverage_repulsion(r - s, k_o, floor)
+    # the four walls, seen at their nearest points [S-12]
+    f += coverage_repulsion(r - vec2(0.0, r[1]), k_o, floor)
+    f += coverage_repulsion(r - vec2(1.0, r[1]), k_o, floor)
+    f += coverage_repulsion(r - vec2(r[0], 0.0), k_o, floor)
+    f += coverage_repulsion(r - vec2(r[0], 1.0), k_o, floor)
+    v = vec2(robot_vel[b, i, 0], robot_vel[b, i, 1])
+    # eq:position controller; a position law of the controller adds its command u_i and may
+    # weigh the coverage term (not in the paper): τ = (c_i f_i + u_i - ν ṙ_i)/m
+    u = vec2(robot_cmd[b, i, 0], robot_cmd[b, i, 1])
+    tau = (robot_cover[b, i] * f + u - nu * v) / mass
+    robot_acc[b, i, 0] = tau[0]
+    robot_acc[b, i, 1] = tau[1]
+
+
 @kernel
 def robot_accel_kernel(
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
@@ -74,35 +106,15 @@ def robot_accel_kernel(
     # outputs
     robot_acc: ti.types.ndarray(ndim=3),  # (B, n, 2)
 ):
-    n_rob = robot_pos.shape[1]
     ti.loop_config(serialize=rt.SERIAL_SMALL)
-    for b, i in ti.ndrange(robot_pos.shape[0], n_rob):
-        k_r, k_o, nu, mass = robot_par[b, 0], robot_par[b, 1], robot_par[b, 2], robot_par[b, 3]
-        floor = robot_par[b, 4]
-        half = obs_par[b, HALF]
-        r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
-        f = vec2(0.0, 0.0)
-        for k in range(n_rob):
-            if k != i:
-                f += coverage_repulsion(r - vec2(robot_pos[b, k, 0], robot_pos[b, k, 1]), k_r, floor)
-        for l in range(n_obs):
-            s = nearest_point_on_square(r, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half)
-            f += coverage_repulsion(r - s, k_o, floor)
-        # the four walls, seen at their nearest points [S-12]
-        f += coverage_repulsion(r - vec2(0.0, r[1]), k_o, floor)
-        f += coverage_repulsion(r - vec2(1.0, r[1]), k_o, floor)
-        f += coverage_repulsion(r - vec2(r[0], 0.0), k_o, floor)
-        f += coverage_repulsion(r - vec2(r[0], 1.0), k_o, floor)
-        v = vec2(robot_vel[b, i, 0], robot_vel[b, i, 1])
-        # eq:position controller; a position law of the controller adds its command u_i and may
-        # weigh the coverage term (not in the paper): τ = (c_i f_i + u_i - ν ṙ_i)/m
-        u = vec2(robot_cmd[b, i, 0], robot_cmd[b, i, 1])
-        tau = (robot_cover[b, i] * f + u - nu * v) / mass
-        robot_acc[b, i, 0] = tau[0]
-        robot_acc[b, i, 1] = tau[1]
+    for b, i in ti.ndrange(robot_pos.shape[0], robot_pos.shape[1]):
+        robot_accel_at(robot_pos, robot_vel, obs_center, n_obs, obs_par, robot_par, robot_cmd,
+                       robot_cover, robot_acc, b, i)
 
 
 def robot_accel(scenario, ws) -> None:
+    """Launcher: ws.robot_acc at time t (the step itself does this inside
+    integrate.move_robots_kernel)."""
     robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles, ws.obs_par,
                        ws.robot_par,
                        ws.robot_cmd, ws.robot_cover, ws.robot_acc)
