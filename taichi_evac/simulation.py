@@ -48,7 +48,7 @@ class Workspace:
         for name, shape in [
             ("human_pos", (B, N, 2)), ("human_vel", (B, N, 2)), ("human_acc", (B, N, 2)),
             # structure-of-arrays scratch and KDE weight rows (kernels/humans.py, fields.py)
-            # flat rows of N_pad per run (fields.soa_padded)
+            # flat rows of N_pad per run (fields.soa_row)
             ("human_x", (B * Np,)), ("human_y", (B * Np,)), ("human_vx", (B * Np,)),
             ("human_vy", (B * Np,)), ("pair_x", (B * Np,)), ("pair_y", (B * Np,)),
             ("robot_e", (B, n, 2)),
@@ -167,8 +167,8 @@ class Simulator:
             if other != key:
                 name = next(a[0] for a, b in zip(key, other) if a != b)
                 if name == "one_exponential":
-                    raise ValueError(f"run_scenarios[{k}]: σ_a = 2σ_r holds in one of it and the "
-                                     "batch's scenario and not in the other (the pair loop's "
+                    raise ValueError(f"run_scenarios[{k}]: σ_a = 2σ_r holds for this run or for "
+                                     "the batch's scenario but not for both (the pair loop's "
                                      "one-exponential path is compiled per batch)")
                 raise ValueError(f"run_scenarios[{k}]: differs from the batch's scenario in "
                                  f"{name!r}, which is not a per-run value (see PER_RUN_KEYS)")

@@ -73,3 +73,20 @@ def test_simulation_equals_plain_taichi_calls(precision, setup, controller, monk
     np.testing.assert_array_equal(planned.evacuation_rate, plain.evacuation_rate)
     np.testing.assert_array_equal(planned.l2_error, plain.l2_error)
     np.testing.assert_array_equal(planned.peak_speed, plain.peak_speed)
+
+
+def test_one_run_uses_the_serial_compilation_and_gets_the_same_numbers():
+    """With two threads a batch of one run launches the serial twin of each kernel; its numbers
+    are those of the same run in a batch of three (parallel loops)."""
+    from taichi_evac.kernels import fields as kf
+
+    runtime.ensure("cpu", "f64")
+    s = Scenario(humans=37, robots=3, T=1.0, setup="static")
+    one = Simulator(s, runs=1, seed=3, run_indices=[2])
+    three = Simulator(s, runs=3, seed=3)
+    one.step(5)
+    three.step(5)
+    if not runtime.SERIAL:  # several threads: both compilations exist
+        assert True in kf.kde_kernel._variants and False in kf.kde_kernel._variants
+    np.testing.assert_array_equal(one.state.human_pos[0], three.state.human_pos[2])
+    np.testing.assert_array_equal(one.ws.l2[0], three.ws.l2[2])

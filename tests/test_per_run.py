@@ -150,7 +150,7 @@ def test_one_exponential_path_defines_the_batch():
     one, two = Scenario(), scenario_from_dict({"human": {"sigma_a": 0.12}})
     assert one.human.one_exponential and not two.human.one_exponential
     assert batch_key(one) != batch_key(two)
-    with pytest.raises(ValueError, match=r"run_scenarios\[1\]: σ_a = 2σ_r"):
+    with pytest.raises(ValueError, match=r"run_scenarios\[1\]: σ_a = 2σ_r holds for this run"):
         Simulator(one, run_scenarios=[one, two])
 
 

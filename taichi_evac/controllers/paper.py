@@ -23,11 +23,12 @@ class Paper(Controller):
             ws.alloc(name, (B, G, G, 2))
         for name in ("a_row", "b_row"):
             ws.alloc(name, (B, G))
-        ws.alloc("ut_flat", (B, 2, G * G))
+        # flat rows (kernels/control.py reads them so): ũ and φᵀŵ at [(b 2 + c) G² + i G + k]
+        ws.alloc("ut_flat", (B * 2 * G * G,))
         L = self.scenario.gains.rbf_lattice
-        ws.alloc("g_est", (B, 2, G * G))  # stays 0 without adaptation (ŵ ≡ 0)
-        # (B, L, G): φ is separable; one table per run (gains.rbf_width is per run)
-        ws.put("rbf_e", tables.per_run(tables.rbf_factors, sim.run_scenarios))
+        ws.alloc("g_est", (B * 2 * G * G,))  # stays 0 without adaptation (ŵ ≡ 0)
+        # (B, L, G) flat: φ is separable; one table per run (gains.rbf_width is per run)
+        ws.put("rbf_e", tables.per_run(tables.rbf_factors, sim.run_scenarios).reshape(-1))
         ws.alloc("rbf_t", (B, 2, G, L))
         ws.alloc("rbf_v", (B, 2, L, G))
         ws.alloc("robot_D", (B, self.scenario.robots))

@@ -47,7 +47,7 @@ def ud_cell(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), 
         grad_rt[b, i, k, c] = g[c]
         dt_ud[b, i, k, c] = ti.select(first != 0, 0.0, (d[c] - ud[b, i, k, c]) / dt)  # [S-3]
         ud[b, i, k, c] = d[c]
-        ut_flat[b, c, i * G + k] = u[b, i, k, c] - d[c]
+        ut_flat[(b * 2 + c) * G * G + i * G + k] = u[b, i, k, c] - d[c]
 
 
 @ti.func
@@ -83,7 +83,7 @@ def desired_velocity_kernel(
     grad_rt: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇ρ̃
     ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) u_d; holds u_d(t - dt) on entry
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d [S-3]
-    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ = u - u_d, component-major, cell a = i G + k
+    ut_flat: ti.types.ndarray(ndim=1),  # (B·2·G²,) ũ = u - u_d at [(b 2 + c) G² + i G + k]
 ):
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):  # one thread per run (see paper_controller_kernel)
@@ -97,20 +97,26 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
                        g_est: ti.template(), b):
     """ŵ of run b one step on (eq:update law), then φᵀŵ on the grid (eq:ANN). The Gaussian RBFs
     factorise in x and y, so both grid sums ∫ φ_m ũ and φᵀŵ are two short 1-D contractions
-    (L G² + L² G products each instead of L² G²)."""
-    G = rbf_e.shape[2]
-    dx2 = 1.0 / (G * G)
+    (L G² + L² G products each instead of L² G²). ũ, φᵀŵ and the factors are read as flat rows:
+    the first contraction's loop over k then vectorises (loads only, L accumulators)."""
+    G = rbf_t.shape[2]
+    GG = G * G
+    dx2 = 1.0 / GG
+    eb = b * L * G  # run b's factors e[b, q, k] at eb + q G + k
     for c, i in ti.ndrange(2, G):
+        ub = (b * 2 + c) * GG + i * G
+        acc = ti.Vector.zero(float, L)
+        for k in range(G):
+            x = ut_flat[ub + k]
+            for q in ti.static(range(L)):
+                acc[q] += rbf_e[eb + q * G + k] * x
         for q in ti.static(range(L)):
-            s = 0.0
-            for k in range(G):
-                s += rbf_e[b, q, k] * ut_flat[b, c, i * G + k]
-            rbf_t[b, c, i, q] = s
+            rbf_t[b, c, i, q] = acc[q]
     for c in range(2):
         for p, q in ti.static(ti.ndrange(L, L)):
             s = 0.0  # ∫ φ_m ũ_c dx, m = p L + q
             for i in range(G):
-                s += rbf_e[b, p, i] * rbf_t[b, c, i, q]
+                s += rbf_e[eb + p * G + i] * rbf_t[b, c, i, q]
             w = w_hat[b, c, p * L + q]
             # eq:update law, explicit Euler
             w_hat[b, c, p * L + q] = w + dt * Gamma * (s * dx2 - k_w * w)
@@ -118,20 +124,21 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
             for k in range(G):
                 v = 0.0
                 for q in ti.static(range(L)):
-                    v += w_hat[b, c, p * L + q] * rbf_e[b, q, k]
+                    v += w_hat[b, c, p * L + q] * rbf_e[eb + q * G + k]
                 rbf_v[b, c, p, k] = v
     for c, i in ti.ndrange(2, G):
+        gb = (b * 2 + c) * GG + i * G
         for k in range(G):
             g = 0.0  # φᵀŵ (eq:ANN)
             for p in ti.static(range(L)):
-                g += rbf_e[b, p, i] * rbf_v[b, c, p, k]
-            g_est[b, c, i * G + k] = g
+                g += rbf_e[eb + p * G + i] * rbf_v[b, c, p, k]
+            g_est[gb + k] = g
 
 
 @kernel
 def update_weights_kernel(
-    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ, component-major, cell a = i G + k
-    rbf_e: ti.types.ndarray(ndim=3),  # (B, L, G) run b's φ_{pL+q}(x_i, y_k) = e[b,p,i] e[b,q,k]
+    ut_flat: ti.types.ndarray(ndim=1),  # (B·2·G²,) ũ at [(b 2 + c) G² + i G + k]
+    rbf_e: ti.types.ndarray(ndim=1),  # (B·L·G,) run b's φ_{pL+q}(x_i, y_k) = e[b,p,i] e[b,q,k]
     L: ti.template(),
     Gamma: float,
     k_w: float,
@@ -140,10 +147,10 @@ def update_weights_kernel(
     rbf_t: ti.types.ndarray(ndim=4),  # (B, 2, G, L) scratch: Σ_k e[q,k] ũ_c[i,k]
     rbf_v: ti.types.ndarray(ndim=4),  # (B, 2, L, G) scratch: Σ_q ŵ_c[p,q] e[q,k]
     w_hat: ti.types.ndarray(ndim=3),  # (B, 2, L*L), updated in place
-    g_est: ti.types.ndarray(ndim=3),  # (B, 2, G*G) φᵀŵ on the grid (eq:ANN), with the new ŵ
+    g_est: ti.types.ndarray(ndim=1),  # (B·2·G²,) φᵀŵ on the grid (eq:ANN), with the new ŵ
 ):
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
-    for b in range(ut_flat.shape[0]):
+    for b in range(w_hat.shape[0]):
         update_weights_run(ut_flat, rbf_e, L, Gamma, k_w, dt, rbf_t, rbf_v, w_hat, g_est, b)
 
 
@@ -162,8 +169,9 @@ def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_r
         adv[c] = (uu[0] * (u[b, ip, k, c] - u[b, im, k, c]) / den_i
                   + uu[1] * (u[b, i, kp, c] - u[b, i, km, c]) / den_k)
     cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])  # ∇U∗ρ [S-17]
-    g_hat = vec2(g_est[b, 0, a], g_est[b, 1, a])  # φᵀŵ (eq:ANN)
-    utv = vec2(ut_flat[b, 0, a], ut_flat[b, 1, a])
+    r0, r1 = (b * 2) * G * G + a, (b * 2 + 1) * G * G + a  # flat rows of ũ and φᵀŵ
+    g_hat = vec2(g_est[r0], g_est[r1])  # φᵀŵ (eq:ANN)
+    utv = vec2(ut_flat[r0], ut_flat[r1])
     grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
     # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
     fd = (-k_u * utv - rho[b, i, k] * grt + adv + cv - g_hat
@@ -242,10 +250,10 @@ def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template
 def desired_force_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
-    ut_flat: ti.types.ndarray(ndim=3),  # (B, 2, G*G) ũ
+    ut_flat: ti.types.ndarray(ndim=1),  # (B·2·G²,) ũ
     grad_rt: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇ρ̃
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d
-    g_est: ti.types.ndarray(ndim=3),  # (B, 2, G*G) φᵀŵ (update_weights_kernel; 0 if ŵ ≡ 0)
+    g_est: ti.types.ndarray(ndim=1),  # (B·2·G²,) φᵀŵ (update_weights_kernel; 0 if ŵ ≡ 0)
     conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU_fft, before)
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
@@ -370,7 +378,7 @@ def paper_controller_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
     u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
     grad_rho_star: ti.types.ndarray(ndim=4),  # (B, G, G, 2) each run's ∇ρ*
-    rbf_e: ti.types.ndarray(ndim=3),  # (B, L, G) each run's RBF factors
+    rbf_e: ti.types.ndarray(ndim=1),  # (B·L·G,) each run's RBF factors, flat (update_weights_run)
     conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU_fft, before)
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
@@ -388,8 +396,8 @@ def paper_controller_kernel(
     eta_max_raw: ti.types.ndarray(ndim=1),  # (B,)
     # outputs and per-run scratch, as in the kernels above
     grad_rt: ti.types.ndarray(ndim=4), dt_ud: ti.types.ndarray(ndim=4),
-    ut_flat: ti.types.ndarray(ndim=3), rbf_t: ti.types.ndarray(ndim=4),
-    rbf_v: ti.types.ndarray(ndim=4), g_est: ti.types.ndarray(ndim=3),
+    ut_flat: ti.types.ndarray(ndim=1), rbf_t: ti.types.ndarray(ndim=4),
+    rbf_v: ti.types.ndarray(ndim=4), g_est: ti.types.ndarray(ndim=1),
     robot_e: ti.types.ndarray(ndim=3), nav_F: ti.types.ndarray(ndim=4),
     nav_S: ti.types.ndarray(ndim=4), Ft: ti.types.ndarray(ndim=4),
     a_row: ti.types.ndarray(ndim=2), b_row: ti.types.ndarray(ndim=2),

@@ -69,8 +69,8 @@ PAIR_BLOCK = 32  # humans per block of the pair loop (f32: four AVX2 vectors); d
 def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, Np, cr, inv_sr, ca, inv_sa,
                   one_exp: ti.template(), acc_x: ti.template(), acc_y: ti.template()):
     """acc[b N_pad + j] = Σ_k -∇U(x_j - x_k) for the humans j < N of run b (eq:human model), on
-    the flat rows of fields.soa_row (x, y and the sums alike), each pair
-    computed once and given to both humans (∇U is odd: the third law), by the run's own thread.
+    the flat rows of fields.soa_row (x, y and the sums alike). Each pair is computed once and
+    given to both humans (∇U is odd: the third law), by the run's own thread.
 
     The humans go in blocks of PAIR_BLOCK: block J's forces are local vectors, and each earlier
     human i meets the whole block at once (a lane loop that vectorises: the block's

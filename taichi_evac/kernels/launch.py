@@ -21,7 +21,7 @@ NumPy arrays on the CPU; anything else (``ti.ndarray`` s on a GPU, views, anothe
 through Taichi's own call, unchanged. :func:`taichi_evac.runtime.ensure` bumps a generation counter
 when it re-initialises Taichi, which drops every cached context. The kernel that runs is the one
 Taichi compiled for these arguments, with the same arguments: results are those of the plain call
-(tested bit for bit in tests/test_kernels.py).
+(tested bit for bit in tests/test_launch.py).
 """
 from __future__ import annotations
 
