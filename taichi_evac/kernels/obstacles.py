@@ -105,27 +105,21 @@ def obstacle_centers_kernel(
     obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2)
     obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2)
     t: float,
-    dt: float,
     obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: amplitude, ω read here
     # outputs
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) at t
-    obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) at t + dt
 ):
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, l in ti.ndrange(obs_center0.shape[0], obs_center0.shape[1]):
         c = obstacle_center(obs_center0, obs_dir, obs_par, t, b, l)
-        d = obstacle_center(obs_center0, obs_dir, obs_par, t + dt, b, l)
         for k in ti.static(range(2)):
             obs_center[b, l, k] = c[k]
-            obs_next[b, l, k] = d[k]
 
 
-def obstacle_centers(scenario, ws, t: float, out, dt: float = 0.0, out_next=None) -> None:
-    """Launcher: the squares at t into `out` (B, L, 2), and at t + dt into `out_next` when given
-    (the step needs both: one launch)."""
-    if out_next is None:
-        out_next, dt = out, 0.0  # both outputs the same array, the same values
-    obstacle_centers_kernel(ws.obs_center0, ws.obs_dir, t, dt, ws.obs_par, out, out_next)
+def obstacle_centers(scenario, ws, t: float, out) -> None:
+    """Launcher: the squares at t into `out` (B, L, 2), for snapshots and tests (the step computes
+    them at t and t + dt inside humans.human_accel_kernel)."""
+    obstacle_centers_kernel(ws.obs_center0, ws.obs_dir, t, ws.obs_par, out)
 
 
 def obstacle_rows(scenarios):
