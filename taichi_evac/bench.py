@@ -7,7 +7,8 @@ interquartile range (IQR) of at least 5 repeats; the Taichi kernels' JIT compile
 offline-cache load) is the first call minus the median, reported separately.
 
 Pieces ("kernel"): ``pair_forces`` (-(1/N) Σ_k ∇U, all pairs; its ``pairs_per_s`` counts the
-B N² force terms j ← k served, of which the third law computes half), ``kde_velocity`` (ρ by eq:KDE and the
+B N² force terms j ← k served, of which the third law computes half), ``kde_velocity`` (ρ by
+eq:KDE and the
 kernel velocity field u [S-15], computed in one pass), ``conv_gradU`` (∇U∗ρ [S-17]; the Taichi side
 is the FFT convolution, ``conv_gradU_direct`` the direct sum it replaced), ``direction_controller``
 (the paper's controller, SPEC §8, ∇U∗ρ included), ``robot_controller`` (eq:position controller) and

@@ -26,6 +26,7 @@ speed write its body as Taichi kernels over the workspace arrays, like :mod:`.pa
 from __future__ import annotations
 
 from .base import Controller, available, get, register
-from . import paper, baselines, herd  # noqa: F401,I001  (registers the built-in controllers, in this order)
+# registers the built-in controllers, in this order
+from . import paper, baselines, herd  # noqa: F401,I001
 
 __all__ = ["Controller", "register", "available", "get"]

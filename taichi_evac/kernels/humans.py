@@ -253,8 +253,8 @@ def human_rows(scenarios):
 def pair_accel(scenario, ws, out) -> None:
     """Launcher: the pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), into out (B, N, 2), by the same
     blocked loop as :func:`human_accel` (for tests and benchmarks)."""
-    _accel_kernels[scenario.human.one_exponential][1](ws.human_pos, ws.pair_par, ws.human_x, ws.human_y,
-                                                ws.pair_x, ws.pair_y, out)
+    _accel_kernels[scenario.human.one_exponential][1](ws.human_pos, ws.pair_par, ws.human_x,
+                                                      ws.human_y, ws.pair_x, ws.pair_y, out)
 
 
 @kernel
