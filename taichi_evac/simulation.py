@@ -67,9 +67,9 @@ class Workspace:
         self.alloc("human_events", (B, N), int_=True)
         self.alloc("robot_events", (B, n), int_=True)
         # ρ* (B, G, G) and ∇ρ* (B, G, G, 2), one table per run (estimator.target_sigma is per run);
-        # rho_star_flat (B*G*G,) the same ρ* for the KDE kernel's ‖ρ - ρ*‖
+        # the kernels read ρ* flat, rho_star_flat (B*G*G,) (the KDE kernel's ‖ρ - ρ*‖); the host
+        # keeps rho_star_np for results and reports
         self.rho_star_np = tables.per_run(tables.target_density, run_scenarios)
-        self.put("rho_star", self.rho_star_np)
         self.put("rho_star_flat", self.rho_star_np.reshape(-1))
         self.put("grad_rho_star", tables.per_run(tables.target_gradient, run_scenarios))
         self.put("gradU_tab", tables.gradU_table(scenario))

@@ -207,8 +207,9 @@ def test_integrate_walls(precision, seed):
     ws.human_acc[:] = (3 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
     x0, v0 = ws.human_pos.astype(float), ws.human_vel.astype(float)
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
-    ki.integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 0,
-                               ws.obs_par, s.dt, events)
+    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 0,
+                          ws.obs_par, s.dt, events,
+                          np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
     for b in range(ws.batch):
         v = v0[b] + s.dt * ws.human_acc[b].astype(float)
         x = x0[b] + s.dt * v
@@ -265,8 +266,9 @@ def test_safeguard_matches_reference(precision, seed):
     ws.human_acc[:] = 0
     x0, v0 = ws.human_pos.copy(), ws.human_vel.copy()
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
-    ki.integrate_points_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 5,
-                               ws.obs_par, 1e-30, events)
+    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 5,
+                          ws.obs_par, 1e-30, events,
+                          np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
     total = 0
     for b in range(ws.batch):
         x, v = ref.reflect_walls(x0[b] + 1e-30 * v0[b], v0[b])

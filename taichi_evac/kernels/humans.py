@@ -119,6 +119,17 @@ def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, Np, cr, 
             acc_y[vb + j0 + l] += fy[l]
 
 
+@ti.func
+def pair_terms_run(human_pos: ti.template(), pair_par: ti.template(), b, Np, one_exp: ti.template(),
+                   human_x: ti.template(), human_y: ti.template(), pair_x: ti.template(),
+                   pair_y: ti.template()):
+    """Run b's structure-of-arrays copy (fields.soa_row), then its pair sums (pair_sums_run) with
+    its own coefficients pair_par[b] (pair_rows)."""
+    soa_row(human_pos, human_x, human_y, FAR, b, Np)
+    pair_sums_run(human_x, human_y, b, human_pos.shape[1], Np, pair_par[b, 0], pair_par[b, 1],
+                  pair_par[b, 2], pair_par[b, 3], one_exp, pair_x, pair_y)
+
+
 def pair_rows(scenarios):
     """(B, 4) float64: each run's (C_r/σ_r, 1/σ_r, C_a/σ_a, 1/σ_a), divided once in double
     precision (the kernels' pair_par)."""
@@ -180,9 +191,7 @@ def _make_accel_kernel(one_exp: bool):
         # human's total
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(B):
-            soa_row(human_pos, human_x, human_y, FAR, b, Np)
-            pair_sums_run(human_x, human_y, b, N, Np, pair_par[b, 0], pair_par[b, 1],
-                          pair_par[b, 2], pair_par[b, 3], one_exp, pair_x, pair_y)
+            pair_terms_run(human_pos, pair_par, b, Np, one_exp, human_x, human_y, pair_x, pair_y)
             for j in range(N):
                 x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
                 # eq:human model
@@ -215,9 +224,7 @@ def _make_accel_kernel(one_exp: bool):
         Np = human_x.shape[0] // B
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(B):
-            soa_row(human_pos, human_x, human_y, FAR, b, Np)
-            pair_sums_run(human_x, human_y, b, N, Np, pair_par[b, 0], pair_par[b, 1],
-                          pair_par[b, 2], pair_par[b, 3], one_exp, pair_x, pair_y)
+            pair_terms_run(human_pos, pair_par, b, Np, one_exp, human_x, human_y, pair_x, pair_y)
             for j in range(N):
                 out[b, j, 0] = pair_x[b * Np + j] / N
                 out[b, j, 1] = pair_y[b * Np + j] / N

@@ -80,23 +80,6 @@ def kinetics_run(vel: ti.template(), speed_peak: ti.template(), ke_sum: ti.templ
 
 
 @kernel
-def integrate_points_kernel(
-    pos: ti.types.ndarray(ndim=3),  # (B, P, 2) humans or robots
-    vel: ti.types.ndarray(ndim=3),  # (B, P, 2)
-    acc: ti.types.ndarray(ndim=3),  # (B, P, 2)
-    obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
-    n_obs: int,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
-    dt: float,
-    # outputs (pos, vel updated in place)
-    events: ti.types.ndarray(ndim=2),  # (B, P) int32 running count of safeguard events
-):
-    ti.loop_config(serialize=rt.SERIAL)
-    for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
-        move_point(pos, vel, acc, obs_center, n_obs, obs_par[b, HALF], dt, events, b, j)
-
-
-@kernel
 def move_humans_kernel(
     pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
     vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
@@ -110,7 +93,7 @@ def move_humans_kernel(
     speed_peak: ti.types.ndarray(ndim=1),  # (B,) kinetics_run
     ke_sum: ti.types.ndarray(ndim=1),  # (B,)
 ):
-    """integrate_points_kernel for the humans, then their kinetics: one launch."""
+    """The humans' move (move_point: Euler, walls, safeguard), then their kinetics: one launch."""
     ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
         move_point(pos, vel, acc, obs_center, n_obs, obs_par[b, HALF], dt, events, b, j)
@@ -138,8 +121,8 @@ def move_robots_kernel(
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n), kept in [0, 2π)
 ):
     """The robots' step in one launch: their accelerations at t (robots.robot_accel_at, every
-    robot at once: the first loop ends before the second starts), then the move and the
-    arrows θ."""
+    robot at once: the first loop ends before the second starts), then the move (move_point)
+    and the arrows θ."""
     two_pi = 2.0 * math.pi
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
