@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Tuple
 
+from .geometry import Geometry
+
 SETUPS = ("none", "static", "dynamic")
 CONTACTS = ("paper", "stable")
 VELOCITY_ESTIMATORS = ("kernel", "linear")
@@ -138,7 +140,10 @@ class Scenario:
     """One simulated evacuation, up to its seed. Runs of one batch share a Scenario up to its
     PER_RUN_KEYS values.
 
-    ``safe_locations`` is a tuple of (x, y) points in Ω; ρ* is their equal-weight mixture.
+    ``safe_locations`` is a tuple of (x, y) points of the walkable area, in the plan's units
+    (model units without a plan); ρ* is their mixture, weighted by ``geometry.safe_weights``.
+    ``geometry`` is the plan (:mod:`taichi_evac.geometry`); the default is the paper's unit
+    square.
     """
 
     humans: int = 250
@@ -159,6 +164,7 @@ class Scenario:
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     gains: ControllerGains = field(default_factory=ControllerGains)
     herd: HerdParams = field(default_factory=HerdParams)
+    geometry: Geometry = field(default_factory=Geometry)
 
     @property
     def steps(self) -> int:
@@ -253,6 +259,7 @@ __all__ = [
     "EstimatorParams",
     "ControllerGains",
     "HerdParams",
+    "Geometry",
     "Scenario",
     "SETUPS",
     "CONTACTS",

@@ -19,7 +19,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from . import controllers, runtime, tables
+from . import controllers, geometry, runtime, tables
 from .kernels import fields as kfields
 from .kernels import humans as khumans
 from .kernels import integrate as kintegrate
@@ -37,6 +37,7 @@ class Workspace:
                  run_scenarios: Optional[Sequence[Scenario]] = None):
         run_scenarios = tuple(run_scenarios) if run_scenarios is not None else (scenario,) * batch
         self.scenario = scenario
+        self.layout = lay = geometry.layout(scenario)
         self.batch = batch
         self.dtype = runtime.numpy_dtype(scenario.precision)
         self.device = scenario.arch != "cpu"
@@ -64,8 +65,9 @@ class Workspace:
             ("l2", (B, scenario.steps + 1)),
         ]:
             self.alloc(name, shape)
-        self.alloc("human_events", (B, N), int_=True)
-        self.alloc("robot_events", (B, n), int_=True)
+        for name, shape in (("human_events", (B, N)), ("robot_events", (B, n)),
+                            ("human_violations", (B, N)), ("robot_violations", (B, n))):
+            self.alloc(name, shape, int_=True)
         # ρ* (B, G, G) and ∇ρ* (B, G, G, 2), one table per run (estimator.target_sigma is per run);
         # the kernels read ρ* flat, rho_star_flat (B*G*G,) (the KDE kernel's ‖ρ - ρ*‖); the host
         # keeps rho_star_np for results and reports
@@ -73,7 +75,13 @@ class Workspace:
         self.put("rho_star_flat", self.rho_star_np.reshape(-1))
         self.put("grad_rho_star", tables.per_run(tables.target_gradient, run_scenarios))
         self.put("gradU_tab", tables.gradU_table(scenario))
-        self.put("safe", np.asarray(scenario.safe_locations, dtype=float))
+        # the plan (geometry.Layout), in model units: edges, walkable cells, routes
+        self.put("safe", lay.safe)
+        self.put("walls", lay.walls)
+        self.g2_first = lay.g2_first
+        self.put("cell_mask", lay.mask.reshape(-1))
+        self.put("route", lay.route)
+        self.route_on = int(lay.routes)
 
     def alloc(self, name: str, shape: tuple, int_: bool = False):
         dt = np.int32 if int_ else self.dtype
@@ -115,7 +123,9 @@ class SimResult:
     evacuation_rate: np.ndarray  # (B,) fraction within evac_radius of a safe location at T
     l2_error: np.ndarray  # (B, K+1) ‖ρ̃‖_{L²} at t = 0, dt, ..., K dt
     times: np.ndarray  # (K+1,)
-    safeguard_events: np.ndarray  # (B,) int, humans and robots put back out of squares
+    safeguard_events: np.ndarray  # (B,) int, moves of humans and robots stopped at a square
+    violations: np.ndarray  # (B,) int, (agent, step) pairs found outside the walkable area or in a
+    # square by the move's own check (expected: 0)
     eta_max_raw: np.ndarray  # (B,) max |η| before the clip (0 for controllers without η)
     nonfinite: np.ndarray  # (B,) bool: NaN/inf seen in the state or the error curve
     peak_speed: np.ndarray  # (B,) largest human speed over the run
@@ -173,6 +183,7 @@ class Simulator:
                 raise ValueError(f"run_scenarios[{k}]: differs from the batch's scenario in "
                                  f"{name!r}, which is not a per-run value (see PER_RUN_KEYS)")
         ctrl_cls = controllers.get(scenario.controller)
+        geometry.check(scenario)  # a bad plan: a one-line error before any kernel runs
         runtime.ensure(scenario.arch, scenario.precision, threads)
         self.scenario = scenario
         #: each run's scenario: the batch's, up to the PER_RUN_KEYS values
@@ -203,7 +214,7 @@ class Simulator:
         for name in ("robot_eta", "eta_max_raw", "l2", "robot_cmd", "speed_peak", "ke_sum"):
             ws.put(name, np.zeros(tuple(getattr(ws, name).shape), ws.dtype))
         ws.put("robot_cover", np.ones(tuple(ws.robot_cover.shape), ws.dtype))
-        for name in ("human_events", "robot_events"):
+        for name in ("human_events", "robot_events", "human_violations", "robot_violations"):
             ws.put(name, np.zeros(tuple(getattr(ws, name).shape), np.int32))
         self.iteration = 0
         self._estimated_at = -1
@@ -294,7 +305,7 @@ class Simulator:
     def evacuation_rate(self) -> np.ndarray:
         """(B,) fraction of humans within evac_radius of some safe location (SPEC §10)."""
         pos = self.ws.get("human_pos").astype(np.float64)
-        safe = np.asarray(self.scenario.safe_locations, dtype=np.float64)
+        safe = self.ws.layout.safe
         d2 = ((pos[:, :, None, :] - safe[None, None, :, :]) ** 2).sum(-1)
         return (d2 < self._evac_radius[:, None, None] ** 2).any(-1).mean(-1)
 
@@ -312,12 +323,13 @@ class Simulator:
         s, ws = self.scenario, self.ws
         self._estimate()
         ev = ws.get("human_events").sum(-1) + ws.get("robot_events").sum(-1)
+        viol = ws.get("human_violations").sum(-1) + ws.get("robot_violations").sum(-1)
         return SimResult(
             scenario=s, seed=self.seed, run_indices=self.run_indices.copy(),
             evacuation_rate=self.evacuation_rate(),
             l2_error=ws.get("l2")[:, : self.iteration + 1].astype(np.float64),
             times=np.arange(self.iteration + 1) * s.dt,
-            safeguard_events=ev.astype(np.int64),
+            safeguard_events=ev.astype(np.int64), violations=viol.astype(np.int64),
             eta_max_raw=ws.get("eta_max_raw").astype(np.float64),
             nonfinite=self.nonfinite(),
             peak_speed=ws.get("speed_peak").astype(np.float64),

@@ -26,6 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .geometry import Layout, PlanError, layout, robot_start
 from .params import ObstacleParams, Scenario
 
 
@@ -63,13 +64,6 @@ def run_seed_sequence(seed: int, run: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(int(seed), spawn_key=(int(run),))
 
 
-def robot_start(n: int, origin: float, spacing: float) -> np.ndarray:
-    """[S-11] A regular array in the lower-left corner: ceil(√n) columns, row by row."""
-    cols = int(math.ceil(math.sqrt(n)))
-    idx = np.arange(n)
-    return np.stack([origin + spacing * (idx % cols), origin + spacing * (idx // cols)], axis=1)
-
-
 def _swept_box(c: np.ndarray, d: np.ndarray, op: ObstacleParams, moving: bool):
     """Axis-aligned box covered by a square over the whole run (half extents hx, hy)."""
     half = op.side / 2
@@ -78,10 +72,18 @@ def _swept_box(c: np.ndarray, d: np.ndarray, op: ObstacleParams, moving: bool):
     return c[0] - hx, c[0] + hx, c[1] - hy, c[1] + hy
 
 
-def sample_obstacles(rng: np.random.Generator, op: ObstacleParams, max_tries: int = 100_000):
-    """[S-5] Centres uniform, squares apart by `gap`, clear of the robots' start box, inside Ω for
-    the whole run. The layout is drawn for the moving case (swept boxes), so one seed gives the same
-    squares for "static" and "dynamic"; static runs ignore the motion axis."""
+def sample_obstacles(rng: np.random.Generator, op: ObstacleParams, max_tries: int = 100_000,
+                     lay: Layout | None = None, corner=(0.0, 0.0)):
+    """[S-5] Centres uniform over the plan's bounding box, squares apart by `gap`, clear of the
+    robots' start box [corner, corner + robot_box]², inside the walkable area for the whole run
+    (the unit square without a plan). The layout is drawn for the moving case (swept boxes), so
+    one seed gives the same squares for "static" and "dynamic"; static runs ignore the motion
+    axis."""
+    import shapely
+
+    extent = np.ones(2) if lay is None else np.asarray(lay.polygon.bounds[2:], float)
+    plan = lay is not None and lay.geometry.is_plan
+    cx, cy = float(corner[0]), float(corner[1])
     centers = np.zeros((op.count, 2))
     dirs = np.zeros((op.count, 2))
     boxes = []
@@ -90,16 +92,20 @@ def sample_obstacles(rng: np.random.Generator, op: ObstacleParams, max_tries: in
         while True:
             tries += 1
             if tries > max_tries:
-                raise RuntimeError("could not place the obstacles; lower obstacle.count or gap")
+                raise PlanError(f"obstacle.count: could not place {op.count} squares of side "
+                                f"{op.side:g} moving by {op.amplitude:g} inside the walkable area "
+                                "(lower obstacle.count, side, amplitude or gap)")
             axis = int(rng.integers(2))
             sign = 1.0 if rng.random() < 0.5 else -1.0
             d = np.zeros(2)
             d[axis] = sign
-            c = rng.random(2)
+            c = rng.random(2) * extent if plan else rng.random(2)
             x0, x1, y0, y1 = _swept_box(c, d, op, moving=True)
-            if x0 < 0 or y0 < 0 or x1 > 1 or y1 > 1:
+            if x0 < 0 or y0 < 0 or x1 > extent[0] or y1 > extent[1]:
                 continue
-            if x0 < op.robot_box and y0 < op.robot_box:
+            if plan and not lay.polygon.contains(shapely.box(x0, y0, x1, y1)):
+                continue
+            if x0 < cx + op.robot_box and y0 < cy + op.robot_box and x1 > cx and y1 > cy:
                 continue
             if any(x0 < bx1 + op.gap and bx0 < x1 + op.gap and y0 < by1 + op.gap and by0 < y1 + op.gap
                    for bx0, bx1, by0, by1 in boxes):
@@ -119,29 +125,41 @@ def inside_any_square(p: np.ndarray, centers: np.ndarray, side: float) -> np.nda
 
 
 def initial_run(s: Scenario, seed: int, run: int) -> dict:
-    """Initial arrays of one run (float64)."""
+    """Initial arrays of one run (float64, model units): humans uniform over the walkable area
+    (outside the squares), the robots' array [S-11], the squares [S-5]."""
     ss = run_seed_sequence(seed, run)
     s_obs, s_hum, s_rob = ss.spawn(3)
+    lay = layout(s)
+    rp = s.robot
     L = s.n_obstacles
     if L:
-        centers, dirs = sample_obstacles(np.random.default_rng(s_obs), s.obstacle)
+        centers, dirs = sample_obstacles(np.random.default_rng(s_obs), s.obstacle, lay=lay,
+                                         corner=lay.clear_corner(rp.start_origin))
         if s.setup == "static":
             dirs = np.zeros_like(dirs)
     else:
         centers, dirs = np.zeros((1, 2)), np.zeros((1, 2))
     rng = np.random.default_rng(s_hum)
-    pos = rng.random((s.humans, 2))
-    if L:
-        bad = inside_any_square(pos, centers, s.obstacle.side)
-        while bad.any():  # redraw humans that start inside an obstacle
-            pos[bad] = rng.random((int(bad.sum()), 2))
-            bad = inside_any_square(pos, centers, s.obstacle.side)
+    plan = s.geometry.is_plan
+    extent = np.asarray(lay.polygon.bounds[2:], float)
+
+    def draw(k):
+        return rng.random((k, 2)) * extent if plan else rng.random((k, 2))
+
+    def outside(p):
+        bad = inside_any_square(p, centers, s.obstacle.side) if L else np.zeros(len(p), bool)
+        return bad | ~lay.contains(p) if plan else bad
+
+    pos = draw(s.humans)
+    bad = outside(pos)
+    while bad.any():  # redraw humans that start outside the walkable area or inside a square
+        pos[bad] = draw(int(bad.sum()))
+        bad = outside(pos)
     theta = np.random.default_rng(s_rob).random(s.robots) * 2 * np.pi
-    rp = s.robot
     return dict(
         human_pos=pos,
         human_vel=np.zeros((s.humans, 2)),
-        robot_pos=robot_start(s.robots, rp.start_origin, rp.start_spacing),
+        robot_pos=robot_start(s.robots, lay.robot_origin(rp.start_origin), rp.start_spacing),
         robot_vel=np.zeros((s.robots, 2)),
         robot_theta=theta,
         obs_center0=centers,

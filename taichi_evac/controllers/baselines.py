@@ -7,10 +7,13 @@ from .base import Controller, register
 
 @register("naive")
 class Naive(Controller):
-    """Each arrow points at the nearest safe location: θ_i = atan2(μ - r_i)."""
+    """Each arrow points at the nearest safe location: θ_i = atan2(μ - r_i); on a plan whose
+    shortest paths bend, at the next waypoint of the shortest walkable path instead."""
 
     def update(self, sim, first):
-        naive_theta_kernel(sim.ws.robot_pos, sim.ws.safe, sim.ws.robot_theta, sim.ws.robot_eta)
+        ws = sim.ws
+        naive_theta_kernel(ws.robot_pos, ws.safe, ws.route, ws.route_on, ws.robot_theta,
+                           ws.robot_eta)
 
 
 @register("none")

@@ -13,6 +13,7 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from .fields import row_neighbours
+from .walls import route_target
 from .robots import kbar, robot_arrows
 
 vec2 = ti.math.vec2
@@ -432,6 +433,8 @@ def paper_controller_kernel(
 def naive_theta_kernel(
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     safe: ti.types.ndarray(ndim=2),  # (S, 2)
+    route: ti.types.ndarray(ndim=3),  # (G, G, 4) geometry.Layout.route
+    route_on: int,  # whether routes bend (walls.route_target)
     # outputs
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n), zeroed
@@ -440,12 +443,10 @@ def naive_theta_kernel(
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, r in ti.ndrange(robot_pos.shape[0], robot_pos.shape[1]):
         p = vec2(robot_pos[b, r, 0], robot_pos[b, r, 1])
-        best = vec2(safe[0, 0], safe[0, 1]) - p
-        for s in range(1, safe.shape[0]):
-            d = vec2(safe[s, 0], safe[s, 1]) - p
-            if d.dot(d) < best.dot(best):
-                best = d
-        th = ti.atan2(best[1], best[0])  # SPEC §9: point at the nearest safe location
+        w, _d, _mu = route_target(p, safe, route, route_on)
+        best = w - p
+        # SPEC §9: point at the nearest safe location, along the shortest walkable path
+        th = ti.atan2(best[1], best[0])
         if th < 0.0:
             th += two_pi
         robot_theta[b, r] = th

@@ -159,90 +159,141 @@ def kde_padded(N: int) -> int:
     return -(-N // PAD) * PAD
 
 
-@kernel
-def kde_kernel(
-    human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
-    human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
-    kde_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's bandwidth h and ε (kde_rows)
-    rho_star: ti.types.ndarray(ndim=1),  # (B·G·G,) each run's ρ*, flat
-    it: int,  # iteration whose ‖ρ - ρ*‖ goes to l2[:, it]; -1: none
-    # outputs
-    human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: positions and velocities as
-    human_y: ti.types.ndarray(ndim=1),  # (B·N_pad,)   structure of arrays (soa_row)
-    human_vx: ti.types.ndarray(ndim=1),  # (B·N_pad,)
-    human_vy: ti.types.ndarray(ndim=1),  # (B·N_pad,)
-    wx: ti.types.ndarray(ndim=1),  # (B·G·N_pad,) e^{-(x_i - x_j)²/2h²} at [(b G + i) N_pad + j]
-    wy: ti.types.ndarray(ndim=1),  # (B·G·N_pad,) e^{-(y_k - y_j)²/2h²}; 0 for the padding
-    rho: ti.types.ndarray(ndim=3),  # (B, G, G) eq:KDE
-    u: ti.types.ndarray(ndim=4),  # (B, G, G, 2) [S-15]
-    l2: ti.types.ndarray(ndim=2),  # (B, K+1) ‖ρ̃‖_{L²} per iteration (SPEC §10)
-):
-    B, N = human_pos.shape[0], human_pos.shape[1]
-    G = rho.shape[1]
-    Np = human_x.shape[0] // B
-    TI = ti.static(KDE_TILE[0])
-    TK = ti.static(KDE_TILE[1])
+@ti.func
+def walkable_mass(cell_mask: ti.template(), wx: ti.template(), wy: ti.template(), b, G, Np, h):
+    """Scale run b's weight rows so that each human's kernel has mass 1 on the walkable cells:
+    M_j = Σ_{walkable (i, k)} wx[i, j] wy[k, j] Δx² / (2π h²), and wx[·, j] /= M_j. The mass that
+    would fall on walls and obstacles is given back to the human's walkable cells (so that
+    Σ ρ Δx² = 1 over them); far from walls M_j = 1 up to the grid's quadrature error. A chunk of
+    humans at a time, in local vectors (vectorised like the weights)."""
     C = ti.static(KDE_CHUNK)
-    # one thread per run: its weight rows (2 G N_pad numbers) stay in the core's cache between
-    # the two phases
-    ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
-    for b in range(B):
-        soa_row(human_pos, human_x, human_y, FAR, b, Np)
-        soa_row(human_vel, human_vx, human_vy, 0.0, b, Np)
-        h, eps = kde_par[b, 0], kde_par[b, 1]
-        norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
-        c2 = -0.5 / (h * h)  # once a run: a division in the loop costs as much as the rest
-        vb = b * Np
-        # 1-D weights, a chunk of humans at a time: computed into local vectors (a loop that
-        # vectorises: loads only), then stored (unrolled stores: a store loop does not vectorise);
-        # the padding humans sit at FAR, so their weights are exactly 0
+    scale = (1.0 / G) * (1.0 / G) / (2.0 * math.pi * h * h)
+    for c in range(Np // C):
+        z = ti.Vector.zero(float, C)
         for i in range(G):
-            xc = (i + 0.5) / G
-            rb = (b * G + i) * Np
-            for c in range(Np // C):
-                cx = ti.Vector.zero(float, C)
-                cy = ti.Vector.zero(float, C)
+            t = ti.Vector.zero(float, C)
+            for k in range(G):
+                m = cell_mask[i * G + k]
+                rk = (b * G + k) * Np + c * C
                 for jj in range(C):
-                    dx = xc - human_x[vb + c * C + jj]
-                    dy = xc - human_y[vb + c * C + jj]
-                    cx[jj] = exp_neg(c2 * dx * dx)  # gaussian_1d, eq:KDE
-                    cy[jj] = exp_neg(c2 * dy * dy)
-                for jj in ti.static(range(C)):
-                    wx[rb + c * C + jj] = cx[jj]
-                for jj in ti.static(range(C)):
-                    wy[rb + c * C + jj] = cy[jj]
-        # the sums, a tile of KDE_TILE[0] × KDE_TILE[1] cells at a time: each weight row loaded
-        # serves several cells (register reuse, as in a matrix product); the sum over humans is a
-        # contiguous, store-free loop that vectorises; the padding adds exact zeros. The momentum
-        # sums reuse the product wx·wy: Σ_j (wx wy) v_j
-        for ti_, tk in ti.ndrange((G + TI - 1) // TI, (G + TK - 1) // TK):
-            r = ti.Matrix.zero(float, TI, TK)
-            m0 = ti.Matrix.zero(float, TI, TK)
-            m1 = ti.Matrix.zero(float, TI, TK)
-            rows = ti.Vector([(b * G + ti.min(ti_ * TI + a, G - 1)) * Np
-                              for a in ti.static(range(TI))])
-            cols = ti.Vector([(b * G + ti.min(tk * TK + c, G - 1)) * Np
-                              for c in ti.static(range(TK))])
-            for j in range(Np):
-                vx, vy = human_vx[vb + j], human_vy[vb + j]
+                    t[jj] += m * wy[rk + jj]
+            ri = (b * G + i) * Np + c * C
+            for jj in range(C):
+                z[jj] += wx[ri + jj] * t[jj]
+        inv = ti.Vector.zero(float, C)
+        for jj in range(C):
+            inv[jj] = ti.select(z[jj] > 0.0, 1.0 / (scale * z[jj]), 0.0)
+        for i in range(G):
+            ri = (b * G + i) * Np + c * C
+            for jj in ti.static(range(C)):
+                wx[ri + jj] *= inv[jj]
+
+
+def _make_kde_kernel(masked: bool):
+    @kernel
+    def kde_kernel(
+        human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+        human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
+        kde_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's bandwidth h and ε (kde_rows)
+        rho_star: ti.types.ndarray(ndim=1),  # (B·G·G,) each run's ρ*, flat
+        cell_mask: ti.types.ndarray(ndim=1),  # (G·G,) 1 on walkable cells (read when masked)
+        it: int,  # iteration whose ‖ρ - ρ*‖ goes to l2[:, it]; -1: none
+        # outputs
+        human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: positions and velocities as
+        human_y: ti.types.ndarray(ndim=1),  # (B·N_pad,)   structure of arrays (soa_row)
+        human_vx: ti.types.ndarray(ndim=1),  # (B·N_pad,)
+        human_vy: ti.types.ndarray(ndim=1),  # (B·N_pad,)
+        wx: ti.types.ndarray(ndim=1),  # (B·G·N_pad,) e^{-(x_i - x_j)²/2h²} at [(b G + i) N_pad + j]
+        wy: ti.types.ndarray(ndim=1),  # (B·G·N_pad,) e^{-(y_k - y_j)²/2h²}; 0 for the padding
+        rho: ti.types.ndarray(ndim=3),  # (B, G, G) eq:KDE
+        u: ti.types.ndarray(ndim=4),  # (B, G, G, 2) [S-15]
+        l2: ti.types.ndarray(ndim=2),  # (B, K+1) ‖ρ̃‖_{L²} per iteration (SPEC §10)
+    ):
+        B, N = human_pos.shape[0], human_pos.shape[1]
+        G = rho.shape[1]
+        Np = human_x.shape[0] // B
+        TI = ti.static(KDE_TILE[0])
+        TK = ti.static(KDE_TILE[1])
+        C = ti.static(KDE_CHUNK)
+        # one thread per run: its weight rows (2 G N_pad numbers) stay in the core's cache between
+        # the two phases
+        ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
+        for b in range(B):
+            soa_row(human_pos, human_x, human_y, FAR, b, Np)
+            soa_row(human_vel, human_vx, human_vy, 0.0, b, Np)
+            h, eps = kde_par[b, 0], kde_par[b, 1]
+            norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
+            c2 = -0.5 / (h * h)  # once a run: a division in the loop costs as much as the rest
+            vb = b * Np
+            # 1-D weights, a chunk of humans at a time: computed into local vectors (a loop that
+            # vectorises: loads only), then stored (unrolled stores: a store loop does not vectorise);
+            # the padding humans sit at FAR, so their weights are exactly 0
+            for i in range(G):
+                xc = (i + 0.5) / G
+                rb = (b * G + i) * Np
+                for c in range(Np // C):
+                    cx = ti.Vector.zero(float, C)
+                    cy = ti.Vector.zero(float, C)
+                    for jj in range(C):
+                        dx = xc - human_x[vb + c * C + jj]
+                        dy = xc - human_y[vb + c * C + jj]
+                        cx[jj] = exp_neg(c2 * dx * dx)  # gaussian_1d, eq:KDE
+                        cy[jj] = exp_neg(c2 * dy * dy)
+                    for jj in ti.static(range(C)):
+                        wx[rb + c * C + jj] = cx[jj]
+                    for jj in ti.static(range(C)):
+                        wy[rb + c * C + jj] = cy[jj]
+            if ti.static(masked):
+                walkable_mass(cell_mask, wx, wy, b, G, Np, h)
+            # the sums, a tile of KDE_TILE[0] × KDE_TILE[1] cells at a time: each weight row loaded
+            # serves several cells (register reuse, as in a matrix product); the sum over humans is a
+            # contiguous, store-free loop that vectorises; the padding adds exact zeros. The momentum
+            # sums reuse the product wx·wy: Σ_j (wx wy) v_j
+            for ti_, tk in ti.ndrange((G + TI - 1) // TI, (G + TK - 1) // TK):
+                r = ti.Matrix.zero(float, TI, TK)
+                m0 = ti.Matrix.zero(float, TI, TK)
+                m1 = ti.Matrix.zero(float, TI, TK)
+                rows = ti.Vector([(b * G + ti.min(ti_ * TI + a, G - 1)) * Np
+                                  for a in ti.static(range(TI))])
+                cols = ti.Vector([(b * G + ti.min(tk * TK + c, G - 1)) * Np
+                                  for c in ti.static(range(TK))])
+                for j in range(Np):
+                    vx, vy = human_vx[vb + j], human_vy[vb + j]
+                    for a in ti.static(range(TI)):
+                        x = wx[rows[a] + j]
+                        for c in ti.static(range(TK)):
+                            w = x * wy[cols[c] + j]
+                            r[a, c] += w
+                            m0[a, c] += w * vx
+                            m1[a, c] += w * vy
                 for a in ti.static(range(TI)):
-                    x = wx[rows[a] + j]
                     for c in ti.static(range(TK)):
-                        w = x * wy[cols[c] + j]
-                        r[a, c] += w
-                        m0[a, c] += w * vx
-                        m1[a, c] += w * vy
-            for a in ti.static(range(TI)):
-                for c in ti.static(range(TK)):
-                    i, k = ti_ * TI + a, tk * TK + c
-                    if i < G and k < G:  # edge tiles repeat the last row/column: not stored
-                        rho[b, i, k] = norm * r[a, c]  # eq:KDE, not renormalised [S-14]
-                        d = norm * r[a, c] + eps
-                        # Nadaraya-Watson u = m/(ρ + ε) [S-15]
-                        u[b, i, k, 0] = (norm * m0[a, c]) / d
-                        u[b, i, k, 1] = (norm * m1[a, c]) / d
-        if it >= 0:
-            l2_error_run(rho, rho_star, b, it, l2)
+                        i, k = ti_ * TI + a, tk * TK + c
+                        if i < G and k < G:  # edge tiles repeat the last row/column: not stored
+                            rr = norm * r[a, c]
+                            mx = norm * m0[a, c]
+                            my = norm * m1[a, c]
+                            if ti.static(masked):  # 0 off the walkable cells
+                                w = cell_mask[i * G + k]
+                                rr *= w
+                                mx *= w
+                                my *= w
+                            rho[b, i, k] = rr  # eq:KDE, not renormalised [S-14]
+                            d = rr + eps
+                            # Nadaraya-Watson u = m/(ρ + ε) [S-15]
+                            u[b, i, k, 0] = mx / d
+                            u[b, i, k, 1] = my / d
+            if it >= 0:
+                l2_error_run(rho, rho_star, b, it, l2)
+
+
+
+    return kde_kernel
+
+
+#: the KDE kernel on the unit square (the paper's) and on a plan's walkable cells
+_kde_kernels = {False: _make_kde_kernel(False), True: _make_kde_kernel(True)}
+kde_kernel = _kde_kernels[False]
 
 
 @ti.func
@@ -333,7 +384,9 @@ def kde_rows(scenarios):
 
 def estimate(scenario, ws, it: int = -1) -> None:
     """ρ and u of the current human state into ws.rho, ws.u (eq:KDE, [S-15]); with it >= 0,
-    also ‖ρ - ρ*‖_{L²} into ws.l2[:, it]."""
-    kde_kernel(ws.human_pos, ws.human_vel, ws.kde_par, ws.rho_star_flat, int(it),
+    also ‖ρ - ρ*‖_{L²} into ws.l2[:, it]. On a plan, ρ and u live on the walkable cells and each
+    human's kernel keeps its mass there (walkable_mass)."""
+    _kde_kernels[bool(scenario.geometry.is_plan)](
+               ws.human_pos, ws.human_vel, ws.kde_par, ws.rho_star_flat, ws.cell_mask, int(it),
                ws.human_x, ws.human_y, ws.human_vx, ws.human_vy, ws.kde_wx, ws.kde_wy,
                ws.rho, ws.u, ws.l2)

@@ -4,7 +4,9 @@ Robots first spread by the coverage law (eq:position controller); from ``spread_
 takes its group — the not yet evacuated humans that it senses (within the sensing radius ξ) and for
 which it is the nearest robot (its Voronoi cell) — and goes to a herding point p_i:
 
-* collect (the group is spread out): δ behind the member farthest from its nearest safe location μ,
+* collect (the group is spread out): δ behind the member farthest from its nearest safe location μ
+  ("behind" and "toward μ" follow the shortest walkable path on a plan whose paths bend: the next
+  waypoint w of its route stands for μ, kernels/walls.py),
   p_i = x_f + δ (x_f - μ)/|x_f - μ| (Lama & di Bernardo 2024, one herder per target);
 * drive (the group's rms radius R is below ``compact_radius``): δ + 2R behind the group's centre c,
   p_i = c + (δ + 2R)(c - μ)/|c - μ| (Strömbom et al. 2014's driving position);
@@ -30,6 +32,7 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from .robots import kbar
+from .walls import route_target
 
 vec2 = ti.math.vec2
 
@@ -64,20 +67,6 @@ def herder_count(fraction: float, n: int) -> int:
 
 
 @ti.func
-def nearest_safe(x, safe: ti.template()):
-    """The safe location μ nearest to x, and |x - μ|."""
-    mu = vec2(safe[0, 0], safe[0, 1])
-    d2 = (x - mu).dot(x - mu)
-    for s in range(1, safe.shape[0]):
-        m = vec2(safe[s, 0], safe[s, 1])
-        e2 = (x - m).dot(x - m)
-        if e2 < d2:
-            d2 = e2
-            mu = m
-    return mu, ti.sqrt(d2)
-
-
-@ti.func
 def behind(p, mu, dist):
     """The point `dist` behind p as seen from μ: p + dist (p - μ)/|p - μ|."""
     d = p - mu
@@ -99,18 +88,24 @@ def spring_command(target, r, gain, cap):
 
 
 @ti.func
-def guiding_velocity(r, safe: ti.template(), v_guide, evac_radius):
-    """v_g(r) = v_guide (μ - r)/|μ - r| min(1, |μ - r|/evac_radius), μ the nearest safe location."""
-    mu, d = nearest_safe(r, safe)
+def guiding_velocity(r, safe: ti.template(), route: ti.template(), route_on, v_guide, evac_radius):
+    """v_g(r) = v_guide (w - r)/|w - r| min(1, d/evac_radius): toward the route's next waypoint w
+    (the nearest safe location μ itself without routes), d the path's length to μ
+    (walls.route_target)."""
+    w, d, _mu = route_target(r, safe, route, route_on)
+    dw = d
+    if route_on != 0:
+        dw = (w - r).norm()
     g = vec2(0.0, 0.0)
-    if d > 0.0:
-        g = (v_guide * ti.min(1.0, d / evac_radius) / d) * (mu - r)
+    if dw > 0.0:
+        g = (v_guide * ti.min(1.0, d / evac_radius) / dw) * (w - r)
     return g
 
 
 @ti.func
 def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.template(),
-             safe: ti.template(), par: ti.template(), t, nav_par: ti.template(),
+             safe: ti.template(), route: ti.template(), route_on, par: ti.template(), t,
+             nav_par: ti.template(),
              set_arrows: ti.template(), acc: ti.template(), robot_cmd: ti.template(),
              robot_cover: ti.template(), robot_mode: ti.template(), robot_target: ti.template(),
              robot_theta: ti.template(), robot_eta: ti.template(), human_reached: ti.template(),
@@ -145,7 +140,7 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
                 acc[b, i, WVY] += w * v[1]
         if near2 < kr2:
             human_reached[b, j] = 1
-        mu, dmu = nearest_safe(x, safe)
+        _w, dmu, _mu = route_target(x, safe, route, route_on)
         if n_herd > 0 and dmu > done_r and bd2 < xi2:  # a stray, sensed by its nearest herder
             acc[b, best, CNT] += 1.0
             acc[b, best, SX] += x[0]
@@ -165,7 +160,8 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
         if t >= par[b, SPREAD_T]:
             mode = HOLD
             if cnt < ti.max(par[b, MIN_GROUP], 1.0):  # nothing worth a trip: hold the rim
-                mu, _d = nearest_safe(r, safe)
+                _w, _dr, mu = route_target(r, safe, route, route_on)
+                _d = (r - mu).norm()
                 target = mu + par[b, HOLD_R] * vec2(1.0, 0.0)
                 if _d > 0.0:
                     target = mu + (par[b, HOLD_R] / _d) * (r - mu)
@@ -174,13 +170,13 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
                 rms = ti.sqrt(ti.max(acc[b, i, SXX] / cnt - c.dot(c), 0.0))
                 if rms < par[b, COMPACT]:
                     mode = DRIVE
-                    mu, _d = nearest_safe(c, safe)
-                    target = behind(c, mu, par[b, DELTA] + 2.0 * rms)
+                    w, _d, _mu = route_target(c, safe, route, route_on)
+                    target = behind(c, w, par[b, DELTA] + 2.0 * rms)
                 else:
                     mode = COLLECT
                     f = vec2(acc[b, i, FAR_X], acc[b, i, FAR_Y])
-                    mu, _d = nearest_safe(f, safe)
-                    target = behind(f, mu, par[b, DELTA])
+                    w, _d, _mu = route_target(f, safe, route, route_on)
+                    target = behind(f, w, par[b, DELTA])
             u = spring_command(target, r, par[b, GAIN], par[b, NU] * par[b, VMAX])
             cover = par[b, COVER]
         robot_cmd[b, i, 0] = u[0]
@@ -193,7 +189,7 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
             ubar = vec2(0.0, 0.0)
             if acc[b, i, WS] > 0.0:
                 ubar = vec2(acc[b, i, WVX], acc[b, i, WVY]) / acc[b, i, WS]
-            g = guiding_velocity(r, safe, par[b, VGUIDE], par[b, EVAC_R]) - ubar
+            g = guiding_velocity(r, safe, route, route_on, par[b, VGUIDE], par[b, EVAC_R]) - ubar
             if g.dot(g) > 0.0:
                 th = ti.atan2(g[1], g[0])
                 if th < 0.0:
@@ -209,6 +205,8 @@ def _make_herd_kernel(set_arrows: bool):
         human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
         robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
         safe: ti.types.ndarray(ndim=2),  # (S, 2)
+        route: ti.types.ndarray(ndim=3),  # (G, G, 4) geometry.Layout.route
+        route_on: int,  # whether routes bend (walls.route_target)
         par: ti.types.ndarray(ndim=2),  # (B, N_PAR) herd_parameters
         t: float,
         nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
@@ -224,8 +222,9 @@ def _make_herd_kernel(set_arrows: bool):
     ):
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(human_pos.shape[0]):
-            herd_run(human_pos, human_vel, robot_pos, safe, par, t, nav_par, set_arrows, acc, robot_cmd, robot_cover, robot_mode,
-                     robot_target, robot_theta, robot_eta, human_reached, b)
+            herd_run(human_pos, human_vel, robot_pos, safe, route, route_on, par, t, nav_par,
+                     set_arrows, acc, robot_cmd, robot_cover, robot_mode, robot_target,
+                     robot_theta, robot_eta, human_reached, b)
 
     return herd_kernel
 
@@ -236,6 +235,7 @@ _herd_kernels = {True: _make_herd_kernel(True), False: _make_herd_kernel(False)}
 def herd(scenario, ws, t: float, set_arrows: bool) -> None:
     """Launcher: the herding command (and, with set_arrows, the arrows) of every robot at time t."""
     _herd_kernels[bool(set_arrows)](
-        ws.human_pos, ws.human_vel, ws.robot_pos, ws.safe, ws.herd_par, t, ws.nav_par,
+        ws.human_pos, ws.human_vel, ws.robot_pos, ws.safe, ws.route, ws.route_on, ws.herd_par, t,
+        ws.nav_par,
         ws.herd_acc, ws.robot_cmd, ws.robot_cover, ws.robot_mode, ws.robot_target,
         ws.robot_theta, ws.robot_eta, ws.human_reached)

@@ -13,8 +13,9 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from .fields import FAR, exp_neg, soa_row
-from .obstacles import HALF, g2_force, obstacle_center
+from .obstacles import HALF, g2_force, g2_from, obstacle_center
 from .robots import navigation_force_e, robot_arrows
+from .walls import edge, nearest_on_segment
 
 
 vec2 = ti.math.vec2
@@ -162,6 +163,8 @@ def _make_accel_kernel(one_exp: bool):
         pair_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's pair coefficients (pair_rows)
         human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (human_rows)
         obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacles.obstacle_rows: half side read
+        walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges (kernels/walls.py)
+        g2_first: int,  # G2 acts from edges [g2_first, E): the static obstacles' sides
         nav_on: int,
         nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
         # outputs
@@ -176,6 +179,7 @@ def _make_accel_kernel(one_exp: bool):
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
         Np = human_x.shape[0] // B
+        E = walls.shape[0]
         ti.loop_config(serialize=rt.SERIAL_SMALL)
         for b, l in ti.ndrange(B, obs_center0.shape[1]):
             c = obstacle_center(obs_center0, obs_dir, obs_par, t, b, l)
@@ -201,6 +205,25 @@ def _make_accel_kernel(one_exp: bool):
                     a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]),
                                   obs_par[b, HALF], human_par[b, 3], human_par[b, 4],
                                   human_par[b, 5])
+                # [S-7] the static obstacles, each seen at its nearest point (the nearest over
+                # its ring's edges, which are consecutive rows of the table)
+                ring = -1.0
+                near = x
+                d2 = 0.0
+                for e in range(g2_first, E):
+                    if walls[e, 4] != ring:
+                        if ring >= 0.0:
+                            a += g2_from(x, near, human_par[b, 3], human_par[b, 4],
+                                         human_par[b, 5])
+                        ring = walls[e, 4]
+                        d2 = 1e30
+                    w0, w1 = edge(walls, e)
+                    q = nearest_on_segment(x, w0, w1)
+                    if (x - q).dot(x - q) < d2:
+                        d2 = (x - q).dot(x - q)
+                        near = q
+                if ring >= 0.0:
+                    a += g2_from(x, near, human_par[b, 3], human_par[b, 4], human_par[b, 5])
                 if nav_on != 0:
                     a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1],
                                             nav_par[b, 0], nav_par[b, 1], nav_par[b, 2])
@@ -242,7 +265,8 @@ def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
     n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
     _accel_kernels[scenario.human.one_exponential][0](
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center0, ws.obs_dir,
-        n_g2, t, scenario.dt, ws.pair_par, ws.human_par, ws.obs_par, int(nav_on), ws.nav_par,
+        n_g2, t, scenario.dt, ws.pair_par, ws.human_par, ws.obs_par, ws.walls, ws.g2_first,
+        int(nav_on), ws.nav_par,
         ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, ws.robot_e, ws.obs_center, ws.obs_next,
         ws.human_acc)
 

@@ -1,9 +1,9 @@
-"""Obstacles: moving squares, the repulsive force G2 and the safeguard (SPEC §3)."""
+"""Obstacles: moving squares and the repulsive force G2 (SPEC §3); kernels/integrate.py keeps
+moves out of them."""
 import taichi as ti
 
 from .. import runtime as rt
 from .launch import kernel
-from .fields import _f64
 
 
 vec2 = ti.math.vec2
@@ -11,32 +11,6 @@ vec2 = ti.math.vec2
 # columns of the per-run obstacle rows obs_par (B, N_OBS_PAR), filled by obstacle_rows()
 AMPLITUDE, OMEGA, HALF, SUBSTEPS = range(4)
 N_OBS_PAR = 4
-
-
-@ti.func
-def next_float(x, up: ti.template()):
-    """The neighbouring float of x > 0 towards +inf (up) or 0, by its bit pattern."""
-    if ti.static(_f64()):
-        bits = ti.bit_cast(x, ti.i64)
-        bits += 1 if ti.static(up) else -1
-        x = ti.bit_cast(bits, ti.f64)
-    else:
-        bits = ti.bit_cast(x, ti.i32)
-        bits += 1 if ti.static(up) else -1
-        x = ti.bit_cast(bits, ti.f32)
-    return x
-
-
-@ti.func
-def face_outside(c, half, up: ti.template()):
-    """The face coordinate c ± half, stepped outward by ulps until |face - c| >= half: with
-    rounding, c + half may still test as inside. Two extra ulps keep that true under fast-math's
-    reassociation of the test. (Squares lie inside Ω, so face > 0.)"""
-    f = c + half if ti.static(up) else c - half
-    f = next_float(next_float(f, up), up)
-    while ti.abs(f - c) < half:
-        f = next_float(f, up)
-    return f
 
 
 @ti.func
@@ -49,7 +23,12 @@ def nearest_point_on_square(p, c, half):
 def g2_force(p, c, half, strength, rng, floor):
     """[S-7] G2 = strength (x - s)/d³ for d <= range, d floored; s nearest point (G2 in Simulation
     study, Static obstacle)."""
-    s = nearest_point_on_square(p, c, half)
+    return g2_from(p, nearest_point_on_square(p, c, half), strength, rng, floor)
+
+
+@ti.func
+def g2_from(p, s, strength, rng, floor):
+    """[S-7] G2 of one obstacle whose nearest point to p is s."""
     d_vec = p - s
     d = d_vec.norm()
     f = vec2(0.0, 0.0)
@@ -57,37 +36,6 @@ def g2_force(p, c, half, strength, rng, floor):
         df = ti.max(d, floor)
         f = strength * d_vec / (df * df * df)
     return f
-
-
-@ti.func
-def push_out_of_square(p, v, c, half):
-    """[S-8] not in the paper: a point strictly inside the square is put on the nearest face and its
-    inward normal velocity reversed. Returns (p, v, 1 if it was inside else 0)."""
-    hit = 0
-    if ti.abs(p[0] - c[0]) < half and ti.abs(p[1] - c[1]) < half:
-        hit = 1
-        left = p[0] - (c[0] - half)
-        right = (c[0] + half) - p[0]
-        bottom = p[1] - (c[1] - half)
-        top = (c[1] + half) - p[1]
-        m = ti.min(ti.min(left, right), ti.min(bottom, top))
-        if m == left:
-            p[0] = face_outside(c[0], half, False)
-            if v[0] > 0:
-                v[0] = -v[0]
-        elif m == right:
-            p[0] = face_outside(c[0], half, True)
-            if v[0] < 0:
-                v[0] = -v[0]
-        elif m == bottom:
-            p[1] = face_outside(c[1], half, False)
-            if v[1] > 0:
-                v[1] = -v[1]
-        else:
-            p[1] = face_outside(c[1], half, True)
-            if v[1] < 0:
-                v[1] = -v[1]
-    return p, v, hit
 
 
 @ti.func

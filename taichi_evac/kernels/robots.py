@@ -4,6 +4,7 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from .obstacles import HALF, nearest_point_on_square
+from .walls import edge, nearest_on_segment
 
 
 vec2 = ti.math.vec2
@@ -63,7 +64,7 @@ def coverage_repulsion(d_vec, gain, floor):
 
 @ti.func
 def robot_accel_at(robot_pos: ti.template(), robot_vel: ti.template(), obs_center: ti.template(),
-                   n_obs, obs_par: ti.template(), robot_par: ti.template(),
+                   n_obs, obs_par: ti.template(), walls: ti.template(), robot_par: ti.template(),
                    robot_cmd: ti.template(), robot_cover: ti.template(),
                    robot_acc: ti.template(), b, i):
     """robot_acc[b, i]: robot i of run b at time t (eq:position controller, [S-12])."""
@@ -79,11 +80,11 @@ def robot_accel_at(robot_pos: ti.template(), robot_vel: ti.template(), obs_cente
     for l in range(n_obs):
         s = nearest_point_on_square(r, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half)
         f += coverage_repulsion(r - s, k_o, floor)
-    # the four walls, seen at their nearest points [S-12]
-    f += coverage_repulsion(r - vec2(0.0, r[1]), k_o, floor)
-    f += coverage_repulsion(r - vec2(1.0, r[1]), k_o, floor)
-    f += coverage_repulsion(r - vec2(r[0], 0.0), k_o, floor)
-    f += coverage_repulsion(r - vec2(r[0], 1.0), k_o, floor)
+    # every edge of the walkable area (the unit square's four walls), seen at its nearest point
+    # [S-12]
+    for e in range(walls.shape[0]):
+        a, b_ = edge(walls, e)
+        f += coverage_repulsion(r - nearest_on_segment(r, a, b_), k_o, floor)
     v = vec2(robot_vel[b, i, 0], robot_vel[b, i, 1])
     # eq:position controller; a position law of the controller adds its command u_i and may
     # weigh the coverage term (not in the paper): τ = (c_i f_i + u_i - ν ṙ_i)/m
@@ -100,6 +101,7 @@ def robot_accel_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     n_obs: int,
     obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
+    walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges
     robot_par: ti.types.ndarray(ndim=2),  # (B, 5) each run's k_r, k_o, ν, m, floor (robot_rows)
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
     robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion (1: the paper's)
@@ -108,16 +110,15 @@ def robot_accel_kernel(
 ):
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(robot_pos.shape[0], robot_pos.shape[1]):
-        robot_accel_at(robot_pos, robot_vel, obs_center, n_obs, obs_par, robot_par, robot_cmd,
-                       robot_cover, robot_acc, b, i)
+        robot_accel_at(robot_pos, robot_vel, obs_center, n_obs, obs_par, walls, robot_par,
+                       robot_cmd, robot_cover, robot_acc, b, i)
 
 
 def robot_accel(scenario, ws) -> None:
     """Launcher: ws.robot_acc at time t (the step itself does this inside
     integrate.move_robots_kernel)."""
     robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles, ws.obs_par,
-                       ws.robot_par,
-                       ws.robot_cmd, ws.robot_cover, ws.robot_acc)
+                       ws.walls, ws.robot_par, ws.robot_cmd, ws.robot_cover, ws.robot_acc)
 
 
 def robot_rows(scenarios):

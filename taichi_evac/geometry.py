@@ -1,0 +1,336 @@
+"""Plans: the walkable area as a polygon with holes, its walls, the safe locations, and the grid
+tables derived from them (the walkable cells, geodesic routes and distances).
+
+A plan is given in its own units (metres, say) as WKT: ``walkable`` is a POLYGON whose holes
+and the extra ``obstacles`` polygons are static obstacles. The model works in units of
+``length_unit``: a plan point X maps to x = (X - origin) / length_unit, origin the lower-left
+corner of the plan's bounding box, and the model's domain is the unit square [0, 1]² (the grid of
+G × G cells covers it; cells whose centre is not walkable are masked). The model's parameters
+(σ_r, the bandwidth h, the evacuation radius, ...) keep their meaning for a room of side 1: with
+``length_unit = 40`` (metres) the paper's σ_r = 0.05 is 2 m. Positions given with a plan (safe
+locations, the robots' start) are in plan units; trajectories and figures are written in plan
+units again. Without a plan the walkable area is the paper's unit square, in model units.
+
+Everything here runs on the host, once per batch (:func:`layout` caches it): NumPy, shapely for
+the polygons, SciPy's Dijkstra for the visibility graph.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import numpy as np
+
+UNIT_SQUARE_WKT = "POLYGON ((0 0, 1 0, 1 1, 0 1, 0 0))"
+#: humans "fit" in an area A when N hexagonally packed discs of this diameter (model units: 0.4 m
+#: when length_unit = 40 m) take no more than A
+HUMAN_DIAMETER = 0.01
+
+
+@dataclass(frozen=True, kw_only=True)
+class Geometry:
+    """The plan of a scenario (the ``[geometry]`` table). The default is the paper's unit square."""
+
+    walkable: str = ""  # WKT POLYGON in plan units, holes allowed; "" = the unit square
+    obstacles: Tuple[str, ...] = ()  # WKT POLYGONs of static obstacles, inside the walkable area
+    length_unit: float = 0.0  # plan length of the model's unit; 0 = the plan's larger extent
+    safe_weights: Tuple[float, ...] = ()  # one weight per safe location (ρ*'s mixture); () = equal
+    robot_start: Optional[Tuple[float, float]] = None  # plan units: the first robot's start [S-11]
+    wall_force: bool = False  # G2 acts from the outer walls too (else from obstacles only)
+    clearance: float = 0.02  # model units: route waypoints sit this far from the corners
+
+    @property
+    def is_plan(self) -> bool:
+        return bool(self.walkable)
+
+
+class PlanError(ValueError):
+    """A plan is not usable; the message is one line that names the key."""
+
+
+def _load(key: str, wkt: str):
+    import shapely
+    from shapely.geometry import Polygon
+
+    try:
+        g = shapely.from_wkt(wkt)
+    except Exception as e:  # shapely raises its own GEOSException
+        raise PlanError(f"{key}: not a WKT POLYGON ({str(e).splitlines()[0][:80]})") from None
+    if not isinstance(g, Polygon) or g.is_empty:
+        raise PlanError(f"{key}: expected a WKT POLYGON, got {g.geom_type}")
+    if not g.is_valid:
+        why = shapely.validation.explain_validity(g)
+        if "Self-intersection" in why or "Ring Self-intersection" in why:
+            raise PlanError(f"{key}: a ring intersects itself ({why})")
+        if "Hole lies outside shell" in why:
+            raise PlanError(f"{key}: a hole lies outside the shell ({why})")
+        raise PlanError(f"{key}: not a valid polygon ({why})")
+    return g
+
+
+class Layout:
+    """A scenario's plan in model units, with its grid tables (G cells a side over [0, 1]²).
+
+    Attributes (float64 unless said):
+      origin (2,), unit      plan = origin + unit * model
+      polygon                the walkable area, obstacles removed (shapely, model units)
+      rings                  [(K, 2)]: the exterior ring first, then the holes (model units)
+      walls (E, 5)           every edge (x0, y0, x1, y1, ring), ring by ring: edges [0, n_shell)
+                             are the outer walls (ring 0), then each hole's
+      g2_first               G2 acts from edges [g2_first, E) (the holes; 0 with wall_force)
+      safe (S, 2), safe_weights (S,)   safe locations (model units) and ρ*'s weights (sum 1)
+      mask (G, G)            1 on walkable cells (centre in the walkable area), else 0
+      routes                 whether shortest walkable paths differ from straight lines
+      distance (S, G, G)     geodesic distance from each cell centre to each safe location
+      route (G, G, 4)        per cell: the next waypoint (x, y) of the shortest path to the
+                             geodesically nearest safe location, the path's length beyond it,
+                             and that safe location's index (a float)
+      robot_corner (2,)      the robots' start array begins at robot_corner + start_origin
+    """
+
+    def __init__(self, geometry: Geometry, safe_locations, grid: int):
+        import shapely
+        from shapely.geometry import Polygon
+        from shapely.geometry.polygon import orient
+
+        self.geometry = geometry
+        key = "geometry.walkable"
+        plan = _load(key, geometry.walkable or UNIT_SQUARE_WKT)
+        obstacles = [_load(f"geometry.obstacles[{k}]", w) for k, w in enumerate(geometry.obstacles)]
+        for k, ob in enumerate(obstacles):
+            if not plan.contains(ob):
+                raise PlanError(f"geometry.obstacles[{k}]: lies outside the walkable area "
+                                "(an obstacle must lie inside geometry.walkable)")
+        x0, y0, x1, y1 = plan.bounds
+        extent = max(x1 - x0, y1 - y0)
+        if geometry.is_plan:
+            unit = float(geometry.length_unit) or extent
+            if not (unit > 0 and math.isfinite(unit)):
+                raise PlanError(f"geometry.length_unit: must be > 0, got {geometry.length_unit!r}")
+            if extent > unit * (1 + 1e-12):
+                raise PlanError(f"geometry.length_unit: must be at least the plan's larger extent "
+                                f"{extent:g} (the model's domain is the unit square), got {unit:g}")
+            self.origin = np.array([x0, y0], float)
+        else:
+            unit, self.origin = 1.0, np.zeros(2)
+        self.unit = float(unit)
+        walk = plan
+        for ob in obstacles:
+            walk = walk.difference(ob)
+        if not isinstance(walk, Polygon):
+            raise PlanError("geometry.obstacles: they cut the walkable area into pieces "
+                            f"({walk.geom_type}); every part must be connected")
+        m = shapely.affinity.affine_transform(
+            walk, [1 / unit, 0, 0, 1 / unit, -self.origin[0] / unit, -self.origin[1] / unit])
+        self.polygon = orient(m, 1.0)  # exterior counter-clockwise, holes clockwise
+        shapely.prepare(self.polygon)
+        self.wkt = shapely.to_wkt(walk, rounding_precision=-1)
+        self.rings = [np.asarray(self.polygon.exterior.coords)[:-1]]
+        self.rings += [np.asarray(r.coords)[:-1] for r in self.polygon.interiors]
+        edges = [np.concatenate([r, np.roll(r, -1, axis=0), np.full((len(r), 1), float(k))], axis=1)
+                 for k, r in enumerate(self.rings)]
+        walls = np.concatenate(edges)
+        keep = np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1]) > 0
+        self.walls = np.ascontiguousarray(walls[keep], dtype=np.float64)
+        self.n_shell = int(np.sum(self.walls[:, 4] == 0))
+        self.g2_first = 0 if geometry.wall_force else self.n_shell
+        self.area = float(self.polygon.area)
+
+        safe = np.asarray(safe_locations, float).reshape(-1, 2)
+        self.safe = (safe - self.origin) / unit
+        for k, p in enumerate(self.safe):
+            if not self.polygon.covers(shapely.Point(p)):
+                raise PlanError(f"safe_locations[{k}]: {tuple(safe[k])} lies outside the walkable "
+                                "area")
+        w = np.asarray(geometry.safe_weights, float)
+        if w.size == 0:
+            w = np.ones(len(safe))
+        if w.shape != (len(safe),) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+            raise PlanError(f"geometry.safe_weights: expected {len(safe)} weights >= 0 with a "
+                            f"positive sum (one per safe location), got {list(geometry.safe_weights)}")
+        self.safe_weights = w / w.sum()
+
+        self.grid = G = int(grid)
+        c = (np.arange(G) + 0.5) / G
+        X, Y = np.meshgrid(c, c, indexing="ij")
+        self.cells = np.stack([X, Y], -1)  # (G, G, 2) centres, [i, k] = (x_i, y_k)
+        self.mask = shapely.intersects_xy(self.polygon, X, Y).astype(np.float64)
+        if not self.mask.any():
+            raise PlanError(f"grid: no cell centre of the {G} x {G} grid lies in the walkable "
+                            "area; raise grid")
+        self.routes = bool(self.polygon.interiors) or not math.isclose(
+            self.polygon.area, self.polygon.convex_hull.area, rel_tol=1e-12, abs_tol=0.0)
+        self._route_tables()
+        rs = geometry.robot_start
+        self.robot_corner = np.zeros(2) if rs is None else None
+        self._robot_start = None if rs is None else (np.asarray(rs, float) - self.origin) / unit
+
+    # -- points -------------------------------------------------------------------------------
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """Mask of points p (P, 2) (model units) inside the walkable area (its boundary excluded)."""
+        import shapely
+
+        p = np.asarray(p, float).reshape(-1, 2)
+        return shapely.contains_xy(self.polygon, p[:, 0], p[:, 1])
+
+    def to_plan(self, p: np.ndarray) -> np.ndarray:
+        """Model units -> plan units (any shape (..., 2))."""
+        return self.origin + self.unit * np.asarray(p, float)
+
+    def robot_origin(self, start_origin: float) -> np.ndarray:
+        """Where the robots' start array [S-11] begins, model units."""
+        if self._robot_start is not None:
+            return self._robot_start.copy()
+        return self.robot_corner + start_origin
+
+    def clear_corner(self, start_origin: float) -> np.ndarray:
+        """The lower-left corner of the box [corner, corner + robot_box]² that the generated
+        squares keep clear of [S-5]: the robots' start area."""
+        return self.robot_origin(start_origin) - start_origin
+
+    def capacity(self) -> int:
+        """How many humans fit: discs of HUMAN_DIAMETER in hexagonal packing."""
+        return int(self.area / (math.sqrt(3) / 2 * HUMAN_DIAMETER ** 2))
+
+    # -- routes -------------------------------------------------------------------------------
+    def _nodes(self) -> np.ndarray:
+        """The visibility graph's corner nodes: every reflex corner of the walkable area, moved
+        `clearance` into it along the bisector (paths then keep clear of the corners)."""
+        import shapely
+
+        cl = float(self.geometry.clearance)
+        out = []
+        for ring in self.rings:
+            prev, nxt = np.roll(ring, 1, axis=0), np.roll(ring, -1, axis=0)
+            e_in, e_out = ring - prev, nxt - ring
+            cross = e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0]
+            for k in np.nonzero(cross < 0)[0]:  # a right turn: the walkable angle exceeds 180°
+                a = prev[k] - ring[k]
+                b = nxt[k] - ring[k]
+                bis = a / np.linalg.norm(a) + b / np.linalg.norm(b)
+                nb = np.linalg.norm(bis)
+                if nb < 1e-12:
+                    continue
+                q = ring[k] - cl * bis / nb  # away from the obstacle's side
+                if self.polygon.covers(shapely.Point(q)):
+                    out.append(q)
+        return np.asarray(out, float).reshape(-1, 2)
+
+    def visible(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """(P, Q) whether the segment p_i q_j lies in the walkable area (its boundary included)."""
+        import shapely
+
+        p = np.asarray(p, float).reshape(-1, 2)
+        q = np.asarray(q, float).reshape(-1, 2)
+        if len(p) == 0 or len(q) == 0:
+            return np.zeros((len(p), len(q)), bool)
+        P = np.broadcast_to(p[:, None, :], (len(p), len(q), 2))
+        Q = np.broadcast_to(q[None, :, :], (len(p), len(q), 2))
+        coords = np.stack([P, Q], axis=2).reshape(-1, 2, 2)
+        lines = shapely.linestrings(coords)
+        return shapely.covers(self.polygon, lines).reshape(len(p), len(q))
+
+    def _route_tables(self) -> None:
+        """distance (S, G, G) and route (G, G, 4), by Dijkstra on the visibility graph of the
+        corner nodes and the safe locations: exact shortest walkable paths (polygonal, through
+        the corner nodes) from every cell's reference point, its centre, or for a cell whose
+        centre is not walkable, the point of the cell nearest its centre that is."""
+        import shapely
+        from scipy.sparse.csgraph import dijkstra
+
+        G, S = self.grid, len(self.safe)
+        pts = self.cells.reshape(-1, 2).copy()
+        off = np.nonzero(self.mask.reshape(-1) == 0)[0]
+        h = 0.5 / G
+        for a in off:
+            cell = shapely.box(*(pts[a] - h), *(pts[a] + h)).intersection(self.polygon)
+            if not cell.is_empty and cell.area > 0:
+                pts[a] = np.asarray(shapely.ops.nearest_points(cell, shapely.Point(pts[a]))[0].coords)[0]
+        self.ref_points = pts.reshape(G, G, 2)
+        if not self.routes:
+            d = np.linalg.norm(pts[None, :, :] - self.safe[:, None, :], axis=-1)  # (S, G²)
+            self.distance = d.reshape(S, G, G)
+            s_best = np.argmin(d, axis=0)
+            route = np.concatenate([self.safe[s_best], np.zeros((G * G, 1)),
+                                    s_best[:, None].astype(float)], axis=1)
+            self.route = route.reshape(G, G, 4)
+            self.nodes = np.zeros((0, 2))
+            return
+        nodes = self._nodes()
+        self.nodes = nodes
+        V = len(nodes)
+        allv = np.concatenate([nodes, self.safe])  # graph vertices: corners, then safe locations
+        vis = self.visible(allv, allv)
+        dist = np.linalg.norm(allv[:, None] - allv[None], axis=-1)
+        w = np.where(vis, dist, 0.0)
+        np.fill_diagonal(w, 0.0)
+        # geodesic distance from each safe location to every vertex
+        dv = dijkstra(w, directed=False, indices=np.arange(V, V + S))  # (S, V + S)
+        # from each reference point: through a visible vertex (a corner, or the safe location)
+        vis_p = self.visible(pts, allv)  # (G², V + S)
+        dp = np.linalg.norm(pts[:, None] - allv[None], axis=-1)
+        D = np.full((S, G * G), np.inf)
+        hop = np.zeros((S, G * G), int)
+        for s in range(S):
+            tot = np.where(vis_p, dp + dv[s][None, :], np.inf)
+            # only the first hop of a path: a corner, or this safe location itself
+            tot[:, V:] = np.inf
+            tot[:, V + s] = np.where(vis_p[:, V + s], dp[:, V + s], np.inf)
+            hop[s] = np.argmin(tot, axis=1)
+            D[s] = tot[np.arange(G * G), hop[s]]
+        self.distance = D.reshape(S, G, G)
+        s_best = np.argmin(D, axis=0)
+        h_best = hop[s_best, np.arange(G * G)]
+        wp = allv[h_best]
+        rest = dv[s_best, h_best]
+        unreachable = ~np.isfinite(D[s_best, np.arange(G * G)])
+        wp[unreachable] = self.safe[s_best[unreachable]]
+        rest[unreachable] = 0.0
+        self.route = np.concatenate([wp, rest[:, None], s_best[:, None].astype(float)],
+                                    axis=1).reshape(G, G, 4)
+
+    def route_at(self, p: np.ndarray) -> np.ndarray:
+        """(P, 4) the route table's entry at each point's cell (the kernels' lookup)."""
+        G = self.grid
+        p = np.asarray(p, float).reshape(-1, 2)
+        i = np.clip(np.floor(p * G).astype(int), 0, G - 1)
+        return self.route[i[:, 0], i[:, 1]]
+
+
+def robot_start(n: int, origin, spacing: float) -> np.ndarray:
+    """[S-11] A regular array from `origin` (a number: the point (origin, origin)), ceil(√n)
+    columns, row by row."""
+    cols = int(math.ceil(math.sqrt(n)))
+    idx = np.arange(n)
+    o = np.broadcast_to(np.asarray(origin, float), (2,))
+    return np.stack([o[0] + spacing * (idx % cols), o[1] + spacing * (idx // cols)], axis=1)
+
+
+@functools.lru_cache(maxsize=32)
+def _layout(geometry: Geometry, safe_locations: tuple, grid: int) -> Layout:
+    return Layout(geometry, safe_locations, grid)
+
+
+def layout(scenario) -> Layout:
+    """The Layout of a scenario (cached: the runs of a batch, and batches alike, share it)."""
+    return _layout(scenario.geometry, tuple(map(tuple, scenario.safe_locations)), scenario.grid)
+
+
+def check(scenario) -> Layout:
+    """The scenario's Layout, after the checks that need it: the humans fit in the walkable area
+    and the robots' start array lies in it. One-line :class:`PlanError` s name the key."""
+    lay = layout(scenario)
+    if scenario.humans > lay.capacity():
+        raise PlanError(f"humans: {scenario.humans} humans do not fit in the walkable area "
+                        f"(it holds at most {lay.capacity()} discs of {HUMAN_DIAMETER} model units)")
+    rp = scenario.robot
+    start = lay.robot_origin(rp.start_origin) + robot_start(scenario.robots, 0.0, rp.start_spacing)
+    bad = np.nonzero(~lay.contains(start))[0]
+    if len(bad):
+        p = lay.to_plan(start[bad[0]])
+        raise PlanError(f"robots: robot {bad[0]} of {scenario.robots} would start at "
+                        f"({p[0]:.4g}, {p[1]:.4g}), outside the walkable area (fewer robots, or "
+                        "move geometry.robot_start / robot.start_spacing)")
+    return lay

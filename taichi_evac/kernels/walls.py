@@ -1,0 +1,159 @@
+"""Walls: the edges of the walkable area (its outer walls and the static obstacles' sides), the
+nearest point on them, the check that keeps every move inside, and the routes' lookup
+(geometry.Layout holds the tables; docs/model.md, "Plans and walls").
+
+Static edges are one (E, 5) table (x0, y0, x1, y1, ring) that the runs of a batch share; a ring's
+edges are consecutive rows (ring 0 the outer walls, then the holes). A move from p0
+to p1 is checked against every edge it would cross: the first crossing stops it `WALL_EPS` in
+front of that edge's line, and the velocity's component into the wall is reflected (the
+zero-flux condition eq:BC at the particle scale, elastic like [S-8] and [S-9]). A start point
+inside the walkable area then never leaves it, whatever the forces and dt: the stopped point
+lies on the segment p0 p1 before its first crossing, and the segment from p0 to it is checked
+once more (if rounding put it across another edge, the point stays at p0).
+"""
+import taichi as ti
+
+from .fields import _f64
+
+
+vec2 = ti.math.vec2
+
+# how far in front of an edge's line a stopped move ends (model units): hundreds of ulps of the
+# coordinates in float32, so the next crossing test sees the point on the right side
+WALL_EPS = {False: 1e-5, True: 1e-9}
+# edges count as this much (relative) longer in the crossing test: a move through a corner,
+# within rounding of both edges' ends, is a crossing of both
+EDGE_SLACK = 1e-6
+NO_HIT = 2.0  # crossing parameter meaning "no crossing" (valid ones lie in [0, 1])
+
+
+@ti.func
+def wall_eps():
+    return ti.static(WALL_EPS[_f64()])
+
+
+@ti.func
+def edge(walls: ti.template(), e):
+    return vec2(walls[e, 0], walls[e, 1]), vec2(walls[e, 2], walls[e, 3])
+
+
+@ti.func
+def nearest_on_segment(p, a, b):
+    """The point of the segment [a, b] (a != b) nearest to p."""
+    e = b - a
+    t = ti.math.clamp((p - a).dot(e) / e.dot(e), 0.0, 1.0)
+    return a + t * e
+
+
+@ti.func
+def nearest_wall_point(p, walls: ti.template(), e0, e1):
+    """The nearest point to p on edges [e0, e1) and its distance (distance 1e30 if none)."""
+    best = p
+    d2 = 1e30
+    for e in range(e0, e1):
+        a, b = edge(walls, e)
+        s = nearest_on_segment(p, a, b)
+        q2 = (p - s).dot(p - s)
+        if q2 < d2:
+            d2 = q2
+            best = s
+    return best, ti.sqrt(d2)
+
+
+@ti.func
+def segment_crossing(p0, d, a, b):
+    """The parameter s in [0, 1] at which p0 + s d meets the segment [a, b], or NO_HIT (parallel
+    moves, which cannot cross it, included)."""
+    e = b - a
+    den = d[0] * e[1] - d[1] * e[0]
+    w = a - p0
+    s = NO_HIT
+    if den != 0.0:
+        sn = (w[0] * e[1] - w[1] * e[0]) / den
+        un = (w[0] * d[1] - w[1] * d[0]) / den
+        if sn >= 0.0 and sn <= 1.0 and un >= -EDGE_SLACK and un <= 1.0 + EDGE_SLACK:
+            s = sn
+    return s
+
+
+@ti.func
+def first_crossing(p0, d, walls: ti.template(), E):
+    """The first edge that the move p0 -> p0 + d crosses: (s, e), e = -1 when none."""
+    s_min = NO_HIT
+    hit = -1
+    for e in range(E):
+        a, b = edge(walls, e)
+        s = segment_crossing(p0, d, a, b)
+        if s < s_min:
+            s_min = s
+            hit = e
+    return s_min, hit
+
+
+@ti.func
+def stop_at_walls(p0, p, v, walls: ti.template(), E):
+    """The move p0 -> p, kept inside: returns (p, v, 1 if it was stopped, else 0)."""
+    d = p - p0
+    s, e = first_crossing(p0, d, walls, E)
+    hit = 0
+    if e >= 0:
+        hit = 1
+        a, b = edge(walls, e)
+        t = b - a
+        n = vec2(-t[1], t[0]).normalized()
+        if (p0 - a).dot(n) < 0.0:
+            n = -n  # the normal on p0's side
+        d0 = (p0 - a).dot(n)  # p0's distance from the edge's line
+        dn = -d.dot(n)  # > 0: the move goes toward the line
+        stop = 0.0
+        if dn > 0.0 and d0 > wall_eps():
+            stop = ti.min(s, (d0 - wall_eps()) / dn)
+        p = p0 + stop * d
+        vn = v.dot(n)
+        if vn < 0.0:
+            v = v - 2.0 * vn * n  # reflected
+        s2, e2 = first_crossing(p0, p - p0, walls, E)
+        if e2 >= 0:
+            p = p0
+    return p, v, hit
+
+
+@ti.func
+def inside_walkable(p, walls: ti.template(), E):
+    """Whether p lies in the walkable area: the ray to +x crosses its rings an odd number of times
+    (every ring's edges are in the table, holes included)."""
+    inside = False
+    for e in range(E):
+        a, b = edge(walls, e)
+        if (a[1] > p[1]) != (b[1] > p[1]):
+            x = a[0] + (p[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1])
+            if p[0] < x:
+                inside = not inside
+    return inside
+
+
+@ti.func
+def route_target(x, safe: ti.template(), route: ti.template(), route_on):
+    """Where a robot at x points "toward the safe location": with routes (route_on != 0), the
+    next waypoint w of the shortest walkable path from x's cell (route (G, G, 4):
+    geometry.Layout.route), the path's length |x - w| + rest, and its safe location μ; without,
+    the nearest safe location μ (straight line) as w, |x - μ| and μ."""
+    mu = vec2(safe[0, 0], safe[0, 1])
+    d2 = (x - mu).dot(x - mu)
+    for s in range(1, safe.shape[0]):
+        m = vec2(safe[s, 0], safe[s, 1])
+        e2 = (x - m).dot(x - m)
+        if e2 < d2:
+            d2 = e2
+            mu = m
+    w = mu
+    dist = ti.sqrt(d2)
+    if route_on != 0:
+        G = route.shape[0]
+        i = ti.min(ti.max(ti.cast(ti.floor(x[0] * G), ti.i32), 0), G - 1)
+        k = ti.min(ti.max(ti.cast(ti.floor(x[1] * G), ti.i32), 0), G - 1)
+        w = vec2(route[i, k, 0], route[i, k, 1])
+        dist = (x - w).norm() + route[i, k, 2]
+        si = ti.cast(route[i, k, 3], ti.i32)
+        mu = vec2(safe[si, 0], safe[si, 1])
+    return w, dist, mu
