@@ -11,6 +11,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any, Mapping
 
+from .geometry import Geometry, PlanError
 from .params import (
     ARCHES,
     CONTACTS,
@@ -29,7 +30,13 @@ class ConfigError(ValueError):
 
 _TOP = ("humans", "robots", "setup", "controller", "safe_locations", "evac_radius", "T", "dt",
         "grid", "precision", "arch", "contact")
-SCENARIO_KEYS = _TOP + tuple(FLAT_ALIASES) + tuple(TABLES)
+SCENARIO_KEYS = _TOP + tuple(FLAT_ALIASES) + tuple(TABLES) + ("geometry",)
+#: Keys of the ``[geometry]`` table (the plan, :class:`taichi_evac.geometry.Geometry`); ``file`` is
+#: a file holding the ``walkable`` WKT (read into ``walkable``), relative to the TOML file.
+GEOMETRY_KEYS = ("walkable", "file", "obstacles", "length_unit", "safe_weights", "robot_start",
+                 "wall_force", "clearance")
+#: Tables whose keys a sweep axis or a dotted key may name (``gains.k_eta``, ``geometry.wall_force``).
+NESTED_TABLES = tuple(TABLES) + ("geometry",)
 
 # Per-key constraints for numbers: (kind, lower bound, lower inclusive?)
 _POSITIVE_INT = {"humans", "robots", "grid", "count", "rbf_lattice", "contact_substeps"}
@@ -73,22 +80,108 @@ def _choice(key: str, value: Any, allowed) -> str:
     return value
 
 
-def _safe_locations(value: Any) -> tuple:
+def _safe_locations(value: Any, plan: bool = False) -> tuple:
+    """The safe locations as a tuple of (x, y). Without a plan they must lie in Ω = [0,1]²; with
+    one they are in plan units, and :func:`taichi_evac.geometry.check` checks that they lie in
+    the walkable area."""
     key = "safe_locations"
     if (isinstance(value, (list, tuple)) and len(value) == 2
             and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
         value = [value]  # a single point
+    where = "of the plan (plan units)" if plan else "in [0,1]²"
     if not isinstance(value, (list, tuple)) or len(value) == 0:
-        raise ConfigError(f"{key}: expected a non-empty list of [x, y] points in [0,1]², got {value!r}")
+        raise ConfigError(f"{key}: expected a non-empty list of [x, y] points {where}, got {value!r}")
     out = []
     for p in value:
         if not isinstance(p, (list, tuple)) or len(p) != 2:
             raise ConfigError(f"{key}: each safe location is an [x, y] pair, got {p!r}")
         x, y = (_number(key, c) for c in p)
-        if not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0):
+        if not plan and not (0.0 <= x <= 1.0 and 0.0 <= y <= 1.0):
             raise ConfigError(f"{key}: {[x, y]} lies outside the domain Ω = [0,1]²")
         out.append((x, y))
     return tuple(out)
+
+
+def _wkt_text(key: str, value: Any) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"{key}: expected a WKT POLYGON string, got {value!r}")
+    return " ".join(value.split())  # one line: a WKT file may wrap its rings
+
+
+def _read_plan(key: str, value: Any, root: Path | None) -> str:
+    """The WKT text of the file ``value`` (relative to ``root``, else to the working directory)."""
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"{key}: expected the path of a WKT file, got {value!r}")
+    p = Path(value).expanduser()
+    if root is not None and not p.is_absolute():
+        p = Path(root) / p
+    if not p.is_file():
+        raise ConfigError(f"{key}: no such file {str(p)!r}")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{key}: cannot read {str(p)!r} ({e})") from None
+    lines = [ln.split("#", 1)[0] for ln in text.splitlines()]  # '#' starts a comment
+    wkt = " ".join(" ".join(lines).split())
+    if not wkt:
+        raise ConfigError(f"{key}: {str(p)!r} holds no WKT polygon")
+    return wkt
+
+
+def _geometry(value: Any, base: Geometry, root: Path | None = None) -> Geometry:
+    """The ``[geometry]`` table over ``base``: the keys given replace base's values."""
+    name = "geometry"
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{name}: expected a table of {', '.join(GEOMETRY_KEYS)}")
+    for k in value:
+        if k not in GEOMETRY_KEYS:
+            raise ConfigError(f"{name}.{k}: unknown key; allowed: {', '.join(GEOMETRY_KEYS)}")
+    if "walkable" in value and "file" in value:
+        raise ConfigError(f"{name}.file: give geometry.walkable (the WKT) or geometry.file (a file "
+                          "holding it), not both")
+    kw: dict = {}
+    if "walkable" in value:
+        v = value["walkable"]
+        # "" is the paper's unit square (no plan)
+        kw["walkable"] = "" if v == "" else _wkt_text(f"{name}.walkable", v)
+    if "file" in value:
+        kw["walkable"] = _read_plan(f"{name}.file", value["file"], root)
+    if "obstacles" in value:
+        v = value["obstacles"]
+        if not isinstance(v, (list, tuple)):
+            raise ConfigError(f"{name}.obstacles: expected a list of WKT POLYGON strings, got {v!r}")
+        kw["obstacles"] = tuple(_wkt_text(f"{name}.obstacles[{k}]", w) for k, w in enumerate(v))
+    if "length_unit" in value:
+        v = _number(f"{name}.length_unit", value["length_unit"])
+        if v < 0:
+            raise ConfigError(f"{name}.length_unit: must be > 0 (or 0: the plan's larger extent), "
+                              f"got {value['length_unit']!r}")
+        kw["length_unit"] = v
+    if "safe_weights" in value:
+        v = value["safe_weights"]
+        if not isinstance(v, (list, tuple)):
+            raise ConfigError(f"{name}.safe_weights: expected a list of weights >= 0 (one per safe "
+                              f"location), got {v!r}")
+        w = tuple(_number(f"{name}.safe_weights", x) for x in v)
+        if any(x < 0 for x in w):
+            raise ConfigError(f"{name}.safe_weights: must be >= 0, got {list(v)!r}")
+        kw["safe_weights"] = w
+    if "robot_start" in value:
+        v = value["robot_start"]
+        if not isinstance(v, (list, tuple)) or len(v) != 2:
+            raise ConfigError(f"{name}.robot_start: expected an [x, y] point (plan units), got {v!r}")
+        kw["robot_start"] = tuple(_number(f"{name}.robot_start", x) for x in v)
+    if "wall_force" in value:
+        v = value["wall_force"]
+        if not isinstance(v, bool):
+            raise ConfigError(f"{name}.wall_force: expected true or false, got {v!r}")
+        kw["wall_force"] = v
+    if "clearance" in value:
+        v = _number(f"{name}.clearance", value["clearance"])
+        if v < 0:
+            raise ConfigError(f"{name}.clearance: must be >= 0, got {value['clearance']!r}")
+        kw["clearance"] = v
+    return replace(base, **kw)
 
 
 def _table(name: str, value: Any, base, flat: bool = False):
@@ -109,8 +202,14 @@ def _table(name: str, value: Any, base, flat: bool = False):
     return replace(base, **kw)
 
 
-def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None) -> Scenario:
-    """Build a validated Scenario from flat keys (+ optional nested tables)."""
+def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None,
+                       root: str | Path | None = None) -> Scenario:
+    """Build a validated Scenario from flat keys (+ optional nested tables).
+
+    ``root``: the folder that a relative ``geometry.file`` is read from (default: the working
+    directory; :func:`load_toml` makes the paths of a TOML file absolute). A plan is checked here
+    too (:func:`taichi_evac.geometry.check`), before any kernel runs.
+    """
     from .controllers import available as available_controllers
 
     s = base or Scenario()
@@ -121,6 +220,10 @@ def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None) -> Sc
     for key in d:
         if key not in SCENARIO_KEYS:
             raise ConfigError(f"{key}: unknown key; allowed: {', '.join(SCENARIO_KEYS)}")
+    geometry = _geometry(d["geometry"], s.geometry, root) if "geometry" in d else s.geometry
+    if geometry.is_plan and not s.geometry.is_plan and "safe_locations" not in d:
+        raise ConfigError("safe_locations: a plan (geometry.walkable) needs its safe locations, "
+                          "[x, y] points of the walkable area in plan units")
     # tables first, flat aliases override them
     for name in TABLES:
         if name in d:
@@ -143,36 +246,86 @@ def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None) -> Sc
         elif key == "contact":
             top[key] = _choice(key, v, CONTACTS)
         elif key == "safe_locations":
-            top[key] = _safe_locations(v)
+            top[key] = _safe_locations(v, plan=geometry.is_plan)
         else:
             top[key] = _check_number(key, v, getattr(s, key))
-    out = replace(s, **top, **tables)
+    out = replace(s, **top, **tables, geometry=geometry)
     if out.T < out.dt:
         raise ConfigError(f"T: must be at least dt ({out.dt}), got {out.T}")
     if out.estimator.velocity == "linear" and out.arch != "cpu":
         raise ConfigError("velocity: 'linear' (SciPy Delaunay) runs on arch='cpu' only; use 'kernel'")
+    from .geometry import check
+
+    try:
+        check(out)  # the plan, the safe locations in it, the humans fit, the robots start in it
+    except PlanError as e:
+        raise ConfigError(str(e).splitlines()[0]) from None
     return out
 
 
+def geometry_to_dict(g: Geometry) -> dict:
+    """The ``[geometry]`` table of a Geometry (``walkable`` as WKT text; no ``robot_start`` when
+    it is None: TOML has no null)."""
+    d = {"walkable": g.walkable, "obstacles": list(g.obstacles), "length_unit": g.length_unit,
+         "safe_weights": list(g.safe_weights), "wall_force": g.wall_force,
+         "clearance": g.clearance}
+    if g.robot_start is not None:
+        d["robot_start"] = list(g.robot_start)
+    return d
+
+
 def scenario_to_dict(s: Scenario) -> dict:
-    """Flat, TOML-friendly dict of every value (tables nested)."""
+    """Flat, TOML-friendly dict of every value (tables nested). The ``geometry`` table is there
+    when the scenario's differs from the default (the unit square), so that the dicts, and the
+    hashes of the study's results, of scenarios without a plan are those they always were."""
     d = {k: getattr(s, k) for k in _TOP}
     d["safe_locations"] = [list(p) for p in s.safe_locations]
     for name in TABLES:
         t = getattr(s, name)
         d[name] = {f.name: getattr(t, f.name) for f in fields(t)}
+    if s.geometry != Geometry():
+        d["geometry"] = geometry_to_dict(s.geometry)
+    return d
+
+
+def _resolve_plan_files(d: Any, root: Path) -> Any:
+    """``d`` with every ``geometry.file`` path (a string, or a sweep axis's list of strings) made
+    absolute, relative to ``root``: in ``[geometry]``, ``[base.geometry]``, ``[axes.geometry]``,
+    a dotted ``"geometry.file"`` axis, and the tables of lists (``exclude``, cells) alike."""
+    def path(v):
+        if isinstance(v, str) and v.strip() and not Path(v).expanduser().is_absolute():
+            return str(root / v)
+        return v
+
+    def fix(v):
+        return [path(x) for x in v] if isinstance(v, list) else path(v)
+
+    if isinstance(d, Mapping):
+        out = {}
+        for k, v in d.items():
+            if k == "geometry" and isinstance(v, Mapping) and "file" in v:
+                v = {**v, "file": fix(v["file"])}
+            elif k == "geometry.file":
+                v = fix(v)
+            out[k] = _resolve_plan_files(v, root)
+        return out
+    if isinstance(d, list):
+        return [_resolve_plan_files(v, root) for v in d]
     return d
 
 
 def load_toml(path: str | Path) -> dict:
+    """A TOML file as a dict; a ``geometry.file`` in it is made absolute, relative to the file's
+    folder."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"config: no such file {str(p)!r}")
     try:
         with p.open("rb") as fh:
-            return tomllib.load(fh)
+            d = tomllib.load(fh)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"config: {p} is not valid TOML: {e}") from None
+    return _resolve_plan_files(d, p.resolve().parent)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -19,6 +19,10 @@ run ``k`` of every cell is run index ``k`` of ``simulate(scenario, seed=seed)``,
 random draws (common random numbers: seed ``k`` has the same obstacle layout in "static" and
 "dynamic", the same initial crowd for every robot count).
 
+A plan goes in ``[base.geometry]`` (the ``[geometry]`` table of a scenario file:
+``file = "plans/building.wkt"``, relative to the sweep file, or ``walkable = "POLYGON (...)"``); its
+keys can be axes too (``[axes.geometry]``, ``wall_force = [false, true]``).
+
 ``exclude`` drops the combinations that match every key of one of its tables, e.g.
 ``exclude = [{setup = "none", contact = "stable"}]`` (the contact mode matters only with obstacles).
 
@@ -36,8 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
-from ..config import ConfigError, load_toml, scenario_from_dict, scenario_to_dict
-from ..params import TABLES, Scenario
+from ..config import NESTED_TABLES, ConfigError, load_toml, scenario_from_dict, scenario_to_dict
+from ..params import Scenario
 
 #: Top-level keys of a sweep file.
 SWEEP_KEYS = ("name", "description", "seeds", "seed", "chunk", "snapshots", "base", "axes",
@@ -178,12 +182,13 @@ def _int_key(d: Mapping, key: str, default: Any, minimum: int) -> Any:
 
 
 def _flatten_axes(axes: Any) -> list:
-    """``[axes]`` -> [(key, values)], nested tables (``gains.k_eta``) flattened to dotted keys."""
+    """``[axes]`` -> [(key, values)], nested tables (``gains.k_eta``, ``geometry.wall_force``)
+    flattened to dotted keys."""
     if not isinstance(axes, Mapping):
         raise ConfigError(f"axes: expected a table of lists, got {axes!r}")
     out = []
     for key, values in axes.items():
-        if key in TABLES and isinstance(values, Mapping):
+        if key in NESTED_TABLES and isinstance(values, Mapping):
             for sub, sub_values in values.items():
                 out.append((f"{key}.{sub}", sub_values))
         else:
@@ -210,11 +215,13 @@ def _merge(base: Mapping, assignments: Sequence[tuple]) -> dict:
     return d
 
 
-def _axis_value(scenario: Scenario, key: str) -> Any:
-    """The resolved value of an axis key in a scenario (JSON-friendly)."""
+def _axis_value(scenario: Scenario, key: str, given: Any = None) -> Any:
+    """The resolved value of an axis key in a scenario (JSON-friendly); ``given``, the value as
+    written, for a key that the scenario's dict does not hold (``geometry.file``: the dict holds
+    the WKT it read; a geometry left at its default: the dict has no ``geometry`` table)."""
     if "." in key:
         table, sub = key.split(".", 1)
-        return scenario_to_dict(scenario)[table][sub]
+        return scenario_to_dict(scenario).get(table, {}).get(sub, given)
     v = scenario_to_dict(scenario).get(key, None)
     if v is None:
         v = getattr(scenario, key)
@@ -297,7 +304,7 @@ def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
                 s = scenario_from_dict(_merge(base, [(key, v)]))
             except ConfigError as e:
                 raise ConfigError(f"axes.{key} = {v!r}: {e}") from None
-            r = _axis_value(s, key)
+            r = _axis_value(s, key, v)
             if r in seen:
                 raise ConfigError(f"axes.{key}: value {v!r} appears twice")
             seen.append(r)
@@ -321,7 +328,7 @@ def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
         except ConfigError as e:
             label = ", ".join(f"{k}={_fmt(v)}" for k, v in assignment)
             raise ConfigError(f"cell ({label}): {e}") from None
-        values = tuple((k, _axis_value(scenario, k)) for k in keys)
+        values = tuple((k, _axis_value(scenario, k, v)) for k, v in assignment)
         cells.append(Cell(
             index=i,
             cell_id=f"c{i:0{width}d}",
