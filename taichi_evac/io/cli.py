@@ -20,7 +20,8 @@ TRAJECTORY_SUFFIXES = (".sqlite", ".db")
 def add_run_options(parser) -> None:
     g = parser.add_argument_group("trajectories and animation of one run of the batch")
     g.add_argument("--trajectory", metavar="FILE.sqlite", default=None,
-                   help="write the run's trajectories in JuPedSim's SQLite format (PedPy reads it)")
+                   help="write the run's trajectories in JuPedSim's SQLite format (PedPy reads it), "
+                        "in the plan's units, with the plan's walkable area as WKT")
     g.add_argument("--trajectory-run", metavar="K", type=int, default=None,
                    help="which run of the batch to write and animate, 0 <= K < --runs (default 0)")
     g.add_argument("--every", metavar="K", type=int, default=None,
@@ -103,8 +104,9 @@ class RunOutputs:
         res = run_with_writers(sim, writers)
         frames = sim.scenario.steps // every + 1
         if traj is not None:
+            units = ", lengths in the plan's units" if sim.scenario.geometry.is_plan else ""
             sys.stderr.write(f"taichi-evac run: wrote {traj} ({frames} frames of run {k}, "
-                             f"fps {1 / (sim.scenario.dt * every):g})\n")
+                             f"fps {1 / (sim.scenario.dt * every):g}{units})\n")
         if recorder is not None:
             from .animate import save_animation
 

@@ -10,7 +10,7 @@ The file :class:`SqliteTrajectoryWriter` writes holds the tables of JuPedSim's
 
     trajectory_data(frame INTEGER, id INTEGER, pos_x REAL, pos_y REAL, ori_x REAL, ori_y REAL)
     metadata(key TEXT UNIQUE PRIMARY KEY, value TEXT)   version = 2, fps, xmin, xmax, ymin, ymax
-    geometry(hash INTEGER UNIQUE, wkt TEXT)             walkable area: Ω = [0,1]² less the squares
+    geometry(hash INTEGER UNIQUE, wkt TEXT)             walkable area: the plan less the squares
     frame_data(frame INTEGER, geometry_hash INTEGER)    the geometry of each frame
 
 and, not in JuPedSim's format (readers that do not know them ignore them)::
@@ -18,7 +18,8 @@ and, not in JuPedSim's format (readers that do not know them ignore them)::
     robot_data(frame INTEGER, id INTEGER, pos_x REAL, pos_y REAL, theta REAL)   θ_i in [0, 2π)
     obstacle_data(frame INTEGER, id INTEGER, center_x REAL, center_y REAL, side REAL)
     metadata: dt, every_nth_frame, length_unit, time_unit, time_of_frame, seed, run_index,
-              humans, robots, setup, controller, n_obstacles, scenario (JSON), generator
+              humans, robots, setup, controller, n_obstacles, obstacle_side, scenario (JSON),
+              generator, walkable_wkt, model_unit, origin_x, origin_y
 
 Frame f holds the state at iteration f·K (K = ``every_nth_frame``), i.e. at t = f·K·dt, so
 fps = 1 / (dt·K). Human ids are their index j in ``human_pos[:, j]`` and robot ids their index i
@@ -26,8 +27,15 @@ in ``robot_pos[:, i]`` (both from 0). ori = v_j/‖v_j‖ (the last direction wh
 before the first move). With moving obstacles each frame has its own geometry, as JuPedSim writes
 for a changing geometry; PedPy's walkable-area loader returns the union of them.
 
-Units are the paper's: lengths are fractions of the domain side (PedPy reads them as metres),
-times are the paper's seconds.
+Lengths are in the plan's own units (:meth:`taichi_evac.geometry.Layout.to_plan`): the units of
+``geometry.walkable``'s WKT (metres, say; PedPy reads metres). Without a plan the plan is the paper's
+unit square and lengths are fractions of its side, as the simulator holds them. Positions, the
+squares' centres and side, the bounds and every WKT are in these units; ``walkable_wkt`` is the
+plan's walkable area (static plan obstacles removed, the squares not), ``model_unit`` the plan
+length of one model unit and ``origin_x``, ``origin_y`` the plan point of the model's (0, 0). The
+geometry table's WKT of a frame is ``walkable_wkt`` less that frame's squares (holes where they lie
+inside, else cut out), so ``pedpy.WalkableArea(wkt)`` holds every position of the frame. Times are
+the paper's seconds.
 """
 from __future__ import annotations
 
@@ -114,17 +122,26 @@ def run_with_writers(sim, writers: Sequence[TrajectoryWriter], seconds_from: Opt
 
 
 # -- geometry -------------------------------------------------------------------------------------
-def domain_wkt(centers: np.ndarray, side: float) -> str:
-    """WKT of the walkable area: Ω = [0,1]² with the squares of side `side` at `centers` (L, 2) as
-    holes.
+def domain_wkt(centers: np.ndarray, side: float, walkable: Optional[str] = None) -> str:
+    """WKT of the walkable area less the squares of side `side` at `centers` (L, 2).
 
-    The squares of SPEC [S-5] lie inside Ω and apart from each other, so they are written as holes
-    directly; squares that touch ∂Ω or each other (a user's own obstacle parameters) go through
-    shapely's difference instead, which keeps the polygon valid.
+    ``walkable`` is the area as WKT (a plan's :attr:`~taichi_evac.geometry.Layout.wkt`, in the same
+    units as `centers` and `side`); None is Ω = [0,1]². The squares of SPEC [S-5] lie inside Ω and
+    apart from each other, so on Ω they are written as holes directly; squares that touch ∂Ω or
+    each other (a user's own obstacle parameters), and any square on a plan, go through shapely's
+    difference instead, which keeps the polygon valid.
     """
     centers = np.asarray(centers, dtype=float).reshape(-1, 2)
     h = 0.5 * float(side)
     lo, hi = centers - h, centers + h
+    if walkable is not None:
+        import shapely
+
+        area = shapely.from_wkt(walkable)
+        if not len(centers):
+            return shapely.to_wkt(area, rounding_precision=-1)
+        squares = shapely.union_all([shapely.box(*lo[k], *hi[k]) for k in range(len(centers))])
+        return shapely.to_wkt(area.difference(squares), rounding_precision=-1)
     inside = bool(np.all(lo > 0.0) and np.all(hi < 1.0))
     apart = True
     for a in range(len(centers)):
@@ -186,9 +203,12 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
         return self._every
 
     def begin_writing(self, sim) -> None:
+        from .. import geometry
         from ..config import scenario_to_dict
 
         s = sim.scenario
+        lay = geometry.layout(s)
+        plan = s.geometry.is_plan
         batch = len(sim.run_indices)
         if not 0 <= self._run < batch:
             raise ValueError(f"run: index {self._run} is out of range for a batch of {batch} "
@@ -199,18 +219,23 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
         con.execute("PRAGMA synchronous=OFF")
         con.execute("PRAGMA journal_mode=OFF")
         fps = frame_rate(s.dt, self._every)
+        x0, y0, x1, y1 = plan_bounds(lay)
         meta = {
             "version": DATABASE_VERSION, "fps": fps,
-            "xmin": 0.0, "xmax": 1.0, "ymin": 0.0, "ymax": 1.0,
+            "xmin": x0, "xmax": x1, "ymin": y0, "ymax": y1,
             "dt": s.dt, "every_nth_frame": self._every,
-            "length_unit": "domain side (Omega = [0,1]^2, the paper's units; PedPy reads metres)",
+            "length_unit": ("plan units (those of geometry.walkable's WKT; PedPy reads metres); "
+                            f"one model unit is {lay.unit!r} of them" if plan else
+                            "domain side (Omega = [0,1]^2, the paper's units; PedPy reads metres)"),
             "time_unit": "s (the paper's time unit)",
             "time_of_frame": "t = frame / fps = frame * every_nth_frame * dt",
             "seed": sim.seed, "run_index": int(sim.run_indices[self._run]),
             "humans": s.humans, "robots": s.robots, "setup": s.setup, "controller": s.controller,
-            "n_obstacles": s.n_obstacles, "obstacle_side": s.obstacle.side,
+            "n_obstacles": s.n_obstacles, "obstacle_side": s.obstacle.side * lay.unit,
             "scenario": json.dumps(scenario_to_dict(s)),
             "generator": "taichi-evac",
+            "walkable_wkt": lay.wkt, "model_unit": lay.unit,
+            "origin_x": float(lay.origin[0]), "origin_y": float(lay.origin[1]),
         }
         with con:
             con.execute("CREATE TABLE trajectory_data ("
@@ -233,7 +258,10 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
         self._con = con
         self._ori = np.tile(np.array([1.0, 0.0]), (s.humans, 1))
         self._n_obstacles = s.n_obstacles
-        self._side = float(s.obstacle.side)
+        self._layout = lay
+        self._side = float(s.obstacle.side) * lay.unit  # plan units
+        self._walkable = lay.wkt if plan else None  # None: Ω, written exactly (domain_wkt)
+        self._last_centers: Optional[bytes] = None
 
     def write_iteration_state(self, sim) -> None:
         if self._con is None:
@@ -244,8 +272,9 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
         frame = it // self._every
         k = self._run
         st = sim.state
-        pos = np.asarray(st.human_pos[k], dtype=np.float64)
-        vel = np.asarray(st.human_vel[k], dtype=np.float64)
+        lay = self._layout
+        pos = lay.to_plan(np.asarray(st.human_pos[k], dtype=np.float64))
+        vel = np.asarray(st.human_vel[k], dtype=np.float64)  # its direction only: unit-free
         speed = np.linalg.norm(vel, axis=-1)
         moving = speed > 0
         self._ori[moving] = vel[moving] / speed[moving, None]
@@ -254,22 +283,26 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
         con.executemany("INSERT INTO trajectory_data VALUES(?, ?, ?, ?, ?, ?)",
                         zip([frame] * len(pos), ids.tolist(), pos[:, 0].tolist(),
                             pos[:, 1].tolist(), self._ori[:, 0].tolist(), self._ori[:, 1].tolist()))
-        rpos = np.asarray(st.robot_pos[k], dtype=np.float64)
+        rpos = lay.to_plan(np.asarray(st.robot_pos[k], dtype=np.float64))
         theta = np.asarray(st.robot_theta[k], dtype=np.float64)
         con.executemany("INSERT INTO robot_data VALUES(?, ?, ?, ?, ?)",
                         zip([frame] * len(rpos), range(len(rpos)), rpos[:, 0].tolist(),
                             rpos[:, 1].tolist(), theta.tolist()))
         L = self._n_obstacles
-        centers = (np.asarray(sim.obstacle_centers()[k, :L], dtype=np.float64) if L
-                   else np.zeros((0, 2)))
+        centers = lay.to_plan(np.asarray(sim.obstacle_centers()[k, :L], dtype=np.float64) if L
+                              else np.zeros((0, 2)))
         con.executemany("INSERT INTO obstacle_data VALUES(?, ?, ?, ?, ?)",
                         zip([frame] * L, range(L), centers[:, 0].tolist(), centers[:, 1].tolist(),
                             [self._side] * L))
-        wkt = domain_wkt(centers, self._side)
-        ghash = geometry_hash(wkt)
-        if ghash != self._last_geometry:
-            con.execute("INSERT OR IGNORE INTO geometry(hash, wkt) VALUES(?, ?)", (ghash, wkt))
-            self._last_geometry = ghash
+        key = centers.tobytes()
+        if key != self._last_centers:  # static squares: the geometry is built once
+            wkt = domain_wkt(centers, self._side, self._walkable)
+            ghash = geometry_hash(wkt)
+            if ghash != self._last_geometry:
+                con.execute("INSERT OR IGNORE INTO geometry(hash, wkt) VALUES(?, ?)", (ghash, wkt))
+                self._last_geometry = ghash
+            self._last_centers = key
+        ghash = self._last_geometry
         con.execute("INSERT INTO frame_data VALUES(?, ?)", (frame, ghash))
         self.frames_written += 1
         self._buffered += 1
@@ -293,6 +326,31 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
             self._con = None
         if self._tmp.exists():
             self._tmp.unlink()
+
+
+def plan_bounds(lay) -> tuple:
+    """(xmin, ymin, xmax, ymax) of a :class:`~taichi_evac.geometry.Layout`'s walkable area, plan
+    units."""
+    lo = lay.to_plan(np.asarray(lay.polygon.bounds[:2], float))
+    hi = lay.to_plan(np.asarray(lay.polygon.bounds[2:], float))
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def read_walkable_wkt(path, frame: Optional[int] = None) -> str:
+    """The walkable area stored in a trajectory file, plan units: the geometry of `frame` (the
+    plan less that frame's squares), or with ``frame=None`` the plan's walkable area alone
+    (``walkable_wkt``; files without that key: the first frame's geometry)."""
+    with sqlite3.connect(path) as con:
+        if frame is None:
+            row = con.execute("SELECT value FROM metadata WHERE key = 'walkable_wkt'").fetchone()
+            if row is not None:
+                return row[0]
+            frame = 0
+        row = con.execute("SELECT g.wkt FROM frame_data f JOIN geometry g ON g.hash = "
+                          "f.geometry_hash WHERE f.frame = ?", (int(frame),)).fetchone()
+    if row is None:
+        raise ValueError(f"frame: no geometry stored for frame {frame} in {str(path)!r}")
+    return row[0]
 
 
 def read_metadata(path) -> dict:
