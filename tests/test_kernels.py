@@ -198,24 +198,38 @@ def test_naive_arrows(precision, seed):
         close(d, np.zeros_like(d), precision, scale=10, what=f"seed {seed}")
 
 
+def _move_humans(ws, s, n_obs, dt):
+    """The humans' move kernel; returns its events and violations (B, N)."""
+    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    viol = np.zeros_like(events)
+    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
+                          n_obs, ws.obs_par, ws.walls, dt, events, viol,
+                          np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
+    return events, viol
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 def test_integrate_walls(precision, seed):
+    """Euler, then the walls' crossing check, against the reference; accelerations large enough
+    that many humans would leave the room in one step."""
     sim = _sim(precision)
     _random_state(sim, seed)
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(seed + 50)
-    ws.human_acc[:] = (3 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
+    ws.human_acc[:] = (30 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
     x0, v0 = ws.human_pos.astype(float), ws.human_vel.astype(float)
-    events = np.zeros(ws.human_pos.shape[:2], np.int32)
-    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 0,
-                          ws.obs_par, s.dt, events,
-                          np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
+    events, viol = _move_humans(ws, s, 0, s.dt)
+    ft = dtype_of(precision)
+    stopped = 0
     for b in range(ws.batch):
-        v = v0[b] + s.dt * ws.human_acc[b].astype(float)
-        x = x0[b] + s.dt * v
-        x, v = ref.reflect_walls(x, v)
-        close(ws.human_pos[b], x, precision, what="pos")
-        close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what="vel")
+        v = (v0[b] + s.dt * ws.human_acc[b].astype(float)).astype(ft)
+        x = (x0[b] + s.dt * v).astype(ft)
+        x, v, hit = ref.stop_at_walls(x0[b].astype(ft), x, v, ws.walls.astype(ft))
+        stopped += hit.sum()
+        close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
+        close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
+        assert ((ws.human_pos[b] > 0) & (ws.human_pos[b] < 1)).all()
+    assert stopped > 0 and viol.sum() == 0
 
 
 _CONTROLLERS = ("paper", "paper-nonadaptive", "naive", "none", "herd", "paper-herd")
@@ -252,33 +266,39 @@ def test_whole_step_matches_reference(precision, controller, setup, contact):
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_safeguard_matches_reference(precision, seed):
-    """Points pushed into squares come out on the nearest face, as in the reference."""
-    sim = _sim(precision, setup="static", humans=400)
+def test_squares_stop_moves_as_reference(precision, seed):
+    """Moves that would enter a moving square stop in front of the face they would enter by,
+    carried with the square, as in the reference; none ends inside one."""
+    sim = _sim(precision, setup="dynamic", humans=400)
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(seed)
-    sim.obstacle_centers()
-    ws.obs_next[:] = ws.obs_center
-    # put humans around and inside the squares
+    from taichi_evac.kernels import obstacles as ko
+    t = 3.7
+    ko.obstacle_centers(s, ws, t, ws.obs_center)
+    ko.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
+    half = s.obstacle.side / 2
+    # humans around the squares (outside them) with velocities that carry many inside
     c = ws.obs_center[:, rng.integers(0, 5, 400)]
-    ws.human_pos[:] = (c + rng.uniform(-0.04, 0.04, c.shape)).astype(ws.dtype)
-    ws.human_vel[:] = rng.standard_normal(ws.human_vel.shape).astype(ws.dtype)
+    p = c + rng.uniform(-0.06, 0.06, c.shape)
+    for b in range(ws.batch):
+        inside = ref.inside_squares(p[b], ws.obs_center[b], s.obstacle.side).any(-1)
+        p[b, inside] = ws.obs_center[b, 0] + 2 * s.obstacle.side
+    ws.human_pos[:] = np.clip(p, 0.01, 0.99).astype(ws.dtype)
+    ws.human_vel[:] = (0.3 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
     ws.human_acc[:] = 0
     x0, v0 = ws.human_pos.copy(), ws.human_vel.copy()
-    events = np.zeros(ws.human_pos.shape[:2], np.int32)
-    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_next, 5,
-                          ws.obs_par, 1e-30, events,
-                          np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
+    events, viol = _move_humans(ws, s, 5, s.dt)
     total = 0
     for b in range(ws.batch):
-        x, v = ref.reflect_walls(x0[b] + 1e-30 * v0[b], v0[b])
-        x, v, ev = ref.safeguard(x, v, ws.obs_next[b].astype(x.dtype), s.obstacle.side)
-        assert ev == events[b].sum() and ev > 0
-        total += ev
-        # same face, same reversed component; positions equal up to the ulps of fast-math
-        close(ws.human_pos[b], x, precision, what=f"pos seed {seed}")
-        np.testing.assert_array_equal(ws.human_vel[b], v)
+        x = x0[b] + s.dt * v0[b]
+        x, v, hit = ref.stop_at_squares(x0[b], x, v0[b], ws.obs_center[b], ws.obs_next[b], half)
+        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.walls.astype(x.dtype))
+        assert hit.sum() == events[b].sum() and hit.sum() > 0
+        total += hit.sum()
+        close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
+        close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
         assert not ref.inside_squares(ws.human_pos[b], ws.obs_next[b], s.obstacle.side).any()
+    assert viol.sum() == 0
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -296,7 +316,7 @@ def test_robot_accel_with_command(precision, seed):
         want = ref.robot_accel(ws.robot_pos[b].astype(float), ws.robot_vel[b].astype(float),
                                ws.obs_center[b].astype(float), s.robot, s.obstacle.side,
                                cmd=ws.robot_cmd[b].astype(float),
-                               cover=ws.robot_cover[b].astype(float))
+                               cover=ws.robot_cover[b].astype(float), walls=ws.walls)
         close(ws.robot_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
 
 
@@ -357,7 +377,8 @@ def test_stable_contact_move(precision, seed):
     c = ws.obs_center[:, rng.integers(0, 5, 300)]  # humans around the squares, and far away
     near = c + rng.uniform(-0.07, 0.07, c.shape)
     far = rng.random(c.shape)
-    ws.human_pos[:] = np.where(rng.random(c.shape[:2])[..., None] < 0.7, near, far).astype(ws.dtype)
+    p = np.clip(np.where(rng.random(c.shape[:2])[..., None] < 0.7, near, far), 0.01, 0.99)
+    ws.human_pos[:] = p.astype(ws.dtype)
     for b in range(ws.batch):  # start outside the squares, as the simulator keeps them
         inside = ref.inside_squares(ws.human_pos[b], ws.obs_center[b], s.obstacle.side).any(-1)
         ws.human_pos[b, inside] = ws.obs_center[b, 0] + s.obstacle.side
@@ -365,15 +386,18 @@ def test_stable_contact_move(precision, seed):
     ws.human_acc[:] = (0.05 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
     x0, v0, a0 = ws.human_pos.copy(), ws.human_vel.copy(), ws.human_acc.copy()
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    viol = np.zeros_like(events)
     ki.integrate_humans_stable_kernel(
-        ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_next, 5,
-        t, s.dt, ws.obs_par, ws.human_par, events, np.zeros(ws.batch, ws.dtype),
-        np.zeros(ws.batch, ws.dtype))
+        ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_center,
+        ws.obs_next, 5, ws.walls, t, s.dt, ws.obs_par, ws.human_par, events, viol,
+        np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
+    assert viol.sum() == 0
+    half = s.obstacle.side / 2
     for b in range(ws.batch):
         st = {k: getattr(ws, k)[b].astype(x0.dtype) for k in ("obs_center0", "obs_dir")}
         x, v = ref.stable_contact(x0[b], v0[b], a0[b], st, t, s)
-        x, v = ref.reflect_walls(x, v)
-        x, v, ev = ref.safeguard(x, v, ws.obs_next[b].astype(x.dtype), s.obstacle.side)
+        x, v, _ = ref.stop_at_squares(x0[b], x, v, ws.obs_center[b], ws.obs_next[b], half)
+        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.walls.astype(x.dtype))
         # the sub-steps accumulate rounding near the stiff squares: a few more ulps in f32
         close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
         close(ws.human_vel[b], v, precision, scale=10 * np.abs(v).max(), what=f"vel seed {seed}")

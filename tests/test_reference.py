@@ -300,17 +300,39 @@ def test_paper_direction_Fd_uses_new_w():
 
 
 # ----------------------------------------------------------------------------- integration
-def test_reflect_walls_and_safeguard_units():
-    p, v = ref.reflect_walls(np.array([[-0.1, 1.2], [0.5, 0.5]]), np.array([[-1.0, 2.0], [0.3, 0.4]]))
-    np.testing.assert_allclose(p, [[0.1, 0.8], [0.5, 0.5]])
-    np.testing.assert_allclose(v, [[1.0, -2.0], [0.3, 0.4]])
-    c = np.array([[0.5, 0.5]])
-    pos = np.array([[0.48, 0.51], [0.51, 0.52], [0.7, 0.7]])
-    vel = np.array([[0.2, 0.1], [-0.1, -0.3], [1.0, 1.0]])
-    p2, v2, ev = ref.safeguard(pos, vel, c, 0.05)
-    assert ev == 2
-    np.testing.assert_allclose(p2, [[0.475, 0.51], [0.51, 0.525], [0.7, 0.7]])
-    np.testing.assert_allclose(v2, [[-0.2, 0.1], [-0.1, 0.3], [1.0, 1.0]])
+UNIT_WALLS = np.array([[0, 0, 1, 0, 0], [1, 0, 1, 1, 0], [1, 1, 0, 1, 0], [0, 1, 0, 0, 0]], float)
+
+
+def test_stop_at_walls_units():
+    """A move across a wall stops WALL_EPS in front of it, its normal velocity reflected; a move
+    inside is left alone."""
+    p0 = np.array([[0.1, 0.5], [0.5, 0.5], [0.9, 0.9]])
+    p1 = np.array([[-0.3, 0.5], [0.6, 0.55], [1.3, 1.1]])
+    v = np.array([[-4.0, 0.0], [1.0, 0.5], [4.0, 2.0]])
+    p, v2, hit = ref.stop_at_walls(p0, p1, v, UNIT_WALLS)
+    np.testing.assert_array_equal(hit, [True, False, True])
+    np.testing.assert_allclose(p[0], [1e-9, 0.5], atol=1e-15)
+    np.testing.assert_allclose(v2[0], [4.0, 0.0])
+    np.testing.assert_array_equal(p[1], p1[1])
+    # the third crosses x = 1 first (at s = 1/4), before y = 1 (at s = 1/2)
+    np.testing.assert_allclose(p[2], [1 - 1e-9, 0.9 + 0.05], atol=1e-8)
+    np.testing.assert_allclose(v2[2], [-4.0, 2.0])
+    assert ref.inside_walkable(p, UNIT_WALLS).all()
+
+
+def test_stop_at_squares_units():
+    """A move into a square stops in front of the face it enters by, carried with the square."""
+    c0 = np.array([[0.5, 0.5]])
+    c1 = np.array([[0.52, 0.5]])  # the square moves right by 0.02 in the step
+    p0 = np.array([[0.44, 0.5], [0.7, 0.7]])
+    p1 = np.array([[0.50, 0.5], [0.71, 0.71]])
+    v = np.array([[0.6, 0.0], [0.1, 0.1]])
+    p, v2, hit = ref.stop_at_squares(p0, p1, v, c0, c1, 0.025)
+    np.testing.assert_array_equal(hit, [True, False])
+    # in the square's frame the human goes from -0.06 to -0.02 and meets the face at -0.025
+    np.testing.assert_allclose(p[0], [0.52 - 0.025 - 1e-9, 0.5], atol=1e-12)
+    np.testing.assert_allclose(v2[0], [-0.6, 0.0])
+    np.testing.assert_array_equal(p[1], p1[1])
 
 
 def test_walls_confine_short_run():

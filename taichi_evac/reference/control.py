@@ -10,10 +10,12 @@ import math
 
 import numpy as np
 
+from ..geometry import layout
 from ..params import Scenario
 from .fields import (conv_gradU, convective, grid_gradient, grid_points, integrate,
                      rbf_basis)
 from .model import kbar, kbar_grad
+from .walls import route_target
 
 
 def paper_direction(rho, u, rho_star, robot_pos, robot_theta, robot_vel, w_hat,
@@ -94,10 +96,16 @@ def paper_direction(rho, u, rho_star, robot_pos, robot_theta, robot_vel, w_hat,
                 active=active, rho_tilde=rho_tilde, u_tilde=u_tilde)
 
 
-def naive_theta(robot_pos, safe_locations) -> np.ndarray:
+def naive_theta(robot_pos, safe_locations, route=None) -> np.ndarray:
     """Not in the paper (SPEC §9 "naive"): θ_i = atan2(μ - r_i) toward the nearest safe
-    location μ, wrapped to [0, 2π).  (n, 2) -> (n,)."""
+    location μ, wrapped to [0, 2π); with a route table (G, G, 4) (a plan whose paths bend,
+    geometry.Layout.route), toward the next waypoint of the shortest walkable path instead.
+    (n, 2) -> (n,)."""
     r = np.asarray(robot_pos)
+    if route is not None:
+        w, _, _ = route_target(r, safe_locations, route, True)
+        v = w - r
+        return wrap_angle(np.arctan2(v[:, 1], v[:, 0]))
     mus = np.asarray(safe_locations, dtype=r.dtype).reshape(-1, 2)
     d = mus[None, :, :] - r[:, None, :]  # (n, S, 2)
     nearest = np.argmin(np.sum(d * d, axis=-1), axis=1)
@@ -129,13 +137,12 @@ def herd_command(human_pos, human_vel, robot_pos, robot_theta, t: float, scenari
     r = np.asarray(robot_pos, ft)
     th = np.array(robot_theta, dtype=ft)
     h, rp = scenario.herd, scenario.robot
-    mus = np.asarray(scenario.safe_locations, ft).reshape(-1, 2)
+    lay = layout(scenario)
+    mus = lay.safe.astype(ft)
     n = len(r)
 
-    def nearest_safe(p):  # (P, 2) -> μ (P, 2), |p - μ| (P,); ties: the first
-        d2 = np.sum((p[:, None, :] - mus[None]) ** 2, axis=-1)
-        k = np.argmin(d2, axis=1)
-        return mus[k], np.sqrt(d2[np.arange(len(p)), k])
+    def toward(p):  # (P, 2) -> the route's waypoint w, the path's length, its safe location μ
+        return route_target(p, mus, lay.route, lay.routes)
 
     diff = x[:, None, :] - r[None, :, :]  # (N, n, 2)
     d2 = np.sum(diff * diff, axis=-1)
@@ -143,7 +150,7 @@ def herd_command(human_pos, human_vel, robot_pos, robot_theta, t: float, scenari
     w = kbar(diff, rp)  # (N, n): the humans each robot's arrow reaches
     W = w.sum(axis=0)
     ubar = np.where(W[:, None] > 0, (w.T @ v) / np.where(W > 0, W, 1)[:, None], 0).astype(ft)
-    _, dmu = nearest_safe(x)
+    _, dmu, _ = toward(x)
     if k > 0:
         owner = np.argmin(d2[:, :k], axis=1)  # the nearest herder (its Voronoi cell); ties: first
         own_d2 = d2[np.arange(len(x)), owner]
@@ -162,7 +169,8 @@ def herd_command(human_pos, human_vel, robot_pos, robot_theta, t: float, scenari
             members = np.nonzero(stray & (owner == i))[0]
             if len(members) < max(h.min_group * scenario.humans, 1.0):
                 mode[i] = 3  # hold: the rim of the nearest safe disc, on the robot's side
-                mu, d = nearest_safe(r[i:i + 1])
+                _, _, mu = toward(r[i:i + 1])
+                d = np.sqrt(np.sum((r[i:i + 1] - mu) ** 2, axis=-1))
                 radius = h.hold_fraction * scenario.evac_radius
                 away = (r[i] - mu[0]) / d[0] if d[0] > 0 else np.array([1.0, 0.0], ft)
                 target[i] = mu[0] + radius * away
@@ -174,18 +182,20 @@ def herd_command(human_pos, human_vel, robot_pos, robot_theta, t: float, scenari
                     mode[i], p, dist = 2, c, h.delta + 2 * rms
                 else:  # collect: behind the member farthest from its safe location
                     mode[i], p, dist = 1, g[np.argmax(dmu[members])], h.delta
-                mu, d = nearest_safe(p[None])
-                target[i] = p + dist * (p - mu[0]) / d[0] if d[0] > 0 else p
+                w, _, _ = toward(p[None])
+                dw = np.sqrt(np.sum((p - w[0]) ** 2))
+                target[i] = p + dist * (p - w[0]) / dw if dw > 0 else p
             u = h.gain * (target[i] - r[i])
             cap = rp.nu * h.max_speed
             nu_ = np.sqrt(u @ u)
             cmd[i] = u * (cap / nu_) if nu_ > cap else u
     if set_arrows:
-        mu, d = nearest_safe(r)
+        w, d, _ = toward(r)
+        dw = np.sqrt(np.sum((w - r) ** 2, axis=-1)) if lay.routes else d
         v_guide = h.guide_speed + h.guide_friction * scenario.human.friction
-        scale = np.where(d > 0, v_guide * np.minimum(1.0, d / scenario.evac_radius)
-                         / np.where(d > 0, d, 1), 0)
-        gvec = scale[:, None] * (mu - r) - ubar  # guiding velocity minus what the humans do
+        scale = np.where(dw > 0, v_guide * np.minimum(1.0, d / scenario.evac_radius)
+                         / np.where(dw > 0, dw, 1), 0)
+        gvec = scale[:, None] * (w - r) - ubar  # guiding velocity minus what the humans do
         turn = np.sum(gvec * gvec, axis=-1) > 0
         th = np.where(turn, wrap_angle(np.arctan2(gvec[:, 1], gvec[:, 0])), th).astype(ft)
     return dict(cmd=cmd, cover=cover, mode=mode, target=target, theta=th,
@@ -220,7 +230,9 @@ class RefNone(RefController):
 class RefNaive(RefController):
     def update(self, obs):
         out = super().update(obs)
-        out["theta"] = naive_theta(obs["robot_pos"], self.scenario.safe_locations).astype(
+        lay = layout(self.scenario)
+        out["theta"] = naive_theta(obs["robot_pos"], lay.safe,
+                                   lay.route if lay.routes else None).astype(
             obs["robot_theta"].dtype)
         return out
 

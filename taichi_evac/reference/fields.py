@@ -40,13 +40,16 @@ def _gauss_1d(c: np.ndarray, x: np.ndarray, h: float) -> np.ndarray:
     return np.exp(-(d * d) / (2 * h * h))
 
 
-def kde(human_pos: np.ndarray, human_vel: np.ndarray, G: int, h: float, eps: float):
+def kde(human_pos: np.ndarray, human_vel: np.ndarray, G: int, h: float, eps: float,
+        mask: np.ndarray | None = None):
     """Density and Nadaraya-Watson velocity on the grid.
 
     ρ(x_a) = 1/(N h²) Σ_j H((x_a - x_j)/h), H(z) = exp(-|z|²/2)/(2π) (eq:KDE), not renormalised
     [S-14]; m(x_a) = 1/(N h²) Σ_j H(·) v_j and u = m/(ρ + ε) [S-15].
     The Gaussian is separable, H = (1/2π) e^{-dx²/2h²} e^{-dy²/2h²}: the sums over j are matrix
     products of the 1-D factors (exact, not an approximation).
+    With a walkable-cell mask (G, G) (a plan), each human's kernel is scaled to mass 1 on the
+    walkable cells, M_j = Σ_{a walkable} H_j(x_a) Δx² / h², and ρ, m are 0 off them.
     (N, 2), (N, 2) -> rho (G, G), u (G, G, 2).
     """
     x = np.asarray(human_pos)
@@ -56,8 +59,15 @@ def kde(human_pos: np.ndarray, human_vel: np.ndarray, G: int, h: float, eps: flo
     Ex = _gauss_1d(c, x[:, 0], h)  # (G, N) factor in x, first grid index
     Ey = _gauss_1d(c, x[:, 1], h)  # (G, N) factor in y, second grid index
     norm = 1.0 / (N * h * h * 2 * math.pi)  # 1/(N h²) · 1/(2π)
+    if mask is not None:
+        mk = np.asarray(mask, x.dtype)
+        M = np.einsum("ij,ik,jk->j", Ex, mk, Ey) * ((1.0 / G) ** 2 / (2 * math.pi * h * h))
+        Ex = Ex / np.where(M > 0, M, 1)[None, :]
     rho = norm * (Ex @ Ey.T)  # eq:KDE  [S-14]
     m = np.stack([norm * ((Ex * v[:, 0]) @ Ey.T), norm * ((Ex * v[:, 1]) @ Ey.T)], axis=-1)
+    if mask is not None:
+        rho = rho * mk
+        m = m * mk[..., None]
     u = m / (rho + eps)[..., None]  # [S-15] Nadaraya-Watson
     return rho, u
 

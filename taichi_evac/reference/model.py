@@ -88,53 +88,6 @@ def inside_squares(points: np.ndarray, centers: np.ndarray, side: float) -> np.n
     return np.all(np.abs(p[:, None, :] - c[None, :, :]) < side / 2, axis=-1)
 
 
-def safeguard(pos: np.ndarray, vel: np.ndarray, centers: np.ndarray, side: float):
-    """[S-8] not in the paper: an agent strictly inside a square is put on the square's nearest
-    face, and its velocity component along that face's outward normal is reversed if it points
-    inward.  Returns (pos, vel, events) with new arrays; events = number of agents moved."""
-    pos = np.array(pos, copy=True)
-    vel = np.array(vel, copy=True)
-    events = 0
-    half = side / 2
-    c = np.asarray(centers, dtype=pos.dtype)
-    for l in range(len(c)):  # squares are apart by `gap` [S-5]: one move cannot enter another
-        inside = np.all(np.abs(pos - c[l]) < half, axis=-1)
-        for j in np.nonzero(inside)[0]:
-            x, y = pos[j]
-            # distance to the faces: left, right, bottom, top (ties: first in this order)
-            dist = [x - (c[l, 0] - half), (c[l, 0] + half) - x,
-                    y - (c[l, 1] - half), (c[l, 1] + half) - y]
-            f = int(np.argmin(dist))
-            axis = f // 2
-            outward = -1.0 if f % 2 == 0 else 1.0  # outward normal component along `axis`
-            face = pos.dtype.type(c[l, axis] + outward * half)
-            # c ± half may round so that |p - c| < half still holds: step outward by ulps
-            # until the point is on the face as the strict-inside test sees it
-            while abs(face - c[l, axis]) < half:
-                face = np.nextafter(face, pos.dtype.type(outward * np.inf))
-            pos[j, axis] = face
-            if vel[j, axis] * outward < 0:  # points inward -> reverse the normal component
-                vel[j, axis] = -vel[j, axis]
-            events += 1
-    return pos, vel, events
-
-
-def reflect_walls(pos: np.ndarray, vel: np.ndarray):
-    """[S-9] Fold positions back into [0, 1]² and reverse the velocity component that crossed,
-    x and y separately (the zero-flux condition eq:BC realised microscopically)."""
-    pos = np.array(pos, copy=True)
-    vel = np.array(vel, copy=True)
-    for a in range(2):
-        lo = pos[:, a] < 0
-        pos[lo, a] = -pos[lo, a]
-        hi = pos[:, a] > 1
-        pos[hi, a] = 2 - pos[hi, a]
-        vel[lo | hi, a] = -vel[lo | hi, a]
-    # only a step longer than the domain could still be outside: keep it in Ω (not in the SPEC)
-    np.clip(pos, 0, 1, out=pos)
-    return pos, vel
-
-
 # ----------------------------------------------------------------------------- robots
 def kbar(xi: np.ndarray, rp: RobotParams) -> np.ndarray:
     """K̄(ξ) = a exp(-|ξ|²/w) for |ξ| < radius, else 0 (eq:human-robot force, SPEC §6).
@@ -164,11 +117,13 @@ def navigation_force(points: np.ndarray, robot_pos: np.ndarray, robot_theta: np.
 
 
 def robot_accel(robot_pos: np.ndarray, robot_vel: np.ndarray, centers: np.ndarray,
-                rp: RobotParams, side: float, cmd=None, cover=None) -> np.ndarray:
+                rp: RobotParams, side: float, cmd=None, cover=None, walls=None) -> np.ndarray:
     """τ_i = (f_i - ν ṙ_i)/m_i (eq:position controller), with
     f_i = k_r Σ_{k≠i} (r_i - r_k)/|r_i - r_k|³ + k_o Σ_l (r_i - s_l)/|r_i - s_l|³, the obstacles
-    being every square (nearest point [S-6]) and the four walls (nearest wall point); every
-    distance, robot-robot too, floored at `distance_floor` [S-12].  (n,2),(n,2),(L,2) -> (n,2).
+    being every square (nearest point [S-6]) and every edge of the walkable area (walls (E, 5),
+    geometry.Layout.walls; the unit square's four walls by default), each at its nearest point;
+    every distance, robot-robot too, floored at `distance_floor` [S-12].
+    (n,2),(n,2),(L,2) -> (n,2).
     A controller's position law (not in the paper) adds cmd (n, 2) and weighs f by cover (n,):
     τ_i = (c_i f_i + u_i - ν ṙ_i)/m."""
     r = np.asarray(robot_pos)
@@ -181,13 +136,13 @@ def robot_accel(robot_pos: np.ndarray, robot_vel: np.ndarray, centers: np.ndarra
 
     # robot-robot: the diagonal is ξ = 0, so it contributes 0 even with the floor
     f = rp.k_r * repel(r[:, None, :] - r[None, :, :]).sum(axis=1)  # eq:position controller
-    # walls x=0, x=1, y=0, y=1: nearest points (0, y), (1, y), (x, 0), (x, 1)
-    zero, one = np.zeros_like(r[:, 0]), np.ones_like(r[:, 0])
-    walls = np.stack([np.stack([zero, r[:, 1]], -1), np.stack([one, r[:, 1]], -1),
-                      np.stack([r[:, 0], zero], -1), np.stack([r[:, 0], one], -1)], axis=1)
-    s = walls
+    from .walls import nearest_on_segments
+
+    if walls is None:  # the unit square's four walls
+        walls = np.array([[0, 0, 1, 0, 0], [1, 0, 1, 1, 0], [1, 1, 0, 1, 0], [0, 1, 0, 0, 0]], float)
+    s = nearest_on_segments(r, walls)  # [S-12]
     if len(centers):
-        s = np.concatenate([nearest_points(r, centers, side), walls], axis=1)  # [S-6], [S-12]
+        s = np.concatenate([nearest_points(r, centers, side), s], axis=1)  # [S-6], [S-12]
     f = f + rp.k_o * repel(r[:, None, :] - s).sum(axis=1)  # eq:position controller
     if cover is not None:
         f = np.asarray(cover, r.dtype)[:, None] * f

@@ -1,8 +1,8 @@
 """Plain NumPy reference of one iteration and of one run (SPEC §8 order, §10 outputs).
 
 Per iteration, from t = it·dt to t + dt [S-18]: obstacles at t → estimate ρ, u → controller
-(θ, η) → accelerations at t → semi-implicit Euler [S-13] → walls [S-9] → safeguard against the
-squares at t + dt [S-8].
+(θ, η) → accelerations at t → semi-implicit Euler [S-13] → the moves kept out of the squares
+(from t to t + dt) and inside the walls (reference/walls.py).
 """
 from __future__ import annotations
 
@@ -11,12 +11,14 @@ import math
 
 import numpy as np
 
+from .. import tables
+from ..geometry import layout
 from ..params import Scenario
 from ..state import initial_run
 from .control import REFERENCE_CONTROLLERS, wrap_angle
 from .fields import kde, l2_norm, linear_velocity, target_density
-from .model import (g1, g2, navigation_force, nearest_points, obstacle_centers, pair_accel,
-                    reflect_walls, robot_accel, safeguard)
+from .model import g1, g2, navigation_force, nearest_points, obstacle_centers, pair_accel, robot_accel
+from .walls import g2_edges, inside_squares_any, inside_walkable, stop_at_squares, stop_at_walls
 
 STATE_KEYS = ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta",
               "obs_center0", "obs_dir", "w_hat")
@@ -33,7 +35,8 @@ def squares_at(st: dict, t: float, scenario: Scenario) -> np.ndarray:
 def estimate(human_pos, human_vel, scenario: Scenario):
     """ρ (G, G) by eq:KDE [S-14] and u (G, G, 2) by the scenario's velocity estimator."""
     est = scenario.estimator
-    rho, u = kde(human_pos, human_vel, scenario.grid, est.bandwidth, est.velocity_eps)
+    mask = layout(scenario).mask if scenario.geometry.is_plan else None
+    rho, u = kde(human_pos, human_vel, scenario.grid, est.bandwidth, est.velocity_eps, mask)
     if est.velocity == "linear":
         u = linear_velocity(human_pos, human_vel, scenario.grid)
     elif est.velocity != "kernel":
@@ -44,8 +47,11 @@ def estimate(human_pos, human_vel, scenario: Scenario):
 def _rho_star(scenario: Scenario, ctrl_state: dict, dtype) -> np.ndarray:
     rs = ctrl_state.get("rho_star")
     if rs is None or rs.dtype != dtype or rs.shape != (scenario.grid, scenario.grid):
-        rs = target_density(scenario.safe_locations, scenario.estimator.target_sigma,
-                            scenario.grid, dtype)
+        if scenario.geometry.is_plan:  # the plan's ρ*: walkable cells, routes, weights
+            rs = tables.target_density(scenario).astype(dtype)
+        else:
+            rs = target_density(scenario.safe_locations, scenario.estimator.target_sigma,
+                                scenario.grid, dtype)
         ctrl_state["rho_star"] = rs
     return rs
 
@@ -80,6 +86,8 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     stable = scenario.contact == "stable"
 
     centers_t = squares_at(st, t, scenario).astype(ft)  # obstacles at time t
+    lay = layout(scenario)
+    walls = lay.walls.astype(ft)
 
     # 1. estimate ρ, u (eq:KDE, [S-14], [S-15])
     rho, u = estimate(x, v, scenario)
@@ -99,10 +107,12 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     a_h = pair_accel(x, hp) + g1(t, hp, ft)  # eq:human model, G1
     if has_obstacles and not stable:
         a_h = a_h + g2(x, centers_t, op)  # [S-7] G2 at the squares' positions at t
+    a_h = a_h + g2_edges(x, walls, lay.g2_first, op)  # [S-7] the static obstacles
     if ctrl.navigation:
         a_h = a_h + navigation_force(x, r, th, rp)  # eq:navigation force
     a_h = a_h - hp.friction * v  # [S-4] not in the paper: friction γ (default 0)
-    a_r = robot_accel(r, rv, centers_t, rp, op.side, cmd=c["cmd"], cover=c["cover"])
+    a_r = robot_accel(r, rv, centers_t, rp, op.side, cmd=c["cmd"], cover=c["cover"],
+                      walls=walls)
 
     # 4. semi-implicit Euler [S-13]; contact = "stable" sub-steps G2 near the squares
     if has_obstacles and stable:
@@ -114,14 +124,16 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     r_new = r + dt * rv_new
     th_new = wrap_angle(th + dt * eta)  # eq:robot model, θ̇ = η, θ in [0, 2π)
 
-    # 5. walls [S-9], then 6. safeguard against the squares at t + dt [S-8]
-    x_new, v_new = reflect_walls(x_new, v_new)
-    r_new, rv_new = reflect_walls(r_new, rv_new)
-    ev_h = ev_r = 0
-    if has_obstacles:
-        centers_next = squares_at(st, (it + 1) * dt, scenario).astype(ft)  # time t + dt
-        x_new, v_new, ev_h = safeguard(x_new, v_new, centers_next, op.side)
-        r_new, rv_new, ev_r = safeguard(r_new, rv_new, centers_next, op.side)
+    # 5. the moves kept out of the squares (from t to t + dt), then inside the walls
+    centers_next = squares_at(st, (it + 1) * dt, scenario).astype(ft)  # time t + dt
+    half = op.side / 2
+    x_new, v_new, hit_h = stop_at_squares(x, x_new, v_new, centers_t, centers_next, half)
+    r_new, rv_new, hit_r = stop_at_squares(r, r_new, rv_new, centers_t, centers_next, half)
+    x_new, v_new, _ = stop_at_walls(x, x_new, v_new, walls)
+    r_new, rv_new, _ = stop_at_walls(r, r_new, rv_new, walls)
+    ev_h, ev_r = int(hit_h.sum()), int(hit_r.sum())
+    viol = sum(int(np.sum(~inside_walkable(p, walls) | inside_squares_any(p, centers_next, half)))
+               for p in (x_new, r_new))
 
     new = dict(human_pos=x_new, human_vel=v_new, robot_pos=r_new, robot_vel=rv_new,
                robot_theta=th_new, obs_center0=st["obs_center0"], obs_dir=st["obs_dir"],
@@ -130,6 +142,7 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
         l2_error=l2, rho=rho, u=u, eta=eta, eta_raw=eta_raw,
         eta_raw_max_abs=float(np.max(np.abs(eta_raw))) if eta_raw.size else 0.0,
         safeguard_events=ev_h + ev_r, safeguard_humans=ev_h, safeguard_robots=ev_r,
+        violations=viol,
         theta_used=th,
     )
     return new
@@ -166,7 +179,7 @@ def stable_contact(x, v, a, st: dict, t: float, scenario: Scenario):
 def evacuation_rate(human_pos, scenario: Scenario) -> float:
     """Fraction of humans within evac_radius of any safe location (SPEC §10)."""
     x = np.asarray(human_pos, np.float64)
-    mus = np.asarray(scenario.safe_locations, np.float64).reshape(-1, 2)
+    mus = layout(scenario).safe
     d = np.sqrt(np.sum((x[:, None, :] - mus[None, :, :]) ** 2, axis=-1))
     return float(np.mean(np.any(d < scenario.evac_radius, axis=1))) if len(x) else 0.0
 
@@ -209,6 +222,7 @@ def simulate(scenario: Scenario, seed: int, run: int = 0, snapshot_times=(), *,
     ctrl_state: dict = {}
     l2 = np.empty(K + 1)
     events = 0
+    violations = 0
     eta_max = 0.0
     peak = 0.0
     ke = 0.0
@@ -219,6 +233,7 @@ def simulate(scenario: Scenario, seed: int, run: int = 0, snapshot_times=(), *,
         d = out.pop("diag")
         l2[it] = d["l2_error"]
         events += d["safeguard_events"]
+        violations += d["violations"]
         eta_max = max(eta_max, d["eta_raw_max_abs"])
         for _ in snap_it.get(it, ()):
             snaps.append(_snapshot(st, it * dt, d["rho"], d["u"], d["theta_used"], scenario))
@@ -244,6 +259,7 @@ def simulate(scenario: Scenario, seed: int, run: int = 0, snapshot_times=(), *,
     nonfinite = nonfinite or not math.isfinite(l2[K])
     snaps.sort(key=lambda s: s["t"])
     return dict(evacuation_rate=evacuation_rate(st["human_pos"], scenario), l2_error=l2,
-                safeguard_events=int(events), eta_max_raw=float(eta_max),
+                safeguard_events=int(events), violations=int(violations),
+                eta_max_raw=float(eta_max),
                 nonfinite=bool(nonfinite), peak_speed=peak, kinetic_energy=ke / max(K, 1),
                 snapshots=snaps)

@@ -1,0 +1,188 @@
+"""Plain NumPy reference of the walls (kernels/walls.py, kernels/integrate.py): nearest edge
+points, the crossing check that keeps moves inside the walkable area and out of the squares,
+the inside test, G2 from the static obstacles, and the routes' lookup.
+
+Points are (P, 2) arrays in model units; the edge table walls (E, 5) holds (x0, y0, x1, y1, ring)
+(geometry.Layout.walls). Functions compute in the dtype of their point arrays.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+WALL_EPS = {np.dtype(np.float32): 1e-5, np.dtype(np.float64): 1e-9}
+EDGE_SLACK = 1e-6
+
+
+def _eps(dtype) -> float:
+    return WALL_EPS[np.dtype(dtype)]
+
+
+def nearest_on_segments(p: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    """(P, E, 2) the point of each edge nearest to each point."""
+    p = np.asarray(p)
+    w = np.asarray(walls, p.dtype)
+    a, b = w[None, :, 0:2], w[None, :, 2:4]
+    e = b - a
+    t = np.clip(np.sum((p[:, None, :] - a) * e, -1) / np.sum(e * e, -1), 0.0, 1.0)
+    return a + t[..., None] * e
+
+
+def crossings(p0: np.ndarray, d: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    """(P, E) the parameter s in [0, 1] at which p0 + s d meets each edge, inf where it does not."""
+    w = np.asarray(walls, p0.dtype)
+    a, b = w[None, :, 0:2], w[None, :, 2:4]
+    e = b - a
+    dd = d[:, None, :]
+    den = dd[..., 0] * e[..., 1] - dd[..., 1] * e[..., 0]
+    wv = a - p0[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sn = (wv[..., 0] * e[..., 1] - wv[..., 1] * e[..., 0]) / den
+        un = (wv[..., 0] * dd[..., 1] - wv[..., 1] * dd[..., 0]) / den
+    ok = (den != 0) & (sn >= 0) & (sn <= 1) & (un >= -EDGE_SLACK) & (un <= 1 + EDGE_SLACK)
+    return np.where(ok, sn, np.inf)
+
+
+def stop_at_walls(p0, p, v, walls):
+    """The moves p0 -> p kept inside: the first crossed edge stops a move WALL_EPS in front of its
+    line and reflects the velocity's component into it; a stopped point whose segment from p0
+    still crosses an edge stays at p0. Returns (p, v, stopped (P,) bool)."""
+    p0, p, v = (np.array(a, copy=True) for a in (p0, p, v))
+    eps = _eps(p0.dtype)
+    d = p - p0
+    s = crossings(p0, d, walls)
+    e = np.argmin(s, axis=1)
+    hit = np.isfinite(s[np.arange(len(p0)), e])
+    w = np.asarray(walls, p0.dtype)
+    for j in np.nonzero(hit)[0]:
+        a, b = w[e[j], 0:2], w[e[j], 2:4]
+        t = b - a
+        n = np.array([-t[1], t[0]], p0.dtype)
+        n = n / np.sqrt(n @ n)
+        if (p0[j] - a) @ n < 0:
+            n = -n
+        d0 = (p0[j] - a) @ n
+        dn = -(d[j] @ n)
+        stop = min(s[j, e[j]], (d0 - eps) / dn) if (dn > 0 and d0 > eps) else 0.0
+        q = p0[j] + p0.dtype.type(stop) * d[j]
+        vn = v[j] @ n
+        if vn < 0:
+            v[j] = v[j] - 2 * vn * n
+        if np.isfinite(crossings(p0[j:j + 1], (q - p0[j])[None], walls)).any():
+            q = p0[j]
+        p[j] = q
+    return p, v, hit
+
+
+def square_entry(q0: np.ndarray, d: np.ndarray, half: float):
+    """Slab test: (s, axis) where q0 + s d enters the open square |q| < half, s = inf, axis = -1
+    where it does not (a start inside counts as no entry).  (P, 2), (P, 2) -> (P,), (P,)."""
+    P = len(q0)
+    t0 = np.zeros(P, q0.dtype)
+    t1 = np.ones(P, q0.dtype)
+    axis = np.full(P, -1)
+    miss = np.zeros(P, bool)
+    for k in range(2):
+        zero = d[:, k] == 0
+        miss |= zero & (np.abs(q0[:, k]) >= half)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1 / np.where(zero, 1, d[:, k])
+            ta = (-half - q0[:, k]) * inv
+            tb = (half - q0[:, k]) * inv
+        lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
+        up = ~zero & (lo > t0)
+        t0 = np.where(up, lo, t0)
+        axis = np.where(up, k, axis)
+        t1 = np.where(zero, t1, np.minimum(t1, hi))
+    ok = ~miss & (axis >= 0) & (t0 < t1)
+    return np.where(ok, t0, np.inf), np.where(ok, axis, -1)
+
+
+def stop_at_squares(p0, p, v, c_now, c_next, half):
+    """The moves p0 -> p checked against each square in its frame (centre c_now at t, c_next at
+    t + dt): the first entry stops a move WALL_EPS in front of the face, carried with the square,
+    the velocity into the face reflected. Returns (p, v, stopped (P,) bool)."""
+    p0, p, v = (np.array(a, copy=True) for a in (p0, p, v))
+    c_now = np.asarray(c_now, p0.dtype)
+    c_next = np.asarray(c_next, p0.dtype)
+    eps = _eps(p0.dtype)
+    if len(c_now) == 0:
+        return p, v, np.zeros(len(p0), bool)
+    S = np.full((len(p0), len(c_now)), np.inf, p0.dtype)
+    A = np.full((len(p0), len(c_now)), -1)
+    for l in range(len(c_now)):
+        q0 = p0 - c_now[l]
+        S[:, l], A[:, l] = square_entry(q0, (p - c_next[l]) - q0, half)
+    first = np.argmin(S, axis=1)
+    hit = np.isfinite(S[np.arange(len(p0)), first])
+    for j in np.nonzero(hit)[0]:
+        l, ax = first[j], A[j, first[j]]
+        q0 = p0[j] - c_now[l]
+        d = (p[j] - c_next[l]) - q0
+        sign = 1.0 if q0[ax] > 0 else -1.0
+        n = np.zeros(2, p0.dtype)
+        n[ax] = sign
+        d0 = abs(q0[ax]) - half
+        dn = -(d @ n)
+        stop = min(S[j, l], (d0 - eps) / dn) if (dn > 0 and d0 > eps) else 0.0
+        p[j] = c_next[l] + (q0 + p0.dtype.type(stop) * d)
+        vn = v[j] @ n
+        if vn < 0:
+            v[j] = v[j] - 2 * vn * n
+    return p, v, hit
+
+
+def inside_walkable(p: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    """(P,) crossing-number test against every ring of the table."""
+    p = np.asarray(p)
+    w = np.asarray(walls, p.dtype)
+    a, b = w[None, :, 0:2], w[None, :, 2:4]
+    py, px = p[:, None, 1], p[:, None, 0]
+    straddle = (a[..., 1] > py) != (b[..., 1] > py)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = a[..., 0] + (py - a[..., 1]) * (b[..., 0] - a[..., 0]) / (b[..., 1] - a[..., 1])
+    return (np.sum(straddle & (px < x), axis=1) % 2) == 1
+
+
+def inside_squares_any(p: np.ndarray, centers: np.ndarray, half: float) -> np.ndarray:
+    if len(centers) == 0:
+        return np.zeros(len(p), bool)
+    q = np.abs(np.asarray(p)[:, None, :] - np.asarray(centers, p.dtype)[None])
+    return np.any(np.all(q < half, axis=-1), axis=1)
+
+
+def g2_edges(x: np.ndarray, walls: np.ndarray, first: int, op) -> np.ndarray:
+    """[S-7] G2 from the rings of edges [first, E): each ring (a static obstacle; the outer
+    walls with wall_force) seen at its nearest point.  (N, 2) -> (N, 2)."""
+    x = np.asarray(x)
+    out = np.zeros_like(x)
+    w = np.asarray(walls)[first:]
+    if len(w) == 0:
+        return out
+    for ring in np.unique(w[:, 4]):
+        near = nearest_on_segments(x, w[w[:, 4] == ring])  # (N, E_r, 2)
+        d2 = np.sum((x[:, None, :] - near) ** 2, axis=-1)
+        s = near[np.arange(len(x)), np.argmin(d2, axis=1)]
+        xi = x - s
+        d = np.sqrt(np.sum(xi * xi, axis=-1))
+        df = np.maximum(d, op.g2_floor)
+        coef = np.where(d <= op.g2_range, op.g2_strength / df ** 3, 0).astype(x.dtype, copy=False)
+        out = out + coef[:, None] * xi
+    return out
+
+
+def route_target(p: np.ndarray, safe: np.ndarray, route: np.ndarray, routes: bool):
+    """walls.route_target for points p (P, 2): (w (P, 2), path length (P,), μ (P, 2))."""
+    p = np.asarray(p)
+    safe = np.asarray(safe, p.dtype)
+    d2 = np.sum((p[:, None, :] - safe[None]) ** 2, axis=-1)
+    k = np.argmin(d2, axis=1)
+    mu = safe[k]
+    if not routes:
+        return mu, np.sqrt(d2[np.arange(len(p)), k]), mu
+    G = route.shape[0]
+    rt = np.asarray(route, p.dtype)
+    i = np.clip(np.floor(p * G).astype(int), 0, G - 1)
+    e = rt[i[:, 0], i[:, 1]]
+    w = e[:, 0:2]
+    dist = np.sqrt(np.sum((p - w) ** 2, axis=-1)) + e[:, 2]
+    return w, dist, safe[e[:, 3].astype(int)]
