@@ -260,3 +260,40 @@ def test_a_killed_worker_is_replaced_and_its_chunk_rerun(tmp_path):
     runs = pd.read_parquet(out / "runs.parquet")
     assert len(runs) == 12 and not runs.duplicated(["cell_id", "seed_index"]).any()
     assert killed in set(runs["worker_pid"]) and len(set(runs["worker_pid"])) >= 2  # replaced
+
+
+def test_violations_column_per_run_kept_through_resume(tmp_path):
+    sweep = parse_sweep(tiny(seeds=4))
+    cells = {c.cell_id: c for c in sweep.cells}
+    tasks = plan_chunks(sweep, set(), 2, 1)
+
+    def with_violations(task, counts):
+        r = fake_result(task)
+        r.violations = np.asarray(counts, dtype=np.int64)
+        return r
+
+    with Store.open(tmp_path, sweep) as store:
+        store.write_chunk(with_violations(tasks[0], [0, 3]), cells[tasks[0].cell_id], "s1")
+        store.write_chunk(fake_result(tasks[1]), cells[tasks[1].cell_id], "s1")  # not recorded
+    # a second session resumes: the first session's parts keep their counts
+    with Store.open(tmp_path, sweep) as store:
+        rest = plan_chunks(sweep, store.done(), 2, 1)
+        assert len(rest) == 2
+        for t in rest:
+            store.write_chunk(with_violations(t, [0] * t.runs), cells[t.cell_id], "s2")
+        runs, _ = store.consolidate()
+    assert "violations" in runs.columns and str(runs["violations"].dtype) == "Int64"
+    by = {(c, k): v for c, k, v in zip(runs["cell_id"], runs["seed_index"], runs["violations"])}
+    first = [(tasks[0].cell_id, k) for k in tasks[0].seed_indices]
+    assert [by[x] for x in first] == [0, 3]
+    assert all(pd.isna(by[(tasks[1].cell_id, k)]) for k in tasks[1].seed_indices)
+    assert int(runs["violations"].sum()) == 3 and int(runs["violations"].isna().sum()) == 2
+    on_disk = pd.read_parquet(tmp_path / "runs.parquet")
+    pd.testing.assert_series_equal(on_disk["violations"], runs["violations"])
+
+
+def test_real_runs_record_zero_violations(tmp_path):
+    outcome = run_sweep(tiny(seeds=2), tmp_path, workers=0, progress=False, report=False)
+    runs = pd.read_parquet(tmp_path / "runs.parquet")
+    assert runs["violations"].tolist() == [0, 0, 0, 0] and outcome.violations == 0
+    assert Store.read(tmp_path).sessions()[-1]["violations"] == 0

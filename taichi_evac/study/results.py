@@ -118,6 +118,8 @@ class ChunkResult:
     extra: dict = field(default_factory=dict)
     peak_speed: Optional[np.ndarray] = None  # (B,) largest human speed over the run
     kinetic_energy: Optional[np.ndarray] = None  # (B,) the humans' mean ½|v|² over the run
+    violations: Optional[np.ndarray] = None  # (B,) (agent, step) pairs outside the walkable area or
+    # in a square, by the simulator's own check (expected 0); None: not recorded
 
 
 def curve_steps(steps: int, every: int = CURVE_EVERY) -> np.ndarray:
@@ -128,7 +130,8 @@ def curve_steps(steps: int, every: int = CURVE_EVERY) -> np.ndarray:
 
 
 def representative_snapshot(res: Any, position: int) -> dict:
-    """The snapshot arrays of run ``position`` of a batch result, with the batch axis dropped."""
+    """The snapshot arrays of run ``position`` of a batch result, with the batch axis dropped, and
+    the scenario's plan (:func:`plan_arrays`). The snapshot's own arrays stay in model units."""
     snaps = res.snapshots or {}
     out: dict = {}
     for key, arr in snaps.items():
@@ -139,7 +142,34 @@ def representative_snapshot(res: Any, position: int) -> dict:
     out["times"] = np.asarray(res.times)
     out["n_obstacles"] = np.asarray(int(res.n_obstacles))
     out["obstacle_side"] = np.asarray(float(res.obstacle_side))
+    out.update(plan_arrays(res.scenario))
     return out
+
+
+def plan_arrays(scenario: Scenario) -> dict:
+    """What a report needs to draw a scenario's plan, as plain arrays (an ``.npz`` holds them):
+
+      plan_is_plan ()          whether the scenario has a plan (else the unit square)
+      plan_origin (2,), plan_unit ()   plan = origin + unit * model
+      plan_rings (K, 2)        the walkable area's rings, plan units, one after the other: the
+                               exterior first, then the holes (static plan obstacles)
+      plan_ring_sizes (R,)     the number of points of each ring
+      plan_safe (S, 2)         the safe locations, plan units
+      plan_mask (G, G)         1 on walkable grid cells, else 0
+    """
+    from .. import geometry
+
+    lay = geometry.layout(scenario)
+    rings = [lay.to_plan(r) for r in lay.rings]
+    return {
+        "plan_is_plan": np.asarray(bool(scenario.geometry.is_plan)),
+        "plan_origin": np.asarray(lay.origin, dtype=np.float64),
+        "plan_unit": np.asarray(float(lay.unit)),
+        "plan_rings": np.concatenate(rings).astype(np.float64),
+        "plan_ring_sizes": np.asarray([len(r) for r in rings], dtype=np.int64),
+        "plan_safe": lay.to_plan(lay.safe),
+        "plan_mask": np.asarray(lay.mask, dtype=np.uint8),
+    }
 
 
 def from_simulation(task: ChunkTask, res: Any, started_at: float, finished_at: float,
@@ -167,6 +197,7 @@ def from_simulation(task: ChunkTask, res: Any, started_at: float, finished_at: f
         eta_max_raw=np.asarray(res.eta_max_raw, dtype=np.float64),
         peak_speed=np.asarray(res.peak_speed, dtype=np.float64),
         kinetic_energy=np.asarray(res.kinetic_energy, dtype=np.float64),
+        violations=np.asarray(res.violations, dtype=np.int64),
         nonfinite=np.asarray(res.nonfinite, dtype=bool),
         seconds=float(res.seconds),
         runtime=dict(runtime),
@@ -231,7 +262,7 @@ def _slice_result(res: Any, positions: np.ndarray, part: ChunkTask) -> Any:
     import dataclasses
 
     per_run = ("run_indices", "evacuation_rate", "l2_error", "safeguard_events", "eta_max_raw",
-               "nonfinite", "peak_speed", "kinetic_energy", "rho_star")
+               "nonfinite", "peak_speed", "kinetic_energy", "violations", "rho_star")
     kw = {name: np.asarray(getattr(res, name))[positions] for name in per_run}
     snaps = {}
     if part.has_representative and part.snapshot_times:

@@ -42,6 +42,8 @@ class SweepOutcome:
     wall_seconds: float = 0.0
     report_path: Optional[Path] = None
     interrupted: bool = False
+    #: (agent, step) pairs outside the walkable area or in a square, over the runs computed now
+    violations: int = 0
 
     @property
     def complete(self) -> bool:
@@ -259,6 +261,14 @@ def _drive(ex: Executor, tasks: list, sweep: Sweep, store: Store, session: str, 
         results = result if isinstance(result, list) else [result]
         for part in results:
             store.write_chunk(part, cells[part.task.cell_id], session)
+            bad = int(sum(int(v) for v in part.violations)) if part.violations is not None else 0
+            if bad:
+                outcome.violations += bad
+                if bar is not None:
+                    bar.write(f"chunk {part.task.name} ({cells[part.task.cell_id].label}): {bad} "
+                              "wall/obstacle violation(s): agents outside the walkable area or "
+                              "in a square", file=sys.stderr)
+        record["violations"] = outcome.violations
         result = results[-1]
         outcome.runs_computed += task.runs
         record["runs_computed"] = outcome.runs_computed

@@ -5,9 +5,12 @@ Layout of ``DIR``::
     config.json              the resolved sweep (every cell's scenario) and its hash
     config.toml              the sweep file as written (when it came from a file)
     sessions.json            one record per `sweep` invocation: start, end, workers, host, errors
-    parts/<chunk>.runs.parquet    one row per run of a finished chunk     (the chunk's commit mark)
+    parts/<chunk>.runs.parquet    one row per run of a finished chunk     (the chunk's commit mark);
+                                  ``violations``: (agent, step) pairs the simulator found outside
+                                  the walkable area or in a square (expected 0; <NA>: not recorded)
     parts/<chunk>.curves.parquet  its L² error curves, every 10 iterations
-    snapshots/<cell_id>.npz  the representative run (seed index 0) of each cell
+    snapshots/<cell_id>.npz  the representative run (seed index 0) of each cell, with its plan
+                             (``plan_*``, see :func:`~taichi_evac.study.results.plan_arrays`)
     runs.parquet, curves.parquet  the consolidated tables: each (cell, seed) exactly once
     report.html              written by `taichi-evac report DIR`
 
@@ -354,6 +357,7 @@ def runs_frame(result: ChunkResult, cell: Cell, session: str) -> pd.DataFrame:
         "eta_max_raw": np.asarray(result.eta_max_raw, dtype=np.float64),
         "peak_speed": _per_run(result.peak_speed, B),
         "kinetic_energy": _per_run(result.kinetic_energy, B),
+        "violations": _count_per_run(result.violations, B),
         "nonfinite": np.asarray(result.nonfinite, dtype=bool),
         "failed": failed,
         "worker_pid": np.full(B, result.pid, dtype=np.int64),
@@ -368,6 +372,13 @@ def runs_frame(result: ChunkResult, cell: Cell, session: str) -> pd.DataFrame:
 def _per_run(values, B: int) -> np.ndarray:
     """(B,) float64 of a per-run diagnostic; NaN where a result does not carry it."""
     return np.full(B, np.nan) if values is None else np.asarray(values, dtype=np.float64)
+
+
+def _count_per_run(values, B: int):
+    """(B,) nullable Int64 of a per-run count; <NA> where a result does not carry it."""
+    if values is None:
+        return pd.array([pd.NA] * B, dtype="Int64")
+    return pd.array(np.asarray(values, dtype=np.int64), dtype="Int64")
 
 
 def curves_frame(result: ChunkResult) -> pd.DataFrame:
