@@ -92,6 +92,8 @@ class Layout:
 
     def __init__(self, geometry: Geometry, safe_locations, grid: int):
         import shapely
+        import shapely.affinity
+        import shapely.validation
         from shapely.geometry import Polygon
         from shapely.geometry.polygon import orient
 
@@ -238,6 +240,7 @@ class Layout:
         the corner nodes) from every cell's reference point, its centre, or for a cell whose
         centre is not walkable, the point of the cell nearest its centre that is."""
         import shapely
+        import shapely.ops
         from scipy.sparse.csgraph import dijkstra
 
         G, S = self.grid, len(self.safe)

@@ -13,7 +13,9 @@ once more (if rounding put it across another edge, the point stays at p0).
 """
 import taichi as ti
 
+from .. import runtime as rt
 from .fields import _f64
+from .launch import kernel
 
 
 vec2 = ti.math.vec2
@@ -157,3 +159,23 @@ def route_target(x, safe: ti.template(), route: ti.template(), route_on):
         si = ti.cast(route[i, k, 3], ti.i32)
         mu = vec2(safe[si, 0], safe[si, 1])
     return w, dist, mu
+
+
+@kernel
+def wall_queries_kernel(
+    points: ti.types.ndarray(ndim=2),  # (P, 2)
+    walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges
+    # outputs
+    near: ti.types.ndarray(ndim=2),  # (P, 2) the nearest point on any edge
+    dist: ti.types.ndarray(ndim=1),  # (P,) its distance
+    inside: ti.types.ndarray(ndim=1),  # (P,) int32: 1 inside the walkable area
+):
+    """The point queries of the walls, one thread per point (for tests and tools)."""
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
+    for q in range(points.shape[0]):
+        p = vec2(points[q, 0], points[q, 1])
+        s, d = nearest_wall_point(p, walls, 0, walls.shape[0])
+        near[q, 0] = s[0]
+        near[q, 1] = s[1]
+        dist[q] = d
+        inside[q] = ti.select(inside_walkable(p, walls, walls.shape[0]), 1, 0)

@@ -61,7 +61,7 @@ def kde(human_pos: np.ndarray, human_vel: np.ndarray, G: int, h: float, eps: flo
     norm = 1.0 / (N * h * h * 2 * math.pi)  # 1/(N h²) · 1/(2π)
     if mask is not None:
         mk = np.asarray(mask, x.dtype)
-        M = np.einsum("ij,ik,jk->j", Ex, mk, Ey) * ((1.0 / G) ** 2 / (2 * math.pi * h * h))
+        M = np.einsum("ij,ik,kj->j", Ex, mk, Ey) * ((1.0 / G) ** 2 / (2 * math.pi * h * h))
         Ex = Ex / np.where(M > 0, M, 1)[None, :]
     rho = norm * (Ex @ Ey.T)  # eq:KDE  [S-14]
     m = np.stack([norm * ((Ex * v[:, 0]) @ Ey.T), norm * ((Ex * v[:, 1]) @ Ey.T)], axis=-1)
