@@ -19,6 +19,8 @@ class Paper(Controller):
     def setup(self, sim):
         ws = sim.ws
         B, G = ws.batch, self.scenario.grid
+        # on a plan the grid work covers the walkable cells (walls: one-sided derivatives)
+        self.masked = bool(self.scenario.geometry.is_plan)
         for name in ("grad_rt", "ud", "dt_ud", "Fd", "Ft", "conv", "nav_F", "nav_S"):
             ws.alloc(name, (B, G, G, 2))
         for name in ("a_row", "b_row"):
@@ -49,7 +51,8 @@ class Paper(Controller):
             ws.ctrl_gains, ws.nav_par, s.dt, int(first),
             ws.ud, ws.w_hat, ws.Fd, ws.eta_max_raw,
             ws.grad_rt, ws.dt_ud, ws.ut_flat, ws.rbf_t, ws.rbf_v, ws.g_est, ws.robot_e, ws.nav_F,
-            ws.nav_S, ws.Ft, ws.a_row, ws.b_row, ws.robot_D, ws.robot_active, ws.robot_eta)
+            ws.nav_S, ws.Ft, ws.a_row, ws.b_row, ws.robot_D, ws.robot_active, ws.robot_eta,
+            self.masked, ws.cell_mask)
 
     def update_staged(self, sim, first):
         """The same update as five launches, one per stage (for tests and benchmarks)."""
@@ -57,7 +60,8 @@ class Paper(Controller):
         g, rp = s.gains, s.robot
         f = int(first)
         K.desired_velocity_kernel(ws.rho, ws.u, ws.grad_rho_star, g.k_rho, g.grad_floor, s.dt, f,
-                                  ws.grad_rt, ws.ud, ws.dt_ud, ws.ut_flat)
+                                  ws.grad_rt, ws.ud, ws.dt_ud, ws.ut_flat, self.masked,
+                                  ws.cell_mask)
         if self.adaptive:
             K.update_weights_kernel(ws.ut_flat, ws.rbf_e, g.rbf_lattice, g.Gamma, g.k_w, s.dt,
                                     ws.rbf_t, ws.rbf_v, ws.w_hat, ws.g_est)
@@ -66,11 +70,11 @@ class Paper(Controller):
                                ws.conv, ws.robot_pos, ws.robot_vel, ws.robot_theta,
                                g.k_u, rp.K_amplitude, rp.K_width, rp.K_radius, s.dt, f,
                                ws.robot_e, ws.nav_F, ws.nav_S, ws.Fd, ws.Ft,
-                               ws.a_row, ws.b_row)
+                               ws.a_row, ws.b_row, self.masked, ws.cell_mask)
         K.direction_rates_kernel(ws.Ft, ws.a_row, ws.b_row, ws.robot_pos, ws.robot_theta,
                                  rp.K_amplitude, rp.K_width, rp.K_radius, g.k_eta, g.active_tol,
                                  g.eta_max, ws.robot_D, ws.robot_active, ws.robot_eta,
-                                 ws.eta_max_raw)
+                                 ws.eta_max_raw, self.masked, ws.cell_mask)
 
 
 @register("paper-nonadaptive")

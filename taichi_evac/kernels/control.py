@@ -39,10 +39,11 @@ def desired_velocity(grad_rt, k_rho, grad_floor):
 @ti.func
 def ud_cell(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), k_rho, grad_floor,
             dt, first, grad_rt: ti.template(), ud: ti.template(), dt_ud: ti.template(),
-            ut_flat: ti.template(), b, i, k, im, ip, den_i, km, kp, den_k, G):
-    # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed (run b's)
-    g = vec2((rho[b, ip, k] - rho[b, im, k]) / den_i - grad_rho_star[b, i, k, 0],
-             (rho[b, i, kp] - rho[b, i, km]) / den_k - grad_rho_star[b, i, k, 1])
+            ut_flat: ti.template(), b, i, k, im, ip, den_i, km, kp, den_k, G, w):
+    # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed (run b's);
+    # w = 1, or on a plan the cell's walkable mask (0 off the walkable area)
+    g = w * vec2((rho[b, ip, k] - rho[b, im, k]) / den_i - grad_rho_star[b, i, k, 0],
+                 (rho[b, i, kp] - rho[b, i, km]) / den_k - grad_rho_star[b, i, k, 1])
     d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
     for c in ti.static(range(2)):
         grad_rt[b, i, k, c] = g[c]
@@ -52,23 +53,56 @@ def ud_cell(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), 
 
 
 @ti.func
+def walkable_neighbours(cell_mask: ti.template(), i, k, axis: ti.template(), G, dx):
+    """[S-2] on a plan: the neighbours of cell (i, k) along an axis and the divisor, central
+    where both are walkable, one-sided where one is (the zero-flux wall of eq:BC, as at the
+    domain's edge), none where neither is (the derivative is then 0: equal indices, divisor dx).
+    tables.masked_gradient is the same derivative on the host."""
+    a = k
+    step = 1
+    if ti.static(axis == 0):
+        a = i
+        step = G
+    c = i * G + k
+    lo_ok = a > 0
+    hi_ok = a < G - 1
+    if lo_ok:
+        lo_ok = cell_mask[c - step] > 0.0
+    if hi_ok:
+        hi_ok = cell_mask[c + step] > 0.0
+    am = ti.select(lo_ok, a - 1, a)
+    ap = ti.select(hi_ok, a + 1, a)
+    den = ti.select(ap > am, (ap - am) * dx, dx)
+    return am, ap, den
+
+
+@ti.func
 def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), k_rho,
                          grad_floor, dt, first, grad_rt: ti.template(), ud: ti.template(),
-                         dt_ud: ti.template(), ut_flat: ti.template(), b):
+                         dt_ud: ti.template(), ut_flat: ti.template(), masked: ti.template(),
+                         cell_mask: ti.template(), b):
     """∇ρ̃, u_d, ∂t u_d and ũ of run b (eq:ud). Row by row: the interior of a row is a
-    branch-free loop with affine neighbours, its two edge cells are peeled off."""
+    branch-free loop with affine neighbours, its two edge cells are peeled off. On a plan
+    (masked), cell by cell with walkable_neighbours, and 0 off the walkable cells."""
     G = rho.shape[1]
     dx = 1.0 / G
-    for i in range(G):
-        im, ip, den_i = row_neighbours(i, G, dx)
-        for k in range(1, G - 1):
+    if ti.static(masked):
+        for i, k in ti.ndrange(G, G):
+            im, ip, den_i = walkable_neighbours(cell_mask, i, k, 0, G, dx)
+            km, kp, den_k = walkable_neighbours(cell_mask, i, k, 1, G, dx)
             ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                    ut_flat, b, i, k, im, ip, den_i, k - 1, k + 1, 2.0 * dx, G)
-        for e in range(2):
-            k = e * (G - 1)
-            km, kp, den_k = row_neighbours(k, G, dx)
-            ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                    ut_flat, b, i, k, im, ip, den_i, km, kp, den_k, G)
+                    ut_flat, b, i, k, im, ip, den_i, km, kp, den_k, G, cell_mask[i * G + k])
+    else:
+        for i in range(G):
+            im, ip, den_i = row_neighbours(i, G, dx)
+            for k in range(1, G - 1):
+                ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
+                        ut_flat, b, i, k, im, ip, den_i, k - 1, k + 1, 2.0 * dx, G, 1.0)
+            for e in range(2):
+                k = e * (G - 1)
+                km, kp, den_k = row_neighbours(k, G, dx)
+                ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
+                        ut_flat, b, i, k, im, ip, den_i, km, kp, den_k, G, 1.0)
 
 
 @kernel
@@ -85,11 +119,13 @@ def desired_velocity_kernel(
     ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) u_d; holds u_d(t - dt) on entry
     dt_ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∂t u_d [S-3]
     ut_flat: ti.types.ndarray(ndim=1),  # (B·2·G²,) ũ = u - u_d at [(b 2 + c) G² + i G + k]
+    masked: ti.template(),  # a plan: the walkable cells only
+    cell_mask: ti.types.ndarray(ndim=1),  # (G·G,) 1 on walkable cells
 ):
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):  # one thread per run (see paper_controller_kernel)
         desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
-                             dt_ud, ut_flat, b)
+                             dt_ud, ut_flat, masked, cell_mask, b)
 
 
 @ti.func
@@ -160,8 +196,9 @@ def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_r
             dt_ud: ti.template(), g_est: ti.template(), conv: ti.template(), k_u, dt, first,
             nav_F: ti.template(),
             nav_S: ti.template(), Fd: ti.template(), Ft: ti.template(), b, i, k, im, ip, den_i,
-            km, kp, den_k, G, dx):
-    """F_d, F̃ at cell (i, k) (eq:Fd); returns the integrands of A and B there."""
+            km, kp, den_k, G, dx, w):
+    """F_d, F̃ at cell (i, k) (eq:Fd); returns the integrands of A and B there. w = 1, or on a
+    plan the cell's walkable mask: F_d and the integrands are 0 off the walkable area."""
     a = i * G + k
     uu = vec2(u[b, i, k, 0], u[b, i, k, 1])
     # (u·∇)u, component-wise with the grid derivatives [S-2]
@@ -175,8 +212,8 @@ def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_r
     utv = vec2(ut_flat[r0], ut_flat[r1])
     grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
     # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
-    fd = (-k_u * utv - rho[b, i, k] * grt + adv + cv - g_hat
-          + vec2(dt_ud[b, i, k, 0], dt_ud[b, i, k, 1]))
+    fd = w * (-k_u * utv - rho[b, i, k] * grt + adv + cv - g_hat
+              + vec2(dt_ud[b, i, k, 0], dt_ud[b, i, k, 1]))
     fd_prev = vec2(Fd[b, i, k, 0], Fd[b, i, k, 1])
     dt_fd = ti.select(first != 0, 0.0, (fd - fd_prev) / dt)  # [S-3]
     F = vec2(nav_F[b, i, k, 0], nav_F[b, i, k, 1])
@@ -186,7 +223,7 @@ def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_r
         Fd[b, i, k, c] = fd[c]
         Ft[b, i, k, c] = ft[c]
     # integrands of A (eq:direction controller) and of B = ‖F̃‖²
-    return ft.dot(utv - dt_fd - S), ft.dot(ft)
+    return w * ft.dot(utv - dt_fd - S), w * ft.dot(ft)
 
 
 @ti.func
@@ -196,8 +233,9 @@ def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template
                       robot_theta: ti.template(), k_u, K_amp, K_width, K_radius, dt, first,
                       robot_e: ti.template(), nav_F: ti.template(), nav_S: ti.template(),
                       Fd: ti.template(), Ft: ti.template(), a_row: ti.template(),
-                      b_row: ti.template(), b):
-    """F_d and F̃ of run b on the grid (eq:Fd), and the row sums of the integrands of A and B."""
+                      b_row: ti.template(), masked: ti.template(), cell_mask: ti.template(), b):
+    """F_d and F̃ of run b on the grid (eq:Fd), and the row sums of the integrands of A and B
+    (on a plan: cell by cell with walkable_neighbours, the integrals over the walkable cells)."""
     G = rho.shape[1]
     dx = 1.0 / G
     n_rob = robot_pos.shape[1]
@@ -228,21 +266,33 @@ def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template
     # the per-cell terms row by row: the interior is a branch-free loop with affine neighbours,
     # the two edge cells are peeled off
     for i in range(G):
-        im, ip, den_i = row_neighbours(i, G, dx)
         sa = 0.0
         sb = 0.0
-        for k in range(1, G - 1):
-            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first, nav_F,
-                             nav_S, Fd, Ft, b, i, k, im, ip, den_i, k - 1, k + 1, 2.0 * dx, G, dx)
-            sa += ca
-            sb += cb
-        for e in range(2):
-            k = e * (G - 1)
-            km, kp, den_k = row_neighbours(k, G, dx)
-            ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first, nav_F,
-                             nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp, den_k, G, dx)
-            sa += ca
-            sb += cb
+        if ti.static(masked):
+            for k in range(G):
+                im, ip, den_i = walkable_neighbours(cell_mask, i, k, 0, G, dx)
+                km, kp, den_k = walkable_neighbours(cell_mask, i, k, 1, G, dx)
+                ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
+                                 nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp, den_k, G,
+                                 dx, cell_mask[i * G + k])
+                sa += ca
+                sb += cb
+        else:
+            im, ip, den_i = row_neighbours(i, G, dx)
+            for k in range(1, G - 1):
+                ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
+                                 nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, k - 1, k + 1,
+                                 2.0 * dx, G, dx, 1.0)
+                sa += ca
+                sb += cb
+            for e in range(2):
+                k = e * (G - 1)
+                km, kp, den_k = row_neighbours(k, G, dx)
+                ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
+                                 nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp, den_k, G,
+                                 dx, 1.0)
+                sa += ca
+                sb += cb
         a_row[b, i] = sa
         b_row[b, i] = sb
 
@@ -271,12 +321,14 @@ def desired_force_kernel(
     Ft: ti.types.ndarray(ndim=4),  # (B, G, G, 2) F̃ = F - F_d
     a_row: ti.types.ndarray(ndim=2),  # (B, G) Σ_k of the integrand of A over row i
     b_row: ti.types.ndarray(ndim=2),  # (B, G) Σ_k of the integrand of B over row i
+    masked: ti.template(),  # a plan: the walkable cells only
+    cell_mask: ti.types.ndarray(ndim=1),  # (G·G,) 1 on walkable cells
 ):
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):
         desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, robot_pos, robot_vel,
                           robot_theta, k_u, K_amp, K_width, K_radius, dt, first, robot_e, nav_F,
-                          nav_S, Fd, Ft, a_row, b_row, b)
+                          nav_S, Fd, Ft, a_row, b_row, masked, cell_mask, b)
 
 
 @ti.func
@@ -284,9 +336,10 @@ def direction_rates_run(Ft: ti.template(), a_row: ti.template(), b_row: ti.templ
                         robot_pos: ti.template(), robot_theta: ti.template(), K_amp, K_width,
                         K_radius, k_eta, active_tol, eta_max, robot_D: ti.template(),
                         robot_active: ti.template(), robot_eta: ti.template(),
-                        eta_max_raw: ti.template(), b):
+                        eta_max_raw: ti.template(), masked: ti.template(),
+                        cell_mask: ti.template(), b):
     """A, B, D_i, the controllable robots and η of run b (eq:controllability,
-    eq:direction controller)."""
+    eq:direction controller); on a plan the integrals over Ω_i cover its walkable cells."""
     G = Ft.shape[1]
     dx = 1.0 / G
     dx2 = dx * dx
@@ -312,7 +365,10 @@ def direction_rates_run(Ft: ti.template(), a_row: ti.template(), b_row: ti.templ
         for i in range(i0, i1 + 1):
             for k in range(k0, k1 + 1):
                 xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
-                if xi.dot(xi) < K_radius * K_radius:  # x_a in Ω_i
+                inside = xi.dot(xi) < K_radius * K_radius  # x_a in Ω_i
+                if ti.static(masked):
+                    inside = inside and cell_mask[i * G + k] > 0.0
+                if inside:
                     kb = kbar(xi, K_amp, K_width, K_radius)
                     ft = vec2(Ft[b, i, k, 0], Ft[b, i, k, 1])
                     D += kb * ft.dot(e_th)
@@ -355,12 +411,14 @@ def direction_rates_kernel(
     robot_active: ti.types.ndarray(ndim=2),  # (B, n) int32
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n) clipped η
     eta_max_raw: ti.types.ndarray(ndim=1),  # (B,) running max |η| before the clip
+    masked: ti.template(),  # a plan: the walkable cells only
+    cell_mask: ti.types.ndarray(ndim=1),  # (G·G,) 1 on walkable cells
 ):
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(Ft.shape[0]):
         direction_rates_run(Ft, a_row, b_row, robot_pos, robot_theta, K_amp, K_width, K_radius,
                             k_eta, active_tol, eta_max, robot_D, robot_active, robot_eta,
-                            eta_max_raw, b)
+                            eta_max_raw, masked, cell_mask, b)
 
 
 #: the columns of the per-run gain rows of :func:`paper_controller_kernel` (ControllerGains fields)
@@ -404,6 +462,8 @@ def paper_controller_kernel(
     a_row: ti.types.ndarray(ndim=2), b_row: ti.types.ndarray(ndim=2),
     robot_D: ti.types.ndarray(ndim=2), robot_active: ti.types.ndarray(ndim=2),
     robot_eta: ti.types.ndarray(ndim=2),
+    masked: ti.template(),  # a plan: the walkable cells only
+    cell_mask: ti.types.ndarray(ndim=1),  # (G·G,) 1 on walkable cells
 ):
     """The direction controller after ∇U∗ρ (order [S-18]) in one launch: one thread per run does
     desired_velocity_run → update_weights_run → desired_force_run → direction_rates_run, the same
@@ -418,15 +478,15 @@ def paper_controller_kernel(
         k_eta, active_tol, eta_max = gains[b, 5], gains[b, 6], gains[b, 7]
         K_amp, K_width, K_radius = nav_par[b, 0], nav_par[b, 1], nav_par[b, 2]
         desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
-                             dt_ud, ut_flat, b)
+                             dt_ud, ut_flat, masked, cell_mask, b)
         if ti.static(adaptive):
             update_weights_run(ut_flat, rbf_e, L, Gamma, k_w, dt, rbf_t, rbf_v, w_hat, g_est, b)
         desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, robot_pos, robot_vel,
                           robot_theta, k_u, K_amp, K_width, K_radius, dt, first, robot_e, nav_F,
-                          nav_S, Fd, Ft, a_row, b_row, b)
+                          nav_S, Fd, Ft, a_row, b_row, masked, cell_mask, b)
         direction_rates_run(Ft, a_row, b_row, robot_pos, robot_theta, K_amp, K_width, K_radius,
                             k_eta, active_tol, eta_max, robot_D, robot_active, robot_eta,
-                            eta_max_raw, b)
+                            eta_max_raw, masked, cell_mask, b)
 
 
 @kernel

@@ -19,7 +19,8 @@ from .walls import route_target
 
 
 def paper_direction(rho, u, rho_star, robot_pos, robot_theta, robot_vel, w_hat,
-                    ud_prev, Fd_prev, scenario: Scenario, adaptive: bool = True) -> dict:
+                    ud_prev, Fd_prev, scenario: Scenario, adaptive: bool = True,
+                    mask=None) -> dict:
     """One iteration of the paper's direction controller (SPEC §8).
 
     Inputs at time t: rho (G, G), u (G, G, 2), rho_star (G, G), robot_pos (n, 2),
@@ -27,7 +28,9 @@ def paper_direction(rho, u, rho_star, robot_pos, robot_theta, robot_vel, w_hat,
     values of the previous iteration or None at the first one [S-3].
     Returns eta (n,) clipped [S-21], eta_raw (n,), w_hat (2, M) = ŵ(t+dt), ud, Fd (G, G, 2),
     A, B (scalars), D (n,), active (n,) bool, rho_tilde (G, G), u_tilde (G, G, 2).
-    With adaptive=False, ŵ ≡ 0 (Theorem 2, "paper-nonadaptive").
+    With adaptive=False, ŵ ≡ 0 (Theorem 2, "paper-nonadaptive"). With a walkable-cell mask
+    (G, G) (a plan), the derivatives are one-sided at walls (tables.masked_gradient), u_d and F_d
+    are 0 off the walkable cells and every integral covers the walkable cells only.
     """
     rho = np.asarray(rho)
     ft = rho.dtype
@@ -44,7 +47,14 @@ def paper_direction(rho, u, rho_star, robot_pos, robot_theta, robot_vel, w_hat,
 
     # ρ̃ = ρ - ρ*, u_d = -k_ρ ∇ρ̃ with k_ρ = k_rho / max(|∇ρ̃|, floor) pointwise
     rho_tilde = rho - rho_star
-    grad_rt = grid_gradient(rho_tilde, dx)  # [S-2]
+    if mask is None:
+        grad_rt = grid_gradient(rho_tilde, dx)  # [S-2]
+        mk = np.ones((G, G), ft)
+    else:
+        from ..tables import masked_gradient
+
+        mk = np.asarray(mask, ft)
+        grad_rt = masked_gradient(rho_tilde, mask, dx).astype(ft)  # [S-2], walls one-sided
     gnorm = np.sqrt(np.sum(grad_rt * grad_rt, axis=-1))
     k_rho = g.k_rho / np.maximum(gnorm, g.grad_floor)
     ud = -k_rho[..., None] * grad_rt  # eq:ud
@@ -61,8 +71,8 @@ def paper_direction(rho, u, rho_star, robot_pos, robot_theta, robot_vel, w_hat,
     phiT_w = np.einsum("cm,mik->ikc", w_new, phi)  # φᵀŵ (G, G, 2), eq:ANN
 
     dud_dt = np.zeros_like(ud) if ud_prev is None else (ud - np.asarray(ud_prev, ft)) / dt  # [S-3]
-    Fd = (-g.k_u * u_tilde - rho[..., None] * grad_rt + convective(u, dx)
-          + conv_gradU(rho, hp, G) - phiT_w + dud_dt)  # eq:Fd
+    Fd = mk[..., None] * (-g.k_u * u_tilde - rho[..., None] * grad_rt + convective(u, dx, mask)
+                          + conv_gradU(rho, hp, G) - phiT_w + dud_dt)  # eq:Fd
     dFd_dt = np.zeros_like(Fd) if Fd_prev is None else (Fd - np.asarray(Fd_prev, ft)) / dt  # [S-3]
 
     # per-robot fields on the grid
@@ -78,14 +88,14 @@ def paper_direction(rho, u, rho_star, robot_pos, robot_theta, robot_vel, w_hat,
     Fxi_rdot = np.einsum("nik,nc->ikc", gK_rdot, e)  # Σ_k F_ξ^k ṙ_k (eq:navigation force dynamics)
 
     F_tilde = F - Fd
-    A = integrate(np.sum(F_tilde * (u_tilde - dFd_dt - Fxi_rdot), axis=-1), G)  # eq:direction controller
-    B = integrate(np.sum(F_tilde * F_tilde, axis=-1), G)  # eq:direction controller (k_η term)
-    in_omega = np.sum(xi * xi, axis=-1) < rp.K_radius ** 2  # Ω_i (n, G, G)
+    A = integrate(mk * np.sum(F_tilde * (u_tilde - dFd_dt - Fxi_rdot), axis=-1), G)  # eq:direction controller
+    B = integrate(mk * np.sum(F_tilde * F_tilde, axis=-1), G)  # eq:direction controller (k_η term)
+    in_omega = (np.sum(xi * xi, axis=-1) < rp.K_radius ** 2) & (mk > 0)  # Ω_i (n, G, G)
     D = np.sum(np.where(in_omega, np.sum(F_tilde[None] * F_theta, axis=-1), 0), axis=(1, 2)) * dA
     # [S-20] eq:controllability: |D_i| > tol ‖F̃‖_{L²(Ω_i)} ‖F_θ^i‖_{L²}
     nF_i = np.sqrt(np.sum(np.where(in_omega, np.sum(F_tilde * F_tilde, axis=-1)[None], 0),
                           axis=(1, 2)) * dA)
-    nFth = np.sqrt(np.sum(F_theta * F_theta, axis=(1, 2, 3)) * dA)
+    nFth = np.sqrt(np.sum(np.where(in_omega[..., None], F_theta * F_theta, 0), axis=(1, 2, 3)) * dA)
     active = np.abs(D) > g.active_tol * nF_i * nFth  # [S-20]
     n_active = int(np.count_nonzero(active))
     beta = np.where(active, 1.0 / max(n_active, 1), 0).astype(ft)  # β_i = 1/n'
@@ -246,9 +256,10 @@ class RefPaper(RefController):
 
     def update(self, obs):
         out = super().update(obs)
+        mask = layout(self.scenario).mask if self.scenario.geometry.is_plan else None
         d = paper_direction(obs["rho"], obs["u"], obs["rho_star"], obs["robot_pos"],
                             obs["robot_theta"], obs["robot_vel"], obs["w_hat"], self.ud_prev,
-                            self.Fd_prev, self.scenario, adaptive=self.adaptive)
+                            self.Fd_prev, self.scenario, adaptive=self.adaptive, mask=mask)
         self.ud_prev, self.Fd_prev = d["ud"], d["Fd"]
         out.update(eta=d["eta"], eta_raw=d["eta_raw"], w_hat=d["w_hat"])
         return out

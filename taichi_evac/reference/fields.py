@@ -144,13 +144,17 @@ def conv_gradU_bruteforce(rho: np.ndarray, hp: HumanParams, G: int) -> np.ndarra
     return out
 
 
-def convective(u: np.ndarray, dx: float) -> np.ndarray:
+def convective(u: np.ndarray, dx: float, mask=None) -> np.ndarray:
     """(u·∇)u component-wise with the grid derivatives of [S-2]:
-    [(u·∇)u]_c = u_x ∂_x u_c + u_y ∂_y u_c (eq:momentum, eq:Fd).  (G, G, 2) -> (G, G, 2)."""
+    [(u·∇)u]_c = u_x ∂_x u_c + u_y ∂_y u_c (eq:momentum, eq:Fd); with a walkable mask, the
+    walls' one-sided derivatives (tables.masked_gradient).  (G, G, 2) -> (G, G, 2)."""
+    from ..tables import masked_gradient
+
     u = np.asarray(u)
     out = np.empty_like(u)
     for c in range(2):
-        g = grid_gradient(u[..., c], dx)
+        g = (grid_gradient(u[..., c], dx) if mask is None
+             else masked_gradient(u[..., c], mask, dx).astype(u.dtype))
         out[..., c] = u[..., 0] * g[..., 0] + u[..., 1] * g[..., 1]
     return out
 
