@@ -40,6 +40,18 @@ def _add_run(sub) -> None:
     p.add_argument("--arch", default=None, help="cpu | cuda | ...")
     p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
     p.add_argument("--config", default=None, help="a scenario TOML file; options override it")
+    plan = p.add_argument_group("plan (the [geometry] table; without one, the paper's unit square)")
+    plan.add_argument("--geometry", metavar="FILE", default=None,
+                      help="a WKT file holding the walkable area, a POLYGON in plan units (metres, "
+                           "say) whose holes are obstacles; replaces the config's walkable area")
+    plan.add_argument("--safe-location", dest="safe_location", nargs=2, type=float,
+                      action="append", metavar=("X", "Y"), default=None,
+                      help="a safe location (repeat for more); plan units with a plan, else "
+                           "[0,1]²; replaces the config's safe locations")
+    plan.add_argument("--length-unit", dest="length_unit", type=float, metavar="L", default=None,
+                      help="plan length of the model's unit (default: the plan's larger extent)")
+    plan.add_argument("--robot-start", dest="robot_start", nargs=2, type=float, metavar=("X", "Y"),
+                      default=None, help="where the robots' start array begins (plan units)")
     herd = p.add_argument_group("herding (controllers herd, paper-herd; the [herd] table)")
     for f in fields(HerdParams):
         herd.add_argument(_herd_option(f.name), dest=f"herd_{f.name}", type=float, default=None,
@@ -67,6 +79,19 @@ def _scenario_from_args(args):
             if getattr(args, f"herd_{f.name}", None) is not None}
     if herd:
         d["herd"] = {**d.get("herd", {}), **herd}
+    if getattr(args, "safe_location", None):
+        d["safe_locations"] = [list(p) for p in args.safe_location]
+    geometry = {}
+    if getattr(args, "geometry", None) is not None:
+        geometry["file"] = args.geometry  # relative to the working directory
+    for key in ("length_unit", "robot_start"):
+        if getattr(args, key, None) is not None:
+            geometry[key] = getattr(args, key)
+    if geometry and isinstance(d.get("geometry", {}), dict):
+        given = dict(d.get("geometry", {}))
+        if "file" in geometry:  # the option's plan replaces the config's
+            given.pop("walkable", None)
+        d["geometry"] = {**given, **geometry}
     return scenario_from_dict(d)
 
 

@@ -30,6 +30,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--no-report", action="store_true", help="do not write DIR/report.html at the end")
     p.add_argument("--animate", action="store_true",
                    help="embed an animation of each representative run in the report (larger file)")
+    p.add_argument("--geometry", metavar="FILE", default=None,
+                   help="a WKT file (a POLYGON in plan units) that replaces the walkable area of "
+                        "[base.geometry]; the base's safe locations must lie in it")
     p.set_defaults(func=cmd_sweep)
 
     r = subparsers.add_parser("report", help="write DIR/report.html from a sweep's (or a search's) results",
@@ -60,8 +63,9 @@ def cmd_sweep(args) -> int:
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers: must be >= 0, got {args.workers}")
     executor, options = _executor_of(args)
+    config = args.config if args.geometry is None else _with_geometry(args.config, args.geometry)
     try:
-        out = run_sweep(args.config, args.out, workers=args.workers, progress=not args.no_progress,
+        out = run_sweep(config, args.out, workers=args.workers, progress=not args.no_progress,
                         report=not args.no_report, executor=executor, executor_options=options,
                         animate=args.animate)
     except KeyboardInterrupt:
@@ -79,6 +83,30 @@ def cmd_sweep(args) -> int:
                          f"{out.failed_chunks[0][1]}; run the same command again to retry them\n")
         return 1
     return 0
+
+
+def _with_geometry(config: str, geometry: str):
+    """The sweep of file ``config`` with the walkable area of its ``[base.geometry]`` read from
+    the WKT file ``geometry`` (relative to the working directory). The sweep's text, stored
+    beside its results, starts with a comment that says so."""
+    from pathlib import Path
+
+    from ..config import ConfigError, load_toml
+    from .grid import parse_sweep
+
+    d = load_toml(config)
+    base = d.get("base", {})
+    if not isinstance(base, dict):
+        raise ConfigError(f"base: expected a table of scenario values, got {base!r}")
+    g = base.get("geometry", {})
+    if not isinstance(g, dict):
+        raise ConfigError(f"[base] geometry: expected a table, got {g!r}")
+    g = {k: v for k, v in g.items() if k not in ("walkable", "file")}
+    g["file"] = str(Path(geometry).expanduser().resolve())
+    d["base"] = {**base, "geometry": g}
+    text = Path(config).read_text(encoding="utf-8")
+    note = f"# taichi-evac sweep --geometry {geometry}: [base.geometry] walkable read from {g['file']}\n"
+    return parse_sweep(d, source_text=note + text)
 
 
 def cmd_tune(args) -> int:
