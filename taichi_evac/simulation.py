@@ -25,13 +25,34 @@ from .kernels import humans as khumans
 from .kernels import integrate as kintegrate
 from .kernels import obstacles as kobstacles
 from .kernels import robots as krobots
+from .model import BATCH_ROWS, ControlArrays, Dims, ModelArrays, StateArrays
 from .params import Scenario, batch_key
 from .state import State, initial_state
 
 
 class Workspace:
-    """Every array a batch needs, allocated once. On the CPU these are NumPy arrays that the kernels
-    read and write in place (no copies); on a GPU they are ``ti.ndarray`` s."""
+    """Every array a batch needs, allocated once, in typed parts (:mod:`taichi_evac.model`):
+    ``model`` (the plan's tables, each run's ρ*, squares and parameter rows), ``state`` (what the
+    step advances), ``control`` (what the controller writes); the rest is the kernels' outputs
+    and scratch. Every array is also reachable by its name (``ws.human_pos`` is
+    ``ws.state.human_pos``), which is how the launchers pass them to the kernels. On the CPU
+    these are NumPy arrays that the kernels read and write in place (no copies); on a GPU they
+    are ``ti.ndarray`` s."""
+
+    #: the kernels' outputs and scratch: name -> shape (model.Dims' names), int32 when marked
+    SCRATCH = {
+        "human_acc": "B, N, 2", "robot_acc": "B, n, 2",
+        # structure-of-arrays copies and KDE weight rows (kernels/humans.py, fields.py): flat
+        # rows of N_pad per run (fields.soa_row)
+        "human_x": "B*Np", "human_y": "B*Np", "human_vx": "B*Np", "human_vy": "B*Np",
+        "pair_x": "B*Np", "pair_y": "B*Np", "kde_wx": "B*G*Np", "kde_wy": "B*G*Np",
+        "robot_e": "B, n, 2", "speed_peak": "B", "ke_sum": "B",
+        "obs_center": "B, L, 2", "obs_next": "B, L, 2",  # the squares at t and t + dt
+        "eta_max_raw": "B", "rho": "B, G, G", "u": "B, G, G, 2", "l2": "B, K+1",
+        "human_events": "B, N", "robot_events": "B, n",
+        "human_violations": "B, N", "robot_violations": "B, n",
+    }
+    SCRATCH_INT = ("human_events", "robot_events", "human_violations", "robot_violations")
 
     def __init__(self, scenario: Scenario, batch: int,
                  run_scenarios: Optional[Sequence[Scenario]] = None):
@@ -42,35 +63,23 @@ class Workspace:
         self.dtype = runtime.numpy_dtype(scenario.precision)
         self.device = scenario.arch != "cpu"
         self.n_obstacles = scenario.n_obstacles
-        B, N, n, G = batch, scenario.humans, scenario.robots, scenario.grid
-        L = max(1, scenario.n_obstacles)
-        M = scenario.gains.rbf_lattice ** 2
-        Np = kfields.kde_padded(N)
-        for name, shape in [
-            ("human_pos", (B, N, 2)), ("human_vel", (B, N, 2)), ("human_acc", (B, N, 2)),
-            # structure-of-arrays scratch and KDE weight rows (kernels/humans.py, fields.py)
-            # flat rows of N_pad per run (fields.soa_row)
-            ("human_x", (B * Np,)), ("human_y", (B * Np,)), ("human_vx", (B * Np,)),
-            ("human_vy", (B * Np,)), ("pair_x", (B * Np,)), ("pair_y", (B * Np,)),
-            ("robot_e", (B, n, 2)),
-            ("kde_wx", (B * G * Np,)), ("kde_wy", (B * G * Np,)),
-            ("robot_pos", (B, n, 2)), ("robot_vel", (B, n, 2)), ("robot_acc", (B, n, 2)),
-            ("robot_theta", (B, n)), ("robot_eta", (B, n)),
-            ("robot_cmd", (B, n, 2)), ("robot_cover", (B, n)),
-            ("speed_peak", (B,)), ("ke_sum", (B,)),
-            ("obs_center0", (B, L, 2)), ("obs_dir", (B, L, 2)),
-            ("obs_center", (B, L, 2)), ("obs_next", (B, L, 2)),
-            ("w_hat", (B, 2, M)), ("eta_max_raw", (B,)),
-            ("rho", (B, G, G)), ("u", (B, G, G, 2)),
-            ("l2", (B, scenario.steps + 1)),
-        ]:
-            self.alloc(name, shape)
-        for name, shape in (("human_events", (B, N)), ("robot_events", (B, n)),
-                            ("human_violations", (B, N)), ("robot_violations", (B, n))):
-            self.alloc(name, shape, int_=True)
+        self.dims = dims = Dims(B=batch, N=scenario.humans, Np=kfields.kde_padded(scenario.humans),
+                                n=scenario.robots, L=max(1, scenario.n_obstacles), G=scenario.grid,
+                                M=scenario.gains.rbf_lattice ** 2, E=len(lay.walls),
+                                S=len(lay.safe), K=scenario.steps)
+        self.model = ModelArrays(**dict.fromkeys(ModelArrays.names()))
+        self.state = StateArrays(**dict.fromkeys(StateArrays.names()))
+        self.control = ControlArrays(**dict.fromkeys(ControlArrays.names()))
+        for part in (StateArrays, ControlArrays):
+            for name, spec in part.SHAPES.items():
+                self.alloc(name, dims.shape(spec))
+        for name in ("obs_center0", "obs_dir"):
+            self.alloc(name, dims.shape(ModelArrays.SHAPES[name]))
+        for name, spec in self.SCRATCH.items():
+            self.alloc(name, dims.shape(spec), int_=name in self.SCRATCH_INT)
         # ρ* (B, G, G) and ∇ρ* (B, G, G, 2), one table per run (estimator.target_sigma is per run);
-        # the kernels read ρ* flat, rho_star_flat (B*G*G,) (the KDE kernel's ‖ρ - ρ*‖); the host
-        # keeps rho_star_np for results and reports
+        # the kernels read ρ* flat (the KDE kernel's ‖ρ - ρ*‖); the host keeps rho_star_np for
+        # results and reports
         self.rho_star_np = tables.per_run(tables.target_density, run_scenarios)
         self.put("rho_star_flat", self.rho_star_np.reshape(-1))
         self.put("grad_rho_star", tables.per_run(tables.target_gradient, run_scenarios))
@@ -82,6 +91,22 @@ class Workspace:
         self.put("cell_mask", lay.mask.reshape(-1))
         self.put("route", lay.route)
         self.route_on = int(lay.routes)
+        for rows in BATCH_ROWS:  # the per-run parameter rows, named columns (model.Rows)
+            self.put(rows.name, rows.table(run_scenarios))
+
+    def _part(self, name: str):
+        for part in ("model", "state", "control"):
+            obj = self.__dict__.get(part)
+            if obj is not None and name in obj.__dataclass_fields__:
+                return obj
+        return None
+
+    def __getattr__(self, name: str):
+        # called only when normal lookup fails: the arrays of the typed parts, by name
+        part = self._part(name)
+        if part is None:
+            raise AttributeError(name)
+        return getattr(part, name)
 
     def alloc(self, name: str, shape: tuple, int_: bool = False):
         dt = np.int32 if int_ else self.dtype
@@ -93,7 +118,7 @@ class Workspace:
             arr.fill(0)
         else:
             arr = np.zeros(shape, dt)
-        setattr(self, name, arr)
+        setattr(self._part(name) or self, name, arr)
         return arr
 
     def put(self, name: str, values: np.ndarray) -> None:
@@ -191,11 +216,6 @@ class Simulator:
         self.seed = int(seed)
         self.run_indices = np.asarray(idx)
         self.ws = Workspace(scenario, len(idx), per_run)
-        for name, rows in (("human_par", khumans.human_rows), ("pair_par", khumans.pair_rows),
-                           ("robot_par", krobots.robot_rows),
-                           ("nav_par", krobots.nav_rows), ("kde_par", kfields.kde_rows),
-                           ("obs_par", kobstacles.obstacle_rows)):
-            self.ws.put(name, rows(per_run))
         self._evac_radius = np.asarray([rs.evac_radius for rs in per_run], np.float64)
         self.controller = ctrl_cls(scenario)
         self.controller.setup(self)

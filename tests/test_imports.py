@@ -1,6 +1,7 @@
 """The package's imports run one way (read from the import statements, not by importing):
 
-    model (runtime, params, tables, state, the NumPy reference)  <  kernels  <  controllers
+    model (runtime, params, geometry, model, tables, state, the NumPy reference)  <  kernels
+    <  controllers
     <  simulation  <  study, io, report, config, bench  <  the command lines and the package root
 
 A module imports only from its own layer or below, and no modules import each other in a circle,
@@ -15,7 +16,8 @@ import taichi_evac
 ROOT = Path(taichi_evac.__file__).parent
 
 LAYERS = [
-    ("model", ["_version", "runtime", "params", "tables", "state", "reference"]),
+    ("model", ["_version", "runtime", "params", "geometry", "model", "tables", "state",
+               "reference"]),
     ("kernels", ["kernels"]),
     ("controllers", ["controllers"]),
     ("simulation", ["simulation"]),

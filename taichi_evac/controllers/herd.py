@@ -3,6 +3,7 @@ arrows ("herd") or with the paper's direction controller ("paper-herd")."""
 from __future__ import annotations
 
 from ..kernels import herd as kherd
+from ..model import HERD
 from .base import Controller, register
 from .paper import Paper
 
@@ -14,7 +15,7 @@ def _alloc(sim) -> None:
     ws.alloc("robot_mode", (B, n), int_=True)
     ws.alloc("robot_target", (B, n, 2))
     ws.alloc("human_reached", (B, s.humans), int_=True)
-    ws.put("herd_par", kherd.herd_parameters(sim.run_scenarios))  # per run (B, N_PAR)
+    ws.put(HERD.name, HERD.table(sim.run_scenarios))  # per run, named columns (model.HERD)
 
 
 def _reset(sim) -> None:

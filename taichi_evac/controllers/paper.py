@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from .. import tables
+from ..model import GAINS
 from ..kernels import control as K
 from ..kernels import fft as kfft
 from .base import Controller, register
@@ -37,7 +38,7 @@ class Paper(Controller):
         ws.alloc("robot_active", (B, self.scenario.robots), int_=True)
         # ∇U∗ρ by FFT (kernels/fft.py): each run's spectrum of ∇U and scratch, once per simulator
         kfft.alloc(ws, tables.per_run(tables.gradU_table, sim.run_scenarios), G)
-        ws.put("ctrl_gains", K.gain_rows(sim.run_scenarios))  # per-run gains (B, len(GAINS))
+        ws.put(GAINS.name, GAINS.table(sim.run_scenarios))  # per-run gains, named columns
 
     def update(self, sim, first):
         s, ws = self.scenario, sim.ws

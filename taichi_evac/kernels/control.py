@@ -11,6 +11,7 @@ import math
 import taichi as ti
 
 from .. import runtime as rt
+from ..model import GAINS, NAV
 from .launch import kernel
 from .fields import row_neighbours
 from .walls import route_target
@@ -421,17 +422,6 @@ def direction_rates_kernel(
                             eta_max_raw, masked, cell_mask, b)
 
 
-#: the columns of the per-run gain rows of :func:`paper_controller_kernel` (ControllerGains fields)
-GAINS = ("k_rho", "grad_floor", "Gamma", "k_w", "k_u", "k_eta", "active_tol", "eta_max")
-
-
-def gain_rows(scenarios) -> "np.ndarray":
-    """(B, len(GAINS)) float64: each run's gains, in the order of GAINS."""
-    import numpy as np
-
-    return np.asarray([[getattr(s.gains, k) for k in GAINS] for s in scenarios], np.float64)
-
-
 @kernel
 def paper_controller_kernel(
     rho: ti.types.ndarray(ndim=3),  # (B, G, G)
@@ -444,7 +434,7 @@ def paper_controller_kernel(
     robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
     adaptive: ti.template(),  # update ŵ (paper) or keep ŵ ≡ 0 (paper-nonadaptive)
     L: ti.template(),
-    gains: ti.types.ndarray(ndim=2),  # (B, N_GAINS) per-run gains, columns GAINS (gain_rows)
+    gains: ti.types.ndarray(ndim=2),  # (B, 8) each run's gains, model.GAINS' columns
     nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
     dt: float,
     first: int,
@@ -473,10 +463,12 @@ def paper_controller_kernel(
     unrolled transforms take most of the compile time, and the stage path shares it."""
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(rho.shape[0]):
-        k_rho, grad_floor = gains[b, 0], gains[b, 1]
-        Gamma, k_w, k_u = gains[b, 2], gains[b, 3], gains[b, 4]
-        k_eta, active_tol, eta_max = gains[b, 5], gains[b, 6], gains[b, 7]
-        K_amp, K_width, K_radius = nav_par[b, 0], nav_par[b, 1], nav_par[b, 2]
+        k_rho, grad_floor = gains[b, GAINS.k_rho], gains[b, GAINS.grad_floor]
+        Gamma, k_w, k_u = gains[b, GAINS.Gamma], gains[b, GAINS.k_w], gains[b, GAINS.k_u]
+        k_eta, active_tol = gains[b, GAINS.k_eta], gains[b, GAINS.active_tol]
+        eta_max = gains[b, GAINS.eta_max]
+        K_amp, K_width = nav_par[b, NAV.amplitude], nav_par[b, NAV.width]
+        K_radius = nav_par[b, NAV.radius]
         desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
                              dt_ud, ut_flat, masked, cell_mask, b)
         if ti.static(adaptive):

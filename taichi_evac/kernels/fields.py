@@ -17,6 +17,7 @@ import taichi as ti
 from taichi.lang import impl
 
 from .. import runtime as rt
+from ..model import KDE
 from .launch import kernel
 
 
@@ -194,7 +195,7 @@ def _make_kde_kernel(masked: bool):
     def kde_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
         human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
-        kde_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's bandwidth h and ε (kde_rows)
+        kde_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's bandwidth h and ε (model.KDE)
         rho_star: ti.types.ndarray(ndim=1),  # (B·G·G,) each run's ρ*, flat
         cell_mask: ti.types.ndarray(ndim=1),  # (G·G,) 1 on walkable cells (read when masked)
         it: int,  # iteration whose ‖ρ - ρ*‖ goes to l2[:, it]; -1: none
@@ -221,7 +222,7 @@ def _make_kde_kernel(masked: bool):
         for b in range(B):
             soa_row(human_pos, human_x, human_y, FAR, b, Np)
             soa_row(human_vel, human_vx, human_vy, 0.0, b, Np)
-            h, eps = kde_par[b, 0], kde_par[b, 1]
+            h, eps = kde_par[b, KDE.bandwidth], kde_par[b, KDE.eps]
             norm = 1.0 / (N * h * h * 2.0 * math.pi)  # 1/(N h²) and H's 1/(2π)
             c2 = -0.5 / (h * h)  # once a run: a division in the loop costs as much as the rest
             vb = b * Np
@@ -372,14 +373,6 @@ def l2_error_run(rho: ti.template(), rho_star: ti.template(), b, it, l2: ti.temp
         d = rho[b, i, k] - rho_star[(b * rho.shape[1] + i) * rho.shape[2] + k]
         s += d * d
     l2[b, it] = ti.sqrt(s * dx * dx)
-
-
-def kde_rows(scenarios):
-    """(B, 2) float64: each run's bandwidth h and ε of u = m/(ρ + ε) (kde_kernel's kde_par)."""
-    import numpy as np
-
-    return np.asarray([[s.estimator.bandwidth, s.estimator.velocity_eps] for s in scenarios],
-                      np.float64)
 
 
 def estimate(scenario, ws, it: int = -1) -> None:

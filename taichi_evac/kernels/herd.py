@@ -30,40 +30,17 @@ import math
 import taichi as ti
 
 from .. import runtime as rt
+from ..model import HERD, NAV
 from .launch import kernel
 from .robots import kbar
 from .walls import route_target
 
 vec2 = ti.math.vec2
 
-# columns of the per-run parameter rows (B, P): herd_parameters() fills them from HerdParams
-(XI, DELTA, SPREAD_T, COMPACT, DONE_R, GAIN, VMAX, COVER, VGUIDE, HOLD_R, MIN_GROUP, HERDERS,
- EVAC_R, NU) = range(14)
-N_PAR = 14
 # columns of the per-robot scratch (B, n, N_ACC)
 CNT, SX, SY, SXX, FAR_D, FAR_X, FAR_Y, WS, WVX, WVY = range(10)
 N_ACC = 10
 SPREAD, COLLECT, DRIVE, HOLD = 0, 1, 2, 3  # robot_mode values
-
-
-def herd_parameters(scenarios):
-    """(B, N_PAR) float64: each run's herding parameters, in the column order above."""
-    import numpy as np
-
-    rows = []
-    for s in scenarios:
-        h = s.herd
-        rows.append([h.sensing_radius, h.delta, h.spread_time, h.compact_radius,
-                     h.done_fraction * s.evac_radius, h.gain, h.max_speed, h.coverage,
-                     h.guide_speed + h.guide_friction * s.human.friction,
-                     h.hold_fraction * s.evac_radius, h.min_group * s.humans,
-                     herder_count(h.herders, s.robots), s.evac_radius, s.robot.nu])
-    return np.asarray(rows, np.float64)
-
-
-def herder_count(fraction: float, n: int) -> int:
-    """Robots 0 .. k-1 herd (k = ceil(fraction · n), capped at n); the others hold the rim."""
-    return min(n, int(math.ceil(fraction * n - 1e-9)))
 
 
 @ti.func
@@ -111,11 +88,12 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
              robot_theta: ti.template(), robot_eta: ti.template(), human_reached: ti.template(),
              b):
     N, n = human_pos.shape[1], robot_pos.shape[1]
-    xi2 = par[b, XI] * par[b, XI]
-    K_amp, K_width, K_radius = nav_par[b, 0], nav_par[b, 1], nav_par[b, 2]
+    xi2 = par[b, HERD.sensing_radius] * par[b, HERD.sensing_radius]
+    K_amp, K_width = nav_par[b, NAV.amplitude], nav_par[b, NAV.width]
+    K_radius = nav_par[b, NAV.radius]
     kr2 = K_radius * K_radius
-    done_r = par[b, DONE_R]
-    n_herd = ti.cast(par[b, HERDERS], ti.i32)
+    done_r = par[b, HERD.done_radius]
+    n_herd = ti.cast(par[b, HERD.herders], ti.i32)
     for i in range(n):
         for c in ti.static(range(N_ACC)):
             acc[b, i, c] = 0.0
@@ -157,28 +135,28 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
         u = vec2(0.0, 0.0)
         cover = 1.0
         target = r
-        if t >= par[b, SPREAD_T]:
+        if t >= par[b, HERD.spread_time]:
             mode = HOLD
-            if cnt < ti.max(par[b, MIN_GROUP], 1.0):  # nothing worth a trip: hold the rim
+            if cnt < ti.max(par[b, HERD.min_group], 1.0):  # nothing worth a trip: hold the rim
                 _w, _dr, mu = route_target(r, safe, route, route_on)
                 _d = (r - mu).norm()
-                target = mu + par[b, HOLD_R] * vec2(1.0, 0.0)
+                target = mu + par[b, HERD.hold_radius] * vec2(1.0, 0.0)
                 if _d > 0.0:
-                    target = mu + (par[b, HOLD_R] / _d) * (r - mu)
+                    target = mu + (par[b, HERD.hold_radius] / _d) * (r - mu)
             else:
                 c = vec2(acc[b, i, SX], acc[b, i, SY]) / cnt
                 rms = ti.sqrt(ti.max(acc[b, i, SXX] / cnt - c.dot(c), 0.0))
-                if rms < par[b, COMPACT]:
+                if rms < par[b, HERD.compact_radius]:
                     mode = DRIVE
                     w, _d, _mu = route_target(c, safe, route, route_on)
-                    target = behind(c, w, par[b, DELTA] + 2.0 * rms)
+                    target = behind(c, w, par[b, HERD.delta] + 2.0 * rms)
                 else:
                     mode = COLLECT
                     f = vec2(acc[b, i, FAR_X], acc[b, i, FAR_Y])
                     w, _d, _mu = route_target(f, safe, route, route_on)
-                    target = behind(f, w, par[b, DELTA])
-            u = spring_command(target, r, par[b, GAIN], par[b, NU] * par[b, VMAX])
-            cover = par[b, COVER]
+                    target = behind(f, w, par[b, HERD.delta])
+            u = spring_command(target, r, par[b, HERD.gain], par[b, HERD.nu] * par[b, HERD.max_speed])
+            cover = par[b, HERD.coverage]
         robot_cmd[b, i, 0] = u[0]
         robot_cmd[b, i, 1] = u[1]
         robot_cover[b, i] = cover
@@ -189,7 +167,7 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
             ubar = vec2(0.0, 0.0)
             if acc[b, i, WS] > 0.0:
                 ubar = vec2(acc[b, i, WVX], acc[b, i, WVY]) / acc[b, i, WS]
-            g = guiding_velocity(r, safe, route, route_on, par[b, VGUIDE], par[b, EVAC_R]) - ubar
+            g = guiding_velocity(r, safe, route, route_on, par[b, HERD.guide_speed], par[b, HERD.evac_radius]) - ubar
             if g.dot(g) > 0.0:
                 th = ti.atan2(g[1], g[0])
                 if th < 0.0:
@@ -207,7 +185,7 @@ def _make_herd_kernel(set_arrows: bool):
         safe: ti.types.ndarray(ndim=2),  # (S, 2)
         route: ti.types.ndarray(ndim=3),  # (G, G, 4) geometry.Layout.route
         route_on: int,  # whether routes bend (walls.route_target)
-        par: ti.types.ndarray(ndim=2),  # (B, N_PAR) herd_parameters
+        par: ti.types.ndarray(ndim=2),  # (B, 14) model.HERD
         t: float,
         nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
         # outputs

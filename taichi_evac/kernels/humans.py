@@ -13,7 +13,8 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from .fields import FAR, exp_neg, soa_row
-from .obstacles import HALF, g2_force, g2_from, obstacle_center
+from ..model import HUMAN, NAV, OBSTACLE, PAIR
+from .obstacles import g2_force, g2_from, obstacle_center
 from .robots import navigation_force_e, robot_arrows
 from .walls import edge, nearest_on_segment
 
@@ -46,7 +47,7 @@ def social_force(xi, C_r, sigma_r, C_a, sigma_a, one_exp: ti.template()):
 def social_coef(r2, cr, inv_sr, ca, inv_sa, one_exp: ti.template()):
     """c(r²) with -∇U(ξ) = c ξ: c = -U'(r)/r, U'(r) = -(C_r/σ_r) e^{-r/σ_r} + (C_a/σ_a) e^{-r/σ_a}
     (eq:human social force); c = 0 at ξ = 0. The constants come divided on the host
-    (:func:`pair_rows`: cr = C_r/σ_r, ca = C_a/σ_a, inv_s = 1/σ), so the loop holds one
+    (model.PAIR: cr = C_r/σ_r, ca = C_a/σ_a, inv_s = 1/σ), so the loop holds one
     division, by r (written in the loop, LLVM's reassociation turned (C/σ) e into (C e)/σ: four
     divisions a pair). One exp when σ_a = 2σ_r (e^{-r/σ_r} = (e^{-r/σ_a})²); exp_neg's error
     bound (4 + 2 r/σ) u, u the unit roundoff, applies to each exponential."""
@@ -125,20 +126,10 @@ def pair_terms_run(human_pos: ti.template(), pair_par: ti.template(), b, Np, one
                    human_x: ti.template(), human_y: ti.template(), pair_x: ti.template(),
                    pair_y: ti.template()):
     """Run b's structure-of-arrays copy (fields.soa_row), then its pair sums (pair_sums_run) with
-    its own coefficients pair_par[b] (pair_rows)."""
+    its own coefficients pair_par[b] (model.PAIR)."""
     soa_row(human_pos, human_x, human_y, FAR, b, Np)
-    pair_sums_run(human_x, human_y, b, human_pos.shape[1], Np, pair_par[b, 0], pair_par[b, 1],
-                  pair_par[b, 2], pair_par[b, 3], one_exp, pair_x, pair_y)
-
-
-def pair_rows(scenarios):
-    """(B, 4) float64: each run's (C_r/σ_r, 1/σ_r, C_a/σ_a, 1/σ_a), divided once in double
-    precision (the kernels' pair_par)."""
-    import numpy as np
-
-    return np.asarray([[s.human.C_r / s.human.sigma_r, 1.0 / s.human.sigma_r,
-                        s.human.C_a / s.human.sigma_a, 1.0 / s.human.sigma_a] for s in scenarios],
-                      np.float64)
+    pair_sums_run(human_x, human_y, b, human_pos.shape[1], Np, pair_par[b, PAIR.cr], pair_par[b, PAIR.inv_sr],
+                  pair_par[b, PAIR.ca], pair_par[b, PAIR.inv_sa], one_exp, pair_x, pair_y)
 
 
 @ti.func
@@ -160,8 +151,8 @@ def _make_accel_kernel(one_exp: bool):
         n_obs: int,  # squares whose G2 acts here (0 under contact = "stable")
         t: float,
         dt: float,
-        pair_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's pair coefficients (pair_rows)
-        human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (human_rows)
+        pair_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's pair coefficients (model.PAIR)
+        human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (model.HUMAN)
         obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacles.obstacle_rows: half side read
         walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges (kernels/walls.py)
         g2_first: int,  # G2 acts from edges [g2_first, E): the static obstacles' sides
@@ -200,11 +191,11 @@ def _make_accel_kernel(one_exp: bool):
                 x = vec2(human_pos[b, j, 0], human_pos[b, j, 1])
                 # eq:human model
                 a = (inv_n * vec2(pair_x[b * Np + j], pair_y[b * Np + j])
-                     + g1_force(t, human_par[b, 1], human_par[b, 2]))
+                     + g1_force(t, human_par[b, HUMAN.g1_amplitude], human_par[b, HUMAN.g1_omega]))
                 for l in range(n_obs):
                     a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]),
-                                  obs_par[b, HALF], human_par[b, 3], human_par[b, 4],
-                                  human_par[b, 5])
+                                  obs_par[b, OBSTACLE.half], human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range],
+                                  human_par[b, HUMAN.g2_floor])
                 # [S-7] the static obstacles, each seen at its nearest point (the nearest over
                 # its ring's edges, which are consecutive rows of the table)
                 ring = -1.0
@@ -213,8 +204,8 @@ def _make_accel_kernel(one_exp: bool):
                 for e in range(g2_first, E):
                     if walls[e, 4] != ring:
                         if ring >= 0.0:
-                            a += g2_from(x, near, human_par[b, 3], human_par[b, 4],
-                                         human_par[b, 5])
+                            a += g2_from(x, near, human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range],
+                                         human_par[b, HUMAN.g2_floor])
                         ring = walls[e, 4]
                         d2 = 1e30
                     w0, w1 = edge(walls, e)
@@ -223,19 +214,19 @@ def _make_accel_kernel(one_exp: bool):
                         d2 = (x - q).dot(x - q)
                         near = q
                 if ring >= 0.0:
-                    a += g2_from(x, near, human_par[b, 3], human_par[b, 4], human_par[b, 5])
+                    a += g2_from(x, near, human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range], human_par[b, HUMAN.g2_floor])
                 if nav_on != 0:
                     a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1],
-                                            nav_par[b, 0], nav_par[b, 1], nav_par[b, 2])
+                                            nav_par[b, NAV.amplitude], nav_par[b, NAV.width], nav_par[b, NAV.radius])
                 # [S-4] not in the paper: friction γ
-                a -= human_par[b, 0] * vec2(human_vel[b, j, 0], human_vel[b, j, 1])
+                a -= human_par[b, HUMAN.friction] * vec2(human_vel[b, j, 0], human_vel[b, j, 1])
                 human_acc[b, j, 0] = a[0]
                 human_acc[b, j, 1] = a[1]
 
     @kernel
     def pair_accel_fast_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
-        pair_par: ti.types.ndarray(ndim=2),  # (B, 4) pair_rows
+        pair_par: ti.types.ndarray(ndim=2),  # (B, 4) model.PAIR
         # outputs
         human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch
         human_y: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch
@@ -269,16 +260,6 @@ def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
         int(nav_on), ws.nav_par,
         ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, ws.robot_e, ws.obs_center, ws.obs_next,
         ws.human_acc)
-
-
-def human_rows(scenarios):
-    """(B, 6) float64: each run's γ, G1 amplitude and ω, G2 strength, range and floor (the
-    columns of human_accel_kernel's human_par)."""
-    import numpy as np
-
-    return np.asarray([[s.human.friction, s.human.g1_amplitude, s.human.g1_omega,
-                        s.obstacle.g2_strength, s.obstacle.g2_range, s.obstacle.g2_floor]
-                       for s in scenarios], np.float64)
 
 
 def pair_accel(scenario, ws, out) -> None:

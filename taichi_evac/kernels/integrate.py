@@ -16,7 +16,8 @@ import taichi as ti
 
 from .. import runtime as rt
 from .launch import kernel
-from .obstacles import AMPLITUDE, HALF, OMEGA, SUBSTEPS, g2_force, nearest_point_on_square
+from ..model import HUMAN, OBSTACLE
+from .obstacles import g2_force, nearest_point_on_square
 from .robots import robot_accel_at
 from .walls import NO_HIT, inside_walkable, stop_at_walls, wall_eps
 
@@ -152,7 +153,7 @@ def move_humans_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
     n_obs: int,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
+    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) model.OBSTACLE: the half side read here
     walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges (kernels/walls.py)
     dt: float,
     # outputs (pos, vel updated in place)
@@ -165,7 +166,7 @@ def move_humans_kernel(
     E = walls.shape[0]
     ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
-        move_point(pos, vel, acc, obs_center, obs_next, n_obs, obs_par[b, HALF], walls, E, dt,
+        move_point(pos, vel, acc, obs_center, obs_next, n_obs, obs_par[b, OBSTACLE.half], walls, E, dt,
                    events, violations, b, j)
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b in range(pos.shape[0]):
@@ -179,8 +180,8 @@ def move_robots_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
     n_obs: int,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
-    robot_par: ti.types.ndarray(ndim=2),  # (B, 5) robots.robot_rows
+    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) model.OBSTACLE: the half side read here
+    robot_par: ti.types.ndarray(ndim=2),  # (B, 5) model.ROBOT
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
     robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n) θ̇
@@ -203,7 +204,7 @@ def move_robots_kernel(
                        robot_cover, acc, b, i)
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
-        move_point(pos, vel, acc, obs_center, obs_next, n_obs, obs_par[b, HALF], walls, E, dt,
+        move_point(pos, vel, acc, obs_center, obs_next, n_obs, obs_par[b, OBSTACLE.half], walls, E, dt,
                    events, violations, b, i)
         th = robot_theta[b, i] + dt * robot_eta[b, i]  # eq:robot model, θ̇ = η
         th -= two_pi * ti.floor(th / two_pi)
@@ -225,10 +226,10 @@ def integrate_humans_stable_kernel(
     walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges
     t: float,
     dt: float,
-    # (B, N_OBS_PAR) obstacles.obstacle_rows: amplitude, ω (c(t) = c0 + amplitude sin(ω t) dir),
+    # (B, N_OBS_PAR) model.OBSTACLE: amplitude, ω (c(t) = c0 + amplitude sin(ω t) dir),
     # half side, sub-steps near a square
     obs_par: ti.types.ndarray(ndim=2),
-    human_par: ti.types.ndarray(ndim=2),  # (B, 6) humans.human_rows: G2 in columns 3, 4, 5
+    human_par: ti.types.ndarray(ndim=2),  # (B, 6) model.HUMAN: its G2 columns read here
     # outputs (pos, vel updated in place)
     events: ti.types.ndarray(ndim=2),  # (B, N) int32 running count of squares met
     violations: ti.types.ndarray(ndim=2),  # (B, N) int32 running count of violations
@@ -238,9 +239,11 @@ def integrate_humans_stable_kernel(
     E = walls.shape[0]
     ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
-        amplitude, omega, half = obs_par[b, AMPLITUDE], obs_par[b, OMEGA], obs_par[b, HALF]
-        substeps = ti.cast(obs_par[b, SUBSTEPS], ti.i32)  # stored as a float: a whole number
-        g2_strength, g2_range, g2_floor = human_par[b, 3], human_par[b, 4], human_par[b, 5]
+        amplitude, omega = obs_par[b, OBSTACLE.amplitude], obs_par[b, OBSTACLE.omega]
+        half = obs_par[b, OBSTACLE.half]
+        substeps = ti.cast(obs_par[b, OBSTACLE.substeps], ti.i32)  # stored as a float: a whole number
+        g2_strength, g2_range = human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range]
+        g2_floor = human_par[b, HUMAN.g2_floor]
         a0 = vec2(acc[b, j, 0], acc[b, j, 1])
         v = vec2(vel[b, j, 0], vel[b, j, 1])
         p0 = vec2(pos[b, j, 0], pos[b, j, 1])

@@ -3,14 +3,12 @@ moves out of them."""
 import taichi as ti
 
 from .. import runtime as rt
+from ..model import OBSTACLE
 from .launch import kernel
 
 
 vec2 = ti.math.vec2
 
-# columns of the per-run obstacle rows obs_par (B, N_OBS_PAR), filled by obstacle_rows()
-AMPLITUDE, OMEGA, HALF, SUBSTEPS = range(4)
-N_OBS_PAR = 4
 
 
 @ti.func
@@ -43,7 +41,7 @@ def obstacle_center(obs_center0: ti.template(), obs_dir: ti.template(), obs_par:
                     t, b, l):
     """Square l of run b at time t: c(t) = c(0) ± amplitude sin(ω t) e_axis (Simulation study,
     Dynamic obstacle: amplitude 0.1, ω 0.2)."""
-    s = obs_par[b, AMPLITUDE] * ti.sin(obs_par[b, OMEGA] * t)
+    s = obs_par[b, OBSTACLE.amplitude] * ti.sin(obs_par[b, OBSTACLE.omega] * t)
     return vec2(obs_center0[b, l, 0], obs_center0[b, l, 1]) + s * vec2(obs_dir[b, l, 0],
                                                                       obs_dir[b, l, 1])
 
@@ -68,14 +66,3 @@ def obstacle_centers(scenario, ws, t: float, out) -> None:
     """Launcher: the squares at t into `out` (B, L, 2), for snapshots and tests (the step computes
     them at t and t + dt inside humans.human_accel_kernel)."""
     obstacle_centers_kernel(ws.obs_center0, ws.obs_dir, t, ws.obs_par, out)
-
-
-def obstacle_rows(scenarios):
-    """(B, N_OBS_PAR) float64, each run's obstacle values in the column order above: amplitude
-    and ω of the motion c(t) = c0 + amplitude sin(ω t) dir, half the squares' side, and
-    contact_substeps (a whole number, exact in float32 too; the kernels cast it back)."""
-    import numpy as np
-
-    rows = [[s.obstacle.amplitude, s.obstacle.omega, s.obstacle.side / 2,
-             s.obstacle.contact_substeps] for s in scenarios]
-    return np.asarray(rows, np.float64)

@@ -3,7 +3,8 @@ import taichi as ti
 
 from .. import runtime as rt
 from .launch import kernel
-from .obstacles import HALF, nearest_point_on_square
+from ..model import NAV, OBSTACLE, ROBOT
+from .obstacles import nearest_point_on_square
 from .walls import edge, nearest_on_segment
 
 
@@ -69,9 +70,10 @@ def robot_accel_at(robot_pos: ti.template(), robot_vel: ti.template(), obs_cente
                    robot_acc: ti.template(), b, i):
     """robot_acc[b, i]: robot i of run b at time t (eq:position controller, [S-12])."""
     n_rob = robot_pos.shape[1]
-    k_r, k_o, nu, mass = robot_par[b, 0], robot_par[b, 1], robot_par[b, 2], robot_par[b, 3]
-    floor = robot_par[b, 4]
-    half = obs_par[b, HALF]
+    k_r, k_o = robot_par[b, ROBOT.k_r], robot_par[b, ROBOT.k_o]
+    nu, mass = robot_par[b, ROBOT.nu], robot_par[b, ROBOT.mass]
+    floor = robot_par[b, ROBOT.distance_floor]
+    half = obs_par[b, OBSTACLE.half]
     r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
     f = vec2(0.0, 0.0)
     for k in range(n_rob):
@@ -102,7 +104,7 @@ def robot_accel_kernel(
     n_obs: int,
     obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
     walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges
-    robot_par: ti.types.ndarray(ndim=2),  # (B, 5) each run's k_r, k_o, ν, m, floor (robot_rows)
+    robot_par: ti.types.ndarray(ndim=2),  # (B, 5) each run's k_r, k_o, ν, m, floor (model.ROBOT)
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
     robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion (1: the paper's)
     # outputs
@@ -121,23 +123,6 @@ def robot_accel(scenario, ws) -> None:
                        ws.walls, ws.robot_par, ws.robot_cmd, ws.robot_cover, ws.robot_acc)
 
 
-def robot_rows(scenarios):
-    """(B, 5) float64: each run's k_r, k_o, ν, m and distance floor [S-12], the columns of
-    robot_accel_kernel's robot_par."""
-    import numpy as np
-
-    return np.asarray([[s.robot.k_r, s.robot.k_o, s.robot.nu, s.robot.mass,
-                        s.robot.distance_floor] for s in scenarios], np.float64)
-
-
-def nav_rows(scenarios):
-    """(B, 3) float64: each run's K̄ amplitude, width and radius (the kernels' nav_par)."""
-    import numpy as np
-
-    return np.asarray([[s.robot.K_amplitude, s.robot.K_width, s.robot.K_radius]
-                       for s in scenarios], np.float64)
-
-
 @kernel
 def grid_navigation_force_kernel(
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
@@ -150,8 +135,8 @@ def grid_navigation_force_kernel(
     ti.loop_config(serialize=rt.SERIAL)
     for b, i, k in ti.ndrange(grid_F.shape[0], G, G):
         x = vec2((i + 0.5) / G, (k + 0.5) / G)
-        f = navigation_force(x, robot_pos, robot_theta, b, robot_pos.shape[1], nav_par[b, 0],
-                             nav_par[b, 1], nav_par[b, 2])
+        f = navigation_force(x, robot_pos, robot_theta, b, robot_pos.shape[1], nav_par[b, NAV.amplitude],
+                             nav_par[b, NAV.width], nav_par[b, NAV.radius])
         grid_F[b, i, k, 0] = f[0]
         grid_F[b, i, k, 1] = f[1]
 

@@ -1,0 +1,208 @@
+"""The typed model of a batch: what a simulator holds, in named parts with their shapes.
+
+* :class:`Rows`: each per-run parameter table (B, K) and the names of its K columns. The kernels
+  read a value as ``human_par[b, HUMAN.friction]``: a column by its name, never by position, so
+  two gains cannot be swapped silently. Each column is computed from a run's Scenario here, once.
+* :class:`ModelArrays` (constant over a run: the plan's tables, the target density, the squares'
+  layout, the parameter rows), :class:`StateArrays` (what the step advances: positions,
+  velocities, arrows, ŵ) and :class:`ControlArrays` (what a controller writes: arrow rates, the
+  robots' force command and coverage weight). Their fields are the arrays; ``SHAPES`` gives each
+  one's shape in the batch's dimensions (:class:`Dims`).
+
+Shapes use B runs, N humans (Np padded, kernels/fields.py), n robots, L obstacle slots, G grid
+cells a side, M RBF neurons, E plan edges, S safe locations.
+"""
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+from dataclasses import dataclass, fields
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+
+class Rows:
+    """A per-run parameter table: (B, K) float64, one row per run, K named columns.
+
+    ``rows.col.<name>`` (also ``rows.<name>``) is a column's index, a compile-time constant in a
+    kernel; :meth:`table` computes the table of a batch's scenarios."""
+
+    def __init__(self, name: str, columns: Mapping[str, Callable]):
+        self.name = name
+        self.columns = tuple(columns)
+        self._values = tuple(columns.values())
+        self.col = namedtuple(f"{name}_columns", self.columns)(*range(len(self.columns)))
+
+    def __getattr__(self, key):
+        col = self.__dict__.get("col")
+        if col is not None and key in col._fields:
+            return getattr(col, key)
+        raise AttributeError(key)
+
+    def __len__(self) -> int:
+        return len(self.columns)
+
+    def table(self, scenarios: Sequence) -> np.ndarray:
+        return np.asarray([[f(s) for f in self._values] for s in scenarios], np.float64)
+
+
+def herder_count(fraction: float, n: int) -> int:
+    """Robots 0 .. k-1 herd (k = ceil(fraction · n), capped at n); the others hold the rim."""
+    return min(n, int(math.ceil(fraction * n - 1e-9)))
+
+
+#: humans: friction γ [S-4], G1 = -a sin(ω t) [1, 1], G2's strength, range and floor [S-7]
+HUMAN = Rows("human_par", {
+    "friction": lambda s: s.human.friction,
+    "g1_amplitude": lambda s: s.human.g1_amplitude,
+    "g1_omega": lambda s: s.human.g1_omega,
+    "g2_strength": lambda s: s.obstacle.g2_strength,
+    "g2_range": lambda s: s.obstacle.g2_range,
+    "g2_floor": lambda s: s.obstacle.g2_floor,
+})
+#: the pair force's constants, divided once in double precision: C_r/σ_r, 1/σ_r, C_a/σ_a, 1/σ_a
+PAIR = Rows("pair_par", {
+    "cr": lambda s: s.human.C_r / s.human.sigma_r,
+    "inv_sr": lambda s: 1.0 / s.human.sigma_r,
+    "ca": lambda s: s.human.C_a / s.human.sigma_a,
+    "inv_sa": lambda s: 1.0 / s.human.sigma_a,
+})
+#: robots (eq:position controller, [S-10], [S-12])
+ROBOT = Rows("robot_par", {
+    "k_r": lambda s: s.robot.k_r,
+    "k_o": lambda s: s.robot.k_o,
+    "nu": lambda s: s.robot.nu,
+    "mass": lambda s: s.robot.mass,
+    "distance_floor": lambda s: s.robot.distance_floor,
+})
+#: the navigation kernel K̄(ξ) = amplitude exp(-|ξ|²/width) for |ξ| < radius
+NAV = Rows("nav_par", {
+    "amplitude": lambda s: s.robot.K_amplitude,
+    "width": lambda s: s.robot.K_width,
+    "radius": lambda s: s.robot.K_radius,
+})
+#: the estimator: bandwidth h and ε of u = m/(ρ + ε) (eq:KDE, [S-15])
+KDE = Rows("kde_par", {
+    "bandwidth": lambda s: s.estimator.bandwidth,
+    "eps": lambda s: s.estimator.velocity_eps,
+})
+#: the squares: c(t) = c0 + amplitude sin(ω t) dir, half their side, the "stable" contact's
+#: sub-steps (a whole number, exact in float32; the kernels cast it back)
+OBSTACLE = Rows("obs_par", {
+    "amplitude": lambda s: s.obstacle.amplitude,
+    "omega": lambda s: s.obstacle.omega,
+    "half": lambda s: s.obstacle.side / 2,
+    "substeps": lambda s: s.obstacle.contact_substeps,
+})
+#: the paper's direction controller (eq:ud ... eq:direction controller, [S-20], [S-21])
+GAINS = Rows("ctrl_gains", {
+    name: (lambda s, name=name: getattr(s.gains, name))
+    for name in ("k_rho", "grad_floor", "Gamma", "k_w", "k_u", "k_eta", "active_tol", "eta_max")
+})
+#: the herding law (kernels/herd.py; params.HerdParams), lengths already scaled by the run's
+#: evacuation radius and group sizes by its N
+HERD = Rows("herd_par", {
+    "sensing_radius": lambda s: s.herd.sensing_radius,
+    "delta": lambda s: s.herd.delta,
+    "spread_time": lambda s: s.herd.spread_time,
+    "compact_radius": lambda s: s.herd.compact_radius,
+    "done_radius": lambda s: s.herd.done_fraction * s.evac_radius,
+    "gain": lambda s: s.herd.gain,
+    "max_speed": lambda s: s.herd.max_speed,
+    "coverage": lambda s: s.herd.coverage,
+    "guide_speed": lambda s: s.herd.guide_speed + s.herd.guide_friction * s.human.friction,
+    "hold_radius": lambda s: s.herd.hold_fraction * s.evac_radius,
+    "min_group": lambda s: s.herd.min_group * s.humans,
+    "herders": lambda s: herder_count(s.herd.herders, s.robots),
+    "evac_radius": lambda s: s.evac_radius,
+    "nu": lambda s: s.robot.nu,
+})
+
+#: the tables every batch holds (controllers add theirs: GAINS, HERD)
+BATCH_ROWS = (HUMAN, PAIR, ROBOT, NAV, KDE, OBSTACLE)
+
+
+@dataclass(frozen=True)
+class Dims:
+    """The sizes that shape a batch's arrays."""
+
+    B: int
+    N: int
+    Np: int
+    n: int
+    L: int
+    G: int
+    M: int
+    E: int
+    S: int
+    K: int  # iterations; the error curve holds K + 1 values
+
+    def shape(self, spec: str) -> tuple:
+        """A shape written with these names, e.g. "B, N, 2" or "B*Np"."""
+        env = {f.name: getattr(self, f.name) for f in fields(self)}
+        return tuple(int(eval(part, {}, env)) for part in spec.split(","))
+
+
+class _Arrays:
+    """Typed array groups: SHAPES maps each field to its shape in Dims' names; INT lists the
+    int32 ones."""
+
+    SHAPES: dict = {}
+    INT: tuple = ()
+
+    @classmethod
+    def names(cls) -> tuple:
+        return tuple(f.name for f in fields(cls))
+
+
+@dataclass
+class ModelArrays(_Arrays):
+    """Constant over a run: the plan (geometry.Layout in model units), each run's target density
+    and squares, and the parameter rows."""
+
+    walls: object  # the plan's edges (x0, y0, x1, y1, ring)
+    cell_mask: object  # 1 on walkable cells, flat
+    route: object  # per cell: the route's next waypoint, the path beyond it, its safe location
+    safe: object  # safe locations
+    rho_star_flat: object  # each run's ρ*, flat
+    grad_rho_star: object  # each run's ∇ρ*
+    obs_center0: object  # the squares' centres at t = 0
+    obs_dir: object  # their axes of motion (0 when static)
+    human_par: object
+    pair_par: object
+    robot_par: object
+    nav_par: object
+    kde_par: object
+    obs_par: object
+
+    SHAPES = {"walls": "E, 5", "cell_mask": "G*G", "route": "G, G, 4", "safe": "S, 2",
+              "rho_star_flat": "B*G*G", "grad_rho_star": "B, G, G, 2",
+              "obs_center0": "B, L, 2", "obs_dir": "B, L, 2",
+              **{r.name: f"B, {len(r)}" for r in BATCH_ROWS}}
+
+
+@dataclass
+class StateArrays(_Arrays):
+    """What the step advances (the host-side image is state.State)."""
+
+    human_pos: object
+    human_vel: object
+    robot_pos: object
+    robot_vel: object
+    robot_theta: object  # arrows θ in [0, 2π)
+    w_hat: object  # adaptive weights ŵ (eq:ANN): x-component then y-component
+
+    SHAPES = {"human_pos": "B, N, 2", "human_vel": "B, N, 2", "robot_pos": "B, n, 2",
+              "robot_vel": "B, n, 2", "robot_theta": "B, n", "w_hat": "B, 2, M"}
+
+
+@dataclass
+class ControlArrays(_Arrays):
+    """What a controller writes each iteration (controllers/base.py)."""
+
+    robot_eta: object  # θ̇
+    robot_cmd: object  # the robots' force command u_i (0: the paper's coverage law)
+    robot_cover: object  # the weight c_i of the coverage repulsion (1: the paper's)
+
+    SHAPES = {"robot_eta": "B, n", "robot_cmd": "B, n, 2", "robot_cover": "B, n"}

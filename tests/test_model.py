@@ -1,0 +1,35 @@
+"""The typed model: every array of the workspace's parts has its declared shape, and the
+parameter rows hold each named value in its named column."""
+import numpy as np
+
+from taichi_evac import ControllerGains, Scenario, Simulator
+from taichi_evac.model import (BATCH_ROWS, GAINS, HERD, HUMAN, ControlArrays, ModelArrays,
+                               StateArrays)
+
+
+def test_parts_have_their_shapes():
+    s = Scenario(humans=70, robots=5, setup="dynamic", grid=20, T=1.0, controller="herd")
+    sim = Simulator(s, runs=3, seed=0)
+    ws = sim.ws
+    for part, cls in ((ws.model, ModelArrays), (ws.state, StateArrays),
+                      (ws.control, ControlArrays)):
+        for name, spec in cls.SHAPES.items():
+            arr = getattr(part, name)
+            assert tuple(arr.shape) == ws.dims.shape(spec), name
+            assert getattr(ws, name) is arr  # the launchers' access by name
+    assert ws.dims.shape("B*Np") == (3 * 96,)
+
+
+def test_rows_name_their_columns():
+    a = Scenario(gains=ControllerGains(k_u=0.3, k_eta=0.7), human=Scenario().human.__class__(
+        friction=0.25))
+    b = Scenario()
+    t = GAINS.table([a, b])
+    assert t.shape == (2, len(GAINS))
+    assert t[0, GAINS.k_u] == 0.3 and t[0, GAINS.k_eta] == 0.7
+    assert t[1, GAINS.k_u] == b.gains.k_u
+    assert HUMAN.table([a])[0, HUMAN.friction] == 0.25
+    for rows in (*BATCH_ROWS, GAINS, HERD):
+        assert sorted(rows.col) == list(range(len(rows)))
+        assert len(set(rows.columns)) == len(rows)
+    np.testing.assert_array_equal(HERD.table([b])[0, HERD.evac_radius], b.evac_radius)
