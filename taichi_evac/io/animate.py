@@ -5,6 +5,12 @@ navigation force F they make on the grid (eq:navigation force), the obstacle squ
 area(s) ‖x − μ‖ < evac_radius. Right panel: the kernel density estimate ρ (eq:KDE) with ρ*'s
 contours (SPEC §7).
 
+On a plan (``scenario.geometry``) both panels are drawn in the plan's units: positions go through
+:meth:`~taichi_evac.geometry.Layout.to_plan`, the walls are a thick dark outline, the plan's own
+obstacles (holes) grey, the axes' limits the plan's bounds, and ρ covers the model's unit square
+(plan origin + unit·[0,1]²), transparent off the walkable cells. Without a plan the panels are the
+unit square, as the simulator holds it.
+
 Computing and drawing are apart (PedPy's habit): :func:`frame_from_snapshot` and
 :func:`scene_for` compute everything drawn (arrow vectors, colour and arrow scales, the evacuated
 fraction); the ``plot_*`` functions take ``axes=None``, draw one :class:`Frame`, compute nothing and
@@ -34,38 +40,49 @@ DEFAULT_DPI = 80
 
 @dataclass(frozen=True)
 class Frame:
-    """One run at one time: everything the plot functions draw (host arrays, no batch axis)."""
+    """One run at one time: everything the plot functions draw (host arrays, no batch axis).
+    Lengths are in the plan's units (the model's without a plan)."""
 
     t: float
     human_pos: np.ndarray  # (N, 2)
-    human_vel: np.ndarray  # (N, 2)
+    human_vel: np.ndarray  # (N, 2) plan units per second
     robot_pos: np.ndarray  # (n, 2)
     robot_dir: np.ndarray  # (n, 2) unit arrows [cos θ_i, sin θ_i]
-    rho: np.ndarray  # (G, G) ρ at cell centres, [i, k] with the first index x
+    rho: np.ndarray  # (G, G) ρ at cell centres, [i, k] with the first index x; NaN off the walkable cells
     nav_points: np.ndarray  # (K, 2) cell centres where F ≠ 0
-    nav_force: np.ndarray  # (K, 2) F at those cells
+    nav_force: np.ndarray  # (K, 2) F at those cells (the model's force, drawn to the scene's scale)
     obstacle_centers: np.ndarray  # (L, 2) the real obstacles only (L = 0 for setup "none")
     evacuated: float  # fraction of humans within evac_radius of a safe location
 
 
 @dataclass(frozen=True)
 class Scene:
-    """What stays the same over a run's frames: the layout and the scales of colours and arrows."""
+    """What stays the same over a run's frames: the layout and the scales of colours and arrows.
+    Lengths are in the plan's units (the model's without a plan)."""
 
     safe_locations: np.ndarray  # (S, 2)
     evac_radius: float
     obstacle_side: float
     grid: int
-    rho_star: np.ndarray  # (G, G)
+    rho_star: np.ndarray  # (G, G), NaN off the walkable cells
     rho_max: float  # colour scale of ρ: the largest ρ over the frames
     speed_max: float  # largest human speed over the frames (arrow scale)
     nav_max: float  # largest |F| over the frames (arrow scale)
     fps: float  # the simulation's frame rate 1 / (dt · every)
     title: str
+    is_plan: bool = False  # False: the unit square
+    unit: float = 1.0  # plan length of one model unit (arrow lengths scale with it)
+    rings: tuple = ()  # ((K, 2), ...) the walkable area's rings: the exterior first, then the holes
+    bounds: tuple = (0.0, 0.0, 1.0, 1.0)  # (xmin, ymin, xmax, ymax): the axes' limits
+    extent: tuple = (0.0, 1.0, 0.0, 1.0)  # (left, right, bottom, top) of the grid: the model's [0,1]²
+    cell_centres: Optional[Tuple[np.ndarray, np.ndarray]] = None  # (x (G,), y (G,)) of the grid
 
 
 def frame_from_snapshot(snap: dict, run: int, scenario) -> Frame:
-    """Run `run` of a :meth:`Simulator.snapshot` as a :class:`Frame`."""
+    """Run `run` of a :meth:`Simulator.snapshot` as a :class:`Frame`, in the plan's units."""
+    from .. import geometry
+
+    lay = geometry.layout(scenario)
     G = scenario.grid
     pos = np.array(snap["human_pos"][run], dtype=np.float64)
     theta = np.array(snap["robot_theta"][run], dtype=np.float64)
@@ -73,37 +90,52 @@ def frame_from_snapshot(snap: dict, run: int, scenario) -> Frame:
     c = (np.arange(G) + 0.5) / G
     cells = np.stack(np.meshgrid(c, c, indexing="ij"), axis=-1).reshape(G * G, 2)
     keep = np.hypot(nav[:, 0], nav[:, 1]) > 0
-    safe = np.asarray(scenario.safe_locations, dtype=np.float64)
-    d2 = ((pos[:, None, :] - safe[None, :, :]) ** 2).sum(-1)
+    d2 = ((pos[:, None, :] - lay.safe[None, :, :]) ** 2).sum(-1)
     L = scenario.n_obstacles
+    rho = np.array(snap["rho"][run], dtype=np.float64)
+    rho[lay.mask == 0] = np.nan
     return Frame(
         t=float(snap["t"]),
-        human_pos=pos,
-        human_vel=np.array(snap["human_vel"][run], dtype=np.float64),
-        robot_pos=np.array(snap["robot_pos"][run], dtype=np.float64),
+        human_pos=lay.to_plan(pos),
+        human_vel=np.array(snap["human_vel"][run], dtype=np.float64) * lay.unit,
+        robot_pos=lay.to_plan(np.array(snap["robot_pos"][run], dtype=np.float64)),
         robot_dir=np.stack([np.cos(theta), np.sin(theta)], axis=-1),
-        rho=np.array(snap["rho"][run], dtype=np.float64),
-        nav_points=cells[keep], nav_force=nav[keep],
-        obstacle_centers=np.array(snap["obs_center"][run, :L], dtype=np.float64).reshape(L, 2),
+        rho=rho,
+        nav_points=lay.to_plan(cells[keep]), nav_force=nav[keep],
+        obstacle_centers=lay.to_plan(
+            np.array(snap["obs_center"][run, :L], dtype=np.float64).reshape(L, 2)),
         evacuated=float((d2 < scenario.evac_radius ** 2).any(-1).mean()),
     )
 
 
 def scene_for(scenario, frames: Sequence[Frame], every_nth_frame: int = 1, title: str = "") -> Scene:
     """The :class:`Scene` of a run's frames (scales from the largest values over all frames)."""
-    from .. import tables
+    from .. import geometry, tables
 
-    rho_star = tables.target_density(scenario)
+    lay = geometry.layout(scenario)
+    rho_star = np.array(tables.target_density(scenario), dtype=np.float64)
+    rho_star[lay.mask == 0] = np.nan
     # ρ's own range: ρ* peaks far above a spread crowd's ρ and would wash it out (ρ* is drawn
     # as contours instead)
-    rho_max = max([0.0] + [float(f.rho.max()) for f in frames]) or float(rho_star.max())
+    rho_max = (max([0.0] + [float(np.nanmax(f.rho, initial=0.0)) for f in frames])
+               or float(np.nanmax(rho_star)))
     speed = max([0.0] + [float(np.hypot(*f.human_vel.T).max(initial=0.0)) for f in frames])
     nav = max([0.0] + [float(np.hypot(*f.nav_force.T).max(initial=0.0)) for f in frames])
+    rings = tuple(lay.to_plan(r) for r in lay.rings)
+    lo, hi = rings[0].min(axis=0), rings[0].max(axis=0)
+    G = int(scenario.grid)
+    c = lay.to_plan(np.repeat(((np.arange(G) + 0.5) / G)[:, None], 2, axis=1))
+    o, u = lay.origin, lay.unit
     return Scene(
-        safe_locations=np.asarray(scenario.safe_locations, dtype=np.float64).reshape(-1, 2),
-        evac_radius=float(scenario.evac_radius), obstacle_side=float(scenario.obstacle.side),
-        grid=int(scenario.grid), rho_star=rho_star, rho_max=rho_max, speed_max=speed,
-        nav_max=nav, fps=frame_rate(scenario.dt, every_nth_frame), title=title)
+        safe_locations=lay.to_plan(lay.safe).reshape(-1, 2),
+        evac_radius=float(scenario.evac_radius) * u,
+        obstacle_side=float(scenario.obstacle.side) * u,
+        grid=G, rho_star=rho_star, rho_max=rho_max, speed_max=speed,
+        nav_max=nav, fps=frame_rate(scenario.dt, every_nth_frame), title=title,
+        is_plan=bool(scenario.geometry.is_plan), unit=u, rings=rings,
+        bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
+        extent=(float(o[0]), float(o[0] + u), float(o[1]), float(o[1] + u)),
+        cell_centres=(c[:, 0], c[:, 1]))
 
 
 def scene_title(scenario, seed: int, run_index: int) -> str:
@@ -168,12 +200,25 @@ def _axes(axes):
 
 
 def _draw_domain(ax, frame: Frame, scene: Scene, edge: str) -> None:
-    from matplotlib.patches import Circle, Rectangle
+    from matplotlib.patches import Circle, Polygon, Rectangle
 
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
+    if scene.is_plan:
+        x0, y0, x1, y1 = scene.bounds
+        pad = 0.01 * max(x1 - x0, y1 - y0)
+        ax.set_xlim(x0 - pad, x1 + pad)
+        ax.set_ylim(y0 - pad, y1 + pad)
+        for k, ring in enumerate(scene.rings):
+            if k == 0:  # the walls
+                ax.add_patch(Polygon(ring, closed=True, fill=False, edgecolor="#1d2430",
+                                     linewidth=2.2, joinstyle="miter", zorder=4))
+            else:  # the plan's own obstacles
+                ax.add_patch(Polygon(ring, closed=True, facecolor="0.6", edgecolor="#1d2430",
+                                     linewidth=0.8, zorder=4))
+    else:
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.add_patch(Rectangle((0, 0), 1, 1, fill=False, edgecolor="black", linewidth=1.0))
     ax.set_aspect("equal")
-    ax.add_patch(Rectangle((0, 0), 1, 1, fill=False, edgecolor="black", linewidth=1.0))
     h = scene.obstacle_side / 2
     for cx, cy in frame.obstacle_centers:
         ax.add_patch(Rectangle((cx - h, cy - h), scene.obstacle_side, scene.obstacle_side,
@@ -183,12 +228,19 @@ def _draw_domain(ax, frame: Frame, scene: Scene, edge: str) -> None:
                             linestyle="--", linewidth=1.2))
 
 
+def _ticks(ax, scene: Scene) -> None:
+    if not scene.is_plan:  # on a plan matplotlib's own ticks, in the plan's units
+        ax.set_xticks([0, 0.5, 1])
+        ax.set_yticks([0, 0.5, 1])
+
+
 def plot_crowd(frame: Frame, scene: Scene, *, axes=None):
     """Humans (blue) with velocity arrows, robots (red) with their arrows, the navigation force F
-    on the grid (orange), obstacles (grey) and the safe area (green, dashed). Returns the Axes."""
+    on the grid (orange), obstacles (grey), the safe area (green, dashed) and, on a plan, its walls
+    and holes. Returns the Axes."""
     ax = _axes(axes)
     _draw_domain(ax, frame, scene, edge="black")
-    cell = 1.0 / scene.grid
+    cell = scene.unit / scene.grid
     if len(frame.nav_points):
         ax.quiver(frame.nav_points[:, 0], frame.nav_points[:, 1], frame.nav_force[:, 0],
                   frame.nav_force[:, 1], color="tab:orange", alpha=0.6, angles="xy",
@@ -197,30 +249,33 @@ def plot_crowd(frame: Frame, scene: Scene, *, axes=None):
     ax.scatter(frame.human_pos[:, 0], frame.human_pos[:, 1], s=7, color="tab:blue", zorder=2)
     ax.quiver(frame.human_pos[:, 0], frame.human_pos[:, 1], frame.human_vel[:, 0],
               frame.human_vel[:, 1], color="tab:blue", angles="xy", scale_units="xy",
-              scale=(scene.speed_max or 1.0) / 0.05, width=0.003, zorder=2)
+              scale=(scene.speed_max or 1.0) / (0.05 * scene.unit), width=0.003, zorder=2)
     ax.scatter(frame.robot_pos[:, 0], frame.robot_pos[:, 1], s=28, color="tab:red",
                edgecolor="black", linewidth=0.5, zorder=3)
     ax.quiver(frame.robot_pos[:, 0], frame.robot_pos[:, 1], frame.robot_dir[:, 0],
               frame.robot_dir[:, 1], color="tab:red", angles="xy", scale_units="xy",
-              scale=1 / 0.07, width=0.006, zorder=3)
+              scale=1 / (0.07 * scene.unit), width=0.006, zorder=3)
     ax.set_title(f"t = {frame.t:.1f}   evacuated {frame.evacuated:.0%}", fontsize=10)
-    ax.set_xticks([0, 0.5, 1])
-    ax.set_yticks([0, 0.5, 1])
+    _ticks(ax, scene)
     return ax
 
 
 def plot_density(frame: Frame, scene: Scene, *, axes=None, cmap: str = "viridis"):
-    """ρ on the grid (colour, fixed scale 0..scene.rho_max) with ρ*'s contours (white), the
-    obstacles and the safe area. Returns the Axes; its first image is ρ."""
+    """ρ on the grid (colour, fixed scale 0..scene.rho_max; transparent off the walkable cells)
+    with ρ*'s contours (white), the obstacles, the safe area and the plan's walls. Returns the
+    Axes; its first image is ρ."""
     ax = _axes(axes)
-    ax.imshow(frame.rho.T, origin="lower", extent=(0, 1, 0, 1), vmin=0.0, vmax=scene.rho_max,
+    ax.imshow(frame.rho.T, origin="lower", extent=scene.extent, vmin=0.0, vmax=scene.rho_max,
               cmap=cmap, interpolation="nearest", zorder=0)
-    c = (np.arange(scene.grid) + 0.5) / scene.grid
-    ax.contour(c, c, scene.rho_star.T, levels=3, colors="white", linewidths=0.6, zorder=1)
+    if scene.cell_centres is not None:
+        cx, cy = scene.cell_centres
+    else:
+        cx = cy = (np.arange(scene.grid) + 0.5) / scene.grid
+    ax.contour(cx, cy, np.ma.masked_invalid(scene.rho_star.T), levels=3, colors="white",
+               linewidths=0.6, zorder=1)
     _draw_domain(ax, frame, scene, edge="white")
     ax.set_title("density estimate ρ (white: ρ* contours)", fontsize=10)
-    ax.set_xticks([0, 0.5, 1])
-    ax.set_yticks([0, 0.5, 1])
+    _ticks(ax, scene)
     return ax
 
 

@@ -163,9 +163,18 @@ def cell_summary(study: Study) -> pd.DataFrame:
             "ms_per_run_iteration": float(np.median(r["wall_seconds"].to_numpy() / steps * 1e3))
             if len(r) else np.nan,
             "safeguard_mean": float(r["safeguard_events"].mean()) if len(r) else np.nan,
+            "violations": _count_sum(r, "violations"),
             "eta_max_raw": float(r["eta_max_raw"].max()) if len(r) else np.nan,
         })
     return pd.DataFrame(rows)
+
+
+def _count_sum(r: pd.DataFrame, col: str) -> float:
+    """Sum of a count column over the runs that record it; NaN when none does."""
+    if col not in r.columns or not len(r):
+        return np.nan
+    v = pd.to_numeric(r[col], errors="coerce").dropna()
+    return float(v.sum()) if len(v) else np.nan
 
 
 def primary_values(study: Study) -> dict:
@@ -313,14 +322,96 @@ def l2_bands(study: Study) -> dict:
 
 
 @dataclass
+class PlanView:
+    """A scenario's plan as drawn, plan units (the unit square, model units, without a plan)."""
+
+    is_plan: bool
+    rings: list  # [(K, 2)] the walkable area's rings: the exterior first, then the holes
+    bounds: tuple  # (xmin, ymin, xmax, ymax) of the walkable area: the axes' limits
+    extent: tuple  # (left, right, bottom, top) of the model's unit square (the grid): origin + unit·[0,1]²
+    unit: float  # plan length of one model unit
+    origin: np.ndarray  # (2,) the plan point of the model's (0, 0)
+    mask: np.ndarray  # (G, G) bool, the walkable cells
+    cells: tuple  # (X, Y), each (G, G): the cells' centres, [i, k] with the first index x
+
+    def to_plan(self, p) -> np.ndarray:
+        return self.origin + self.unit * np.asarray(p, float)
+
+
+def plan_view(arrays: dict) -> PlanView:
+    """The :class:`PlanView` of a stored snapshot (``plan_*`` arrays, see
+    :func:`taichi_evac.study.results.plan_arrays`; a snapshot without them is on the unit square)."""
+    G = int(np.asarray(arrays["rho"]).shape[-1])
+    if "plan_rings" in arrays:
+        xy = np.asarray(arrays["plan_rings"], float)
+        cuts = np.cumsum(np.asarray(arrays["plan_ring_sizes"], int))[:-1]
+        rings = np.split(xy, cuts)
+        unit = float(arrays["plan_unit"])
+        origin = np.asarray(arrays["plan_origin"], float)
+        mask = np.asarray(arrays["plan_mask"]) > 0
+        is_plan = bool(arrays["plan_is_plan"])
+    else:
+        rings = [np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])]
+        unit, origin, mask, is_plan = 1.0, np.zeros(2), np.ones((G, G), bool), False
+    lo, hi = rings[0].min(axis=0), rings[0].max(axis=0)
+    c = (np.arange(G) + 0.5) / G
+    X, Y = np.meshgrid(origin[0] + unit * c, origin[1] + unit * c, indexing="ij")
+    return PlanView(is_plan=is_plan, rings=rings, bounds=(lo[0], lo[1], hi[0], hi[1]),
+                    extent=(origin[0], origin[0] + unit, origin[1], origin[1] + unit),
+                    unit=unit, origin=origin, mask=mask, cells=(X, Y))
+
+
+@dataclass
 class SnapshotView:
     cell_id: str
     label: str
     setup: str
-    arrays: dict
-    evac_radius: float
-    safe_locations: list
+    arrays: dict  # the stored snapshot, model units
+    evac_radius: float  # plan units
+    safe_locations: list  # plan units
     rate: Optional[float]  # the representative run's final evacuation rate
+    plan: Optional[PlanView] = None
+    drawn: dict = field(default_factory=dict)  # what the figure draws, plan units (snapshot_drawing)
+    scales: dict = field(default_factory=dict)  # its colour and arrow scales
+
+
+def snapshot_drawing(arrays: dict, plan: PlanView) -> tuple:
+    """(drawn, scales) of a stored snapshot: positions, velocities and the squares in plan units,
+    ρ, ρ* and u NaN off the walkable cells; the arrow scales (plan units of arrow per unit of the
+    quantity: the largest arrow of a figure is 6% of a model unit, F's 5%) and ρ's colour scale."""
+    u_len = plan.unit
+    t = np.asarray(arrays["t"], float)
+    S = len(t)
+    off = ~plan.mask
+    vel = np.asarray(arrays["human_vel"], float) * u_len
+    u = np.asarray(arrays["u"], float) * u_len
+    u[:, off] = np.nan
+    rho = np.asarray(arrays["rho"], float).copy()
+    rho[:, off] = np.nan
+    rho_star = np.asarray(arrays["rho_star"], float).copy()
+    rho_star[off] = np.nan
+    nav = np.asarray(arrays["nav_force"], float)
+    L = int(arrays["n_obstacles"])
+    drawn = {
+        "t": t, "human_pos": plan.to_plan(arrays["human_pos"]), "human_vel": vel,
+        "robot_pos": plan.to_plan(arrays["robot_pos"]),
+        "robot_theta": np.asarray(arrays["robot_theta"], float),
+        "nav_force": nav, "u": u, "rho": rho, "rho_star": rho_star,
+        "obs_center": plan.to_plan(np.asarray(arrays["obs_center"], float)[:, :L]),
+        "n_obstacles": L, "obstacle_side": float(arrays["obstacle_side"]) * u_len,
+    }
+    speed = np.hypot(vel[..., 0], vel[..., 1])
+    vmax_speed = float(speed.max()) if speed.size and speed.max() > 0 else 1.0
+    force = np.hypot(nav[..., 0], nav[..., 1])
+    fmax = float(force.max()) if force.size and force.max() > 0 else 1.0
+    umax = np.nan_to_num(np.hypot(u[..., 0], u[..., 1])).reshape(S, -1).max(axis=1)  # (S,)
+    scales = {
+        "velocity": 0.06 * u_len / vmax_speed, "force": 0.05 * u_len / fmax,
+        "u": [0.06 * u_len / (m or 1.0) for m in umax], "umax": umax / u_len,
+        "robot_arrow": 0.06 * u_len,
+        "rho_max": float(np.nanmax(rho)) if np.isfinite(rho).any() and np.nanmax(rho) > 0 else 1.0,
+    }
+    return drawn, scales
 
 
 def snapshot_views(study: Study, limit: int = 4) -> list:
@@ -348,22 +439,68 @@ def snapshot_views(study: Study, limit: int = 4) -> list:
         if len(r):
             m = r[(r["cell_id"] == row["cell_id"]) & (r["seed_index"] == 0)]
             rate = float(m["evacuation_rate"].iloc[0]) if len(m) else None
+        plan = plan_view(arrays)
+        if "plan_safe" in arrays:
+            safe = [tuple(p) for p in np.asarray(arrays["plan_safe"], float)]
+        else:
+            safe = [tuple(p) for p in sc.get("safe_locations", [[13 / 16, 0.5]])]
+        drawn, scales = snapshot_drawing(arrays, plan)
         views.append(SnapshotView(row["cell_id"], row["label"], setup, arrays,
-                                  float(sc.get("evac_radius", 0.15)),
-                                  [tuple(p) for p in sc.get("safe_locations", [[13 / 16, 0.5]])], rate))
+                                  float(sc.get("evac_radius", 0.15)) * plan.unit, safe, rate,
+                                  plan=plan, drawn=drawn, scales=scales))
     return views
 
 
 def chance_level(study: Study, n: int = 1000) -> float:
-    """The rate of a crowd spread uniformly over Ω: the area within ``evac_radius`` of a safe
-    location (of the first cell). A cell near it has not been guided at all."""
+    """The rate of a crowd spread uniformly over the walkable area: the share of it within
+    ``evac_radius`` of a safe location (of the first cell). A cell near it has not been guided at
+    all. Without a plan the area is Ω = [0,1]²; on a plan, its walkable polygon."""
     sc = study.config["hashed"]["cells"][0]["scenario"]
+    if sc.get("geometry", {}).get("walkable"):
+        return _plan_chance(sc)
     c = (np.arange(n) + 0.5) / n
     X, Y = np.meshgrid(c, c, indexing="ij")
     inside = np.zeros_like(X, dtype=bool)
     for mx, my in sc["safe_locations"]:
         inside |= (X - mx) ** 2 + (Y - my) ** 2 < sc["evac_radius"] ** 2
     return float(inside.mean())
+
+
+def _plan_chance(sc: dict) -> float:
+    """:func:`chance_level` on a plan: area(walkable ∩ the safe discs) / area(walkable), exact up to
+    the discs' polygons (256 sides)."""
+    import shapely
+
+    from .. import geometry
+    from ..config import scenario_from_dict
+
+    lay = geometry.layout(scenario_from_dict(sc))
+    r = float(sc["evac_radius"])
+    discs = shapely.union_all([shapely.Point(*p).buffer(r, quad_segs=64) for p in lay.safe])
+    return float(lay.polygon.intersection(discs).area / lay.polygon.area)
+
+
+def violations(study: Study) -> dict:
+    """The runs' wall/obstacle violations (agent, step pairs the simulator found outside the
+    walkable area or in a square; expected 0): the total, the runs and cells with any, and how many
+    runs did not record the count (results from before the count existed)."""
+    runs = study.runs
+    col = (pd.to_numeric(runs["violations"], errors="coerce") if "violations" in runs.columns
+           else pd.Series(np.nan, index=runs.index, dtype=float))
+    counted = col.notna()
+    bad = counted & (col > 0)
+    per_cell = (col[bad].groupby(runs.loc[bad, "cell_id"]).sum() if bad.any()
+                else pd.Series(dtype=float))
+    labels = dict(zip(study.cells["cell_id"], study.cells["label"])) if len(study.cells) else {}
+    return {
+        "total": int(col[counted].sum()) if counted.any() else 0,
+        "runs": int(len(runs)),
+        "runs_counted": int(counted.sum()),
+        "runs_uncounted": int((~counted).sum()),
+        "runs_with": int(bad.sum()),
+        "cells_with": [{"cell_id": c, "label": labels.get(c, c), "violations": int(v)}
+                       for c, v in per_cell.items()],
+    }
 
 
 # -- paper claims --------------------------------------------------------------------------------
@@ -912,6 +1049,7 @@ def headline(study: Study, summary: pd.DataFrame, claims: list,
         "claims_total": len(claims),
         "chance": chance_level(study),
         "controllers": _best_controllers(study, summary, comparison),
+        "violations": violations(study),
     }
 
 

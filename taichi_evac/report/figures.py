@@ -2,7 +2,10 @@
 nothing; ``*_figure(...)`` lay several out on one Figure. The report embeds the figures as PNG.
 
 Grid arrays are indexed ``[i, k]`` with cell centre ((i+½)/G, (k+½)/G), the first index x: they are
-drawn as ``imshow(a.T, origin="lower", extent=(0, 1, 0, 1))``.
+drawn as ``imshow(a.T, origin="lower", extent=(0, 1, 0, 1))``. On a plan (a ``PlanView``, see
+:mod:`.analysis`) everything is drawn in the plan's units: the grid covers the model's unit square,
+``extent = plan.extent`` (origin + unit·[0,1]²), cells off the walkable area hold NaN (transparent),
+the walls are a thick dark outline, the holes grey, and the axes' limits are the plan's bounds.
 
 Figures are built with :class:`matplotlib.figure.Figure` (no pyplot, no global state, no display).
 """
@@ -50,6 +53,40 @@ def _unit_square(ax: Axes) -> None:
 
 def _cell_centres(G: int) -> np.ndarray:
     return (np.arange(G) + 0.5) / G
+
+
+WALL_COLOR = "#1d2430"
+HOLE_COLOR = "#9a9a9a"
+
+
+def plot_plan(ax: Axes, plan, walls: str = WALL_COLOR, holes: str = HOLE_COLOR,
+              wall_width: float = 2.2, zorder: float = 6) -> Axes:
+    """A plan's walkable area: the exterior ring as a thick dark outline, the holes (pillars, static
+    obstacles) filled grey; limits = the plan's bounds, aspect equal."""
+    from matplotlib.patches import Polygon as MplPolygon
+
+    for k, ring in enumerate(plan.rings):
+        if k == 0:
+            ax.add_patch(MplPolygon(ring, closed=True, fill=False, edgecolor=walls,
+                                    linewidth=wall_width, joinstyle="miter", zorder=zorder))
+        else:
+            ax.add_patch(MplPolygon(ring, closed=True, facecolor=holes, edgecolor=walls,
+                                    linewidth=0.8 * wall_width / 2.2, zorder=zorder - 0.5))
+    x0, y0, x1, y1 = plan.bounds
+    pad = 0.01 * max(x1 - x0, y1 - y0)  # the outline's width stays inside the axes
+    ax.set_xlim(x0 - pad, x1 + pad)
+    ax.set_ylim(y0 - pad, y1 + pad)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=7, length=2)
+    return ax
+
+
+def _domain(ax: Axes, plan) -> None:
+    """The unit square's axes, or the plan drawn."""
+    if plan is None or not plan.is_plan:
+        _unit_square(ax)
+    else:
+        plot_plan(ax, plan)
 
 
 # -- rates ---------------------------------------------------------------------------------------
@@ -257,15 +294,20 @@ def controllers_figure(panels: Sequence, level: float = 0.95, per_row: int = 32)
 def plot_agents(ax: Axes, human_pos: np.ndarray, human_vel: np.ndarray, robot_pos: np.ndarray,
                 robot_theta: np.ndarray, nav_force: np.ndarray, obs_center: np.ndarray,
                 n_obstacles: int, obstacle_side: float, safe_locations: Sequence, evac_radius: float,
-                velocity_scale: float = 1.0, force_scale: float = 1.0, title: Optional[str] = None) -> Axes:
+                velocity_scale: float = 1.0, force_scale: float = 1.0, title: Optional[str] = None,
+                plan=None, robot_arrow: float = 0.06) -> Axes:
     """Humans with velocity arrows, robots with their arrows and navigation force field, obstacles
-    and the safe area(s). ``*_scale``: data units of arrow length per unit of the quantity."""
+    and the safe area(s), and the plan's walls and holes (``plan``: a ``PlanView``; None: the unit
+    square). ``*_scale``: data units of arrow length per unit of the quantity; ``robot_arrow``: the
+    robots' arrow length, data units. Every length is in the plan's units."""
     for mu in safe_locations:
         ax.add_patch(Circle(mu, evac_radius, facecolor=SAFE_COLOR, alpha=0.12, edgecolor=SAFE_COLOR,
                             linestyle="--", linewidth=1.0, zorder=0))
-    G = nav_force.shape[0]
-    c = _cell_centres(G)
-    X, Y = np.meshgrid(c, c, indexing="ij")
+    if plan is not None:
+        X, Y = plan.cells
+    else:
+        c = _cell_centres(nav_force.shape[0])
+        X, Y = np.meshgrid(c, c, indexing="ij")
     mag = np.hypot(nav_force[..., 0], nav_force[..., 1])
     show = mag > 1e-3 * max(mag.max(), 1e-30)
     if show.any():
@@ -282,34 +324,42 @@ def plot_agents(ax: Axes, human_pos: np.ndarray, human_vel: np.ndarray, robot_po
     ax.scatter(robot_pos[:, 0], robot_pos[:, 1], s=28, marker="o", color=ROBOT_COLOR,
                edgecolors="black", linewidths=0.5, zorder=5)
     ax.quiver(robot_pos[:, 0], robot_pos[:, 1], np.cos(robot_theta), np.sin(robot_theta),
-              color=ROBOT_COLOR, angles="xy", scale_units="xy", scale=1 / 0.06, width=0.006, zorder=6)
-    _unit_square(ax)
+              color=ROBOT_COLOR, angles="xy", scale_units="xy", scale=1 / robot_arrow, width=0.006,
+              zorder=6)
+    _domain(ax, plan)
     if title:
         ax.set_title(title, fontsize=9)
     return ax
 
 
-def plot_density(ax: Axes, rho: np.ndarray, vmax: Optional[float] = None, title: Optional[str] = None):
-    """A grid density (ρ or ρ*) as an image."""
-    im = ax.imshow(rho.T, origin="lower", extent=(0, 1, 0, 1), cmap=DENSITY_CMAP, vmin=0, vmax=vmax,
-                   interpolation="bilinear")
-    _unit_square(ax)
+def plot_density(ax: Axes, rho: np.ndarray, vmax: Optional[float] = None, title: Optional[str] = None,
+                 plan=None):
+    """A grid density (ρ or ρ*) as an image over the model's unit square (``plan.extent`` on a
+    plan, where NaN cells, those off the walkable area, stay transparent), with the plan's walls."""
+    extent = (0, 1, 0, 1) if plan is None else plan.extent
+    im = ax.imshow(np.ma.masked_invalid(rho.T), origin="lower", extent=extent, cmap=DENSITY_CMAP,
+                   vmin=0, vmax=vmax, interpolation="bilinear" if plan is None or not plan.is_plan
+                   else "nearest")
+    _domain(ax, plan)
     if title:
         ax.set_title(title, fontsize=9)
     return im
 
 
 def plot_velocity_field(ax: Axes, u: np.ndarray, scale: float = 1.0, every: int = 2,
-                        title: Optional[str] = None):
-    """The estimated velocity field u on the grid (every ``every``-th cell), coloured by speed."""
-    G = u.shape[0]
-    c = _cell_centres(G)
-    X, Y = np.meshgrid(c, c, indexing="ij")
+                        title: Optional[str] = None, plan=None):
+    """The estimated velocity field u on the grid (every ``every``-th cell; NaN cells, those off
+    the walkable area, draw nothing), with the plan's walls."""
+    if plan is not None:
+        X, Y = plan.cells
+    else:
+        c = _cell_centres(u.shape[0])
+        X, Y = np.meshgrid(c, c, indexing="ij")
     sl = (slice(0, None, every), slice(0, None, every))
-    ux, uy = u[..., 0][sl], u[..., 1][sl]
+    ux, uy = np.ma.masked_invalid(u[..., 0][sl]), np.ma.masked_invalid(u[..., 1][sl])
     q = ax.quiver(X[sl], Y[sl], ux, uy, color=VELOCITY_COLOR, angles="xy", scale_units="xy",
                   scale=1.0 / scale, width=0.005, alpha=0.9)
-    _unit_square(ax)
+    _domain(ax, plan)
     if title:
         ax.set_title(title, fontsize=9)
     return q
@@ -317,41 +367,45 @@ def plot_velocity_field(ax: Axes, u: np.ndarray, scale: float = 1.0, every: int 
 
 def snapshot_figure(view) -> Figure:
     """The paper's snapshot figure for a representative run (a ``SnapshotView``): rows = agents,
-    ρ, u; columns = the snapshot instants; the last column shows ρ* and the legend."""
-    a = view.arrays
+    ρ, u; columns = the snapshot instants; the last column shows ρ* and the legend. Draws
+    ``view.drawn`` (plan units) at ``view.scales`` on ``view.plan``."""
+    a, sc, plan = view.drawn, view.scales, view.plan
     t = np.asarray(a["t"], float)
     S = len(t)
-    fig = Figure(figsize=(2.75 * (S + 1), 8.6), layout="constrained")
+    x0, y0, x1, y1 = plan.bounds
+    aspect = (y1 - y0) / (x1 - x0) if x1 > x0 else 1.0  # panel height / width
+    fig = Figure(figsize=(2.75 * (S + 1), 3 * 2.75 * min(1.6, max(0.6, aspect)) + 0.35),
+                 layout="constrained")
     axes = fig.subplots(3, S + 1, squeeze=False)
-    speed = np.hypot(a["human_vel"][..., 0], a["human_vel"][..., 1])
-    vmax_speed = float(speed.max()) if speed.size and speed.max() > 0 else 1.0
-    force = np.hypot(a["nav_force"][..., 0], a["nav_force"][..., 1])
-    fmax = float(force.max()) if force.size and force.max() > 0 else 1.0
-    umax = np.hypot(a["u"][..., 0], a["u"][..., 1]).reshape(S, -1).max(axis=1)  # (S,)
-    vmax_rho = float(np.max(a["rho"])) or 1.0  # ρ* peaks far higher: it gets its own scale
     im = None
     for j in range(S):
         plot_agents(axes[0][j], a["human_pos"][j], a["human_vel"][j], a["robot_pos"][j],
                     a["robot_theta"][j], a["nav_force"][j], a["obs_center"][j],
                     int(a["n_obstacles"]), float(a["obstacle_side"]), view.safe_locations,
-                    view.evac_radius, velocity_scale=0.06 / vmax_speed, force_scale=0.05 / fmax,
-                    title=f"t = {t[j]:g}")
-        im = plot_density(axes[1][j], a["rho"][j], vmax=vmax_rho, title=f"ρ, t = {t[j]:g}")
+                    view.evac_radius, velocity_scale=sc["velocity"], force_scale=sc["force"],
+                    title=f"t = {t[j]:g}", plan=plan, robot_arrow=sc["robot_arrow"])
+        im = plot_density(axes[1][j], a["rho"][j], vmax=sc["rho_max"], title=f"ρ, t = {t[j]:g}",
+                          plan=plan)
         # u grows by orders of magnitude over a run: arrows normalised per panel, max in the title
-        plot_velocity_field(axes[2][j], a["u"][j], scale=0.06 / (umax[j] or 1.0),
-                            title=f"u, t = {t[j]:g}  (max |u| = {umax[j]:.2g})")
+        plot_velocity_field(axes[2][j], a["u"][j], scale=sc["u"][j], plan=plan,
+                            title=f"u, t = {t[j]:g}  (max |u| = {sc['umax'][j]:.2g})")
     legend = axes[0][S]
     legend.axis("off")
-    legend.legend(handles=[
+    handles = [
         Line2D([], [], marker="o", linestyle="", color=HUMAN_COLOR, markersize=4, label="humans (+ velocity)"),
         Line2D([], [], marker="o", linestyle="", color=ROBOT_COLOR, markeredgecolor="black",
                markersize=6, label="robots (+ arrow θ)"),
         Line2D([], [], color=FIELD_COLOR, linewidth=2, label="navigation force F"),
         Patch(facecolor=OBSTACLE_COLOR, label="obstacles"),
         Patch(facecolor=SAFE_COLOR, alpha=0.3, edgecolor=SAFE_COLOR, linestyle="--", label="safe area"),
-    ], loc="center", fontsize=8, frameon=False)
+    ]
+    if plan.is_plan:
+        handles[3] = Patch(facecolor=OBSTACLE_COLOR, label="squares (setup)")
+        handles += [Line2D([], [], color=WALL_COLOR, linewidth=2.2, label="walls"),
+                    Patch(facecolor=HOLE_COLOR, edgecolor=WALL_COLOR, label="plan obstacles")]
+    legend.legend(handles=handles, loc="center", fontsize=8, frameon=False)
     fig.colorbar(im, ax=axes[1][S - 1], shrink=0.8, label="ρ").ax.tick_params(labelsize=7)
-    im_star = plot_density(axes[1][S], a["rho_star"], title="target ρ*")
+    im_star = plot_density(axes[1][S], a["rho_star"], title="target ρ*", plan=plan)
     fig.colorbar(im_star, ax=axes[1][S], shrink=0.8, label="ρ*").ax.tick_params(labelsize=7)
     axes[2][S].axis("off")
     return fig
