@@ -374,8 +374,8 @@ def snapshot_figure(view) -> Figure:
     S = len(t)
     x0, y0, x1, y1 = plan.bounds
     aspect = (y1 - y0) / (x1 - x0) if x1 > x0 else 1.0  # panel height / width
-    fig = Figure(figsize=(2.75 * (S + 1), 3 * 2.75 * min(1.6, max(0.6, aspect)) + 0.35),
-                 layout="constrained")
+    row = 2.45 * min(1.6, max(0.4, aspect)) + 0.3  # a panel and its title, inches
+    fig = Figure(figsize=(2.75 * (S + 1), 3 * row + 0.35), layout="constrained")
     axes = fig.subplots(3, S + 1, squeeze=False)
     im = None
     for j in range(S):
