@@ -162,3 +162,17 @@ def test_report_flags_violations(tmp_path):
     assert "7 wall/obstacle violations in 2 of 4 run(s)" in html
     assert "setup=static (7)" in html
     assert "0 wall/obstacle violations over all runs" not in html
+
+
+def test_chance_level_on_the_plan():
+    """A uniformly spread crowd's rate: the safe disc's share of the walkable polygon."""
+    from types import SimpleNamespace
+
+    from taichi_evac.config import scenario_to_dict
+
+    sc = scenario_to_dict(L_SCENARIO)
+    study = SimpleNamespace(config={"hashed": {"cells": [{"scenario": sc}]}})
+    r = 0.15 * 20.0  # evac_radius in metres; the disc at (15, 5) lies inside the L
+    assert analysis.chance_level(study) == pytest.approx(np.pi * r ** 2 / (300.0 - 4.0), rel=5e-4)
+    square = SimpleNamespace(config={"hashed": {"cells": [{"scenario": scenario_to_dict(Scenario())}]}})
+    assert analysis.chance_level(square) == pytest.approx(np.pi * 0.15 ** 2, rel=1e-3)
