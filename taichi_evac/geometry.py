@@ -144,7 +144,7 @@ class Layout:
         self.safe = (safe - self.origin) / unit
         for k, p in enumerate(self.safe):
             if not self.polygon.covers(shapely.Point(p)):
-                raise PlanError(f"safe_locations[{k}]: {tuple(safe[k])} lies outside the walkable "
+                raise PlanError(f"safe_locations[{k}]: {tuple(map(float, safe[k]))} lies outside the walkable "
                                 "area")
         w = np.asarray(geometry.safe_weights, float)
         if w.size == 0:
