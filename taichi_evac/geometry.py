@@ -77,8 +77,9 @@ class Layout:
       origin (2,), unit      plan = origin + unit * model
       polygon                the walkable area, obstacles removed (shapely, model units)
       rings                  [(K, 2)]: the exterior ring first, then the holes (model units)
-      walls (E, 5)           every edge (x0, y0, x1, y1, ring), ring by ring: edges [0, n_shell)
-                             are the outer walls (ring 0), then each hole's
+      walls (E, 8)           every edge (x0, y0, x1, y1, ring, nx, ny, c), ring by ring: edges
+                             [0, n_shell) are the outer walls (ring 0), then each hole's; n the
+                             unit normal on the walkable side, n·x = c the edge's line
       g2_first               G2 acts from edges [g2_first, E) (the holes; 0 with wall_force)
       safe (S, 2), safe_weights (S,)   safe locations (model units) and ρ*'s weights (sum 1)
       mask (G, G)            1 on walkable cells (centre in the walkable area), else 0
@@ -134,8 +135,13 @@ class Layout:
         edges = [np.concatenate([r, np.roll(r, -1, axis=0), np.full((len(r), 1), float(k))], axis=1)
                  for k, r in enumerate(self.rings)]
         walls = np.concatenate(edges)
-        keep = np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1]) > 0
-        self.walls = np.ascontiguousarray(walls[keep], dtype=np.float64)
+        length = np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1])
+        walls, length = walls[length > 0], length[length > 0]
+        # the walkable area lies left of each edge (exterior counter-clockwise, holes clockwise):
+        # n = the left unit normal, and the line n·x = c
+        n = np.stack([-(walls[:, 3] - walls[:, 1]), walls[:, 2] - walls[:, 0]], 1) / length[:, None]
+        c = np.sum(n * walls[:, 0:2], axis=1)
+        self.walls = np.ascontiguousarray(np.concatenate([walls, n, c[:, None]], 1), np.float64)
         self.n_shell = int(np.sum(self.walls[:, 4] == 0))
         self.g2_first = 0 if geometry.wall_force else self.n_shell
         self.area = float(self.polygon.area)

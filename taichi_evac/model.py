@@ -161,7 +161,7 @@ class ModelArrays(_Arrays):
     """Constant over a run: the plan (geometry.Layout in model units), each run's target density
     and squares, and the parameter rows."""
 
-    walls: object  # the plan's edges (x0, y0, x1, y1, ring)
+    walls: object  # the plan's edges (x0, y0, x1, y1, ring, nx, ny, c): geometry.Layout.walls
     cell_mask: object  # 1 on walkable cells, flat
     route: object  # per cell: the route's next waypoint, the path beyond it, its safe location
     safe: object  # safe locations
@@ -176,7 +176,7 @@ class ModelArrays(_Arrays):
     kde_par: object
     obs_par: object
 
-    SHAPES = {"walls": "E, 5", "cell_mask": "G*G", "route": "G, G, 4", "safe": "S, 2",
+    SHAPES = {"walls": "E, 8", "cell_mask": "G*G", "route": "G, G, 4", "safe": "S, 2",
               "rho_star_flat": "B*G*G", "grad_rho_star": "B, G, G, 2",
               "obs_center0": "B, L, 2", "obs_dir": "B, L, 2",
               **{r.name: f"B, {len(r)}" for r in BATCH_ROWS}}

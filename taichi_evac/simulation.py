@@ -35,7 +35,8 @@ class Workspace:
     ``model`` (the plan's tables, each run's ρ*, squares and parameter rows), ``state`` (what the
     step advances), ``control`` (what the controller writes); the rest is the kernels' outputs
     and scratch. Every array is also reachable by its name (``ws.human_pos`` is
-    ``ws.state.human_pos``), which is how the launchers pass them to the kernels. On the CPU
+    ``ws.state.human_pos``, the same object), which is how the launchers pass them to the
+    kernels; :meth:`alloc` and :meth:`put` keep the two the same. On the CPU
     these are NumPy arrays that the kernels read and write in place (no copies); on a GPU they
     are ``ti.ndarray`` s."""
 
@@ -101,12 +102,6 @@ class Workspace:
                 return obj
         return None
 
-    def __getattr__(self, name: str):
-        # called only when normal lookup fails: the arrays of the typed parts, by name
-        part = self._part(name)
-        if part is None:
-            raise AttributeError(name)
-        return getattr(part, name)
 
     def alloc(self, name: str, shape: tuple, int_: bool = False):
         dt = np.int32 if int_ else self.dtype
@@ -118,7 +113,12 @@ class Workspace:
             arr.fill(0)
         else:
             arr = np.zeros(shape, dt)
-        setattr(self._part(name) or self, name, arr)
+        # a typed part's array is also the workspace's attribute of that name: the launchers read
+        # a dozen arrays a launch, and a plain attribute is the fastest lookup
+        part = self._part(name)
+        if part is not None:
+            setattr(part, name, arr)
+        setattr(self, name, arr)
         return arr
 
     def put(self, name: str, values: np.ndarray) -> None:

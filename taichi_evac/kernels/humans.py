@@ -154,7 +154,7 @@ def _make_accel_kernel(one_exp: bool):
         pair_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's pair coefficients (model.PAIR)
         human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (model.HUMAN)
         obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacles.obstacle_rows: half side read
-        walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges (kernels/walls.py)
+        walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges (kernels/walls.py)
         g2_first: int,  # G2 acts from edges [g2_first, E): the static obstacles' sides
         nav_on: int,
         nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius

@@ -29,13 +29,21 @@ vec2 = ti.math.vec2
 def square_entry(q0, d, half):
     """Where the move q0 -> q0 + d enters the open square |q| < half (centre 0), by slabs
     (Liang-Barsky): (s, axis), s in [0, 1] and the axis of the face it enters by, or (NO_HIT, -1)
-    when it does not enter (a start inside counts as no entry: finish_move's fallback)."""
+    when it does not enter (a start inside counts as no entry: finish_move's check counts it).
+    A move that stays on one side of a slab cannot enter: rejected first, without a division
+    (most moves are far from every square)."""
     t0 = 0.0
     t1 = 1.0
     axis = -1
     miss = False
+    q1 = q0 + d
     for k in ti.static(range(2)):
-        if d[k] == 0.0:
+        if (q0[k] >= half and q1[k] >= half) or (q0[k] <= -half and q1[k] <= -half):
+            miss = True
+    for k in ti.static(range(2)):
+        if miss:
+            pass
+        elif d[k] == 0.0:
             if ti.abs(q0[k]) >= half:
                 miss = True
         else:
@@ -103,7 +111,8 @@ def finish_move(p0, p, v, obs_now: ti.template(), obs: ti.template(), n_obs, hal
     its events: squares met, and violations (the point found outside the walkable area or
     inside a square at t + dt, by an independent test: expected never)."""
     p, v, hit = stop_at_squares(p0, p, v, obs_now, obs, n_obs, half, b)
-    events[b, j] += hit
+    if hit != 0:  # counters are written only when they change: most moves meet nothing
+        events[b, j] += hit
     p, v, _w = stop_at_walls(p0, p, v, walls, E)
     bad = 0
     for l in range(n_obs):
@@ -112,7 +121,8 @@ def finish_move(p0, p, v, obs_now: ti.template(), obs: ti.template(), n_obs, hal
             bad = 1
     if not inside_walkable(p, walls, E):
         bad = 1
-    violations[b, j] += bad
+    if bad != 0:
+        violations[b, j] += bad
     pos[b, j, 0] = p[0]
     pos[b, j, 1] = p[1]
     vel[b, j, 0] = v[0]
@@ -154,7 +164,7 @@ def move_humans_kernel(
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
     n_obs: int,
     obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) model.OBSTACLE: the half side read here
-    walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges (kernels/walls.py)
+    walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges (kernels/walls.py)
     dt: float,
     # outputs (pos, vel updated in place)
     events: ti.types.ndarray(ndim=2),  # (B, N) int32 running count of squares met
@@ -185,7 +195,7 @@ def move_robots_kernel(
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
     robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion
     robot_eta: ti.types.ndarray(ndim=2),  # (B, n) θ̇
-    walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges
+    walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges
     dt: float,
     # outputs (pos, vel, robot_theta updated in place)
     acc: ti.types.ndarray(ndim=3),  # (B, n, 2) the robots' acceleration at t
@@ -223,7 +233,7 @@ def integrate_humans_stable_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at t
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at t + dt
     n_obs: int,
-    walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges
+    walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges
     t: float,
     dt: float,
     # (B, N_OBS_PAR) model.OBSTACLE: amplitude, ω (c(t) = c0 + amplitude sin(ω t) dir),

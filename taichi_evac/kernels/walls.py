@@ -2,8 +2,9 @@
 nearest point on them, the check that keeps every move inside, and the routes' lookup
 (geometry.Layout holds the tables; docs/model.md, "Plans and walls").
 
-Static edges are one (E, 5) table (x0, y0, x1, y1, ring) that the runs of a batch share; a ring's
-edges are consecutive rows (ring 0 the outer walls, then the holes). A move from p0
+Static edges are one (E, 8) table (x0, y0, x1, y1, ring, nx, ny, c) that the runs of a batch share:
+n = (nx, ny) is the unit normal on the walkable side and n·x = c the edge's line; a ring's edges
+are consecutive rows (ring 0 the outer walls, then the holes). A move from p0
 to p1 is checked against every edge it would cross: the first crossing stops it `WALL_EPS` in
 front of that edge's line, and the velocity's component into the wall is reflected (the
 zero-flux condition eq:BC at the particle scale, elastic like [S-8] and [S-9]). A start point
@@ -65,7 +66,8 @@ def nearest_wall_point(p, walls: ti.template(), e0, e1):
 @ti.func
 def segment_crossing(p0, d, a, b):
     """The parameter s in [0, 1] at which p0 + s d meets the segment [a, b], or NO_HIT (parallel
-    moves, which cannot cross it, included)."""
+    moves, which cannot cross it, included). Either direction; first_crossing uses the walls'
+    own side."""
     e = b - a
     den = d[0] * e[1] - d[1] * e[0]
     w = a - p0
@@ -80,15 +82,29 @@ def segment_crossing(p0, d, a, b):
 
 @ti.func
 def first_crossing(p0, d, walls: ti.template(), E):
-    """The first edge that the move p0 -> p0 + d crosses: (s, e), e = -1 when none."""
+    """The first edge that the move p0 -> p0 + d crosses from its walkable side: (s, e), e = -1
+    when none. Each edge's line n·x = c has its unit normal n on the walkable side (columns 5-7
+    of the table), so a move crosses it only if it goes from n·x >= c to n·x < c: two dot
+    products an edge, and the rest only for those. A move from a walkable point leaves the
+    walkable area, if it does, through the walkable side of some edge, so only these crossings
+    can come first."""
+    p = p0 + d
     s_min = NO_HIT
     hit = -1
     for e in range(E):
-        a, b = edge(walls, e)
-        s = segment_crossing(p0, d, a, b)
-        if s < s_min:
-            s_min = s
-            hit = e
+        n = vec2(walls[e, 5], walls[e, 6])
+        c = walls[e, 7]
+        d1 = n.dot(p) - c
+        if d1 < 0.0:
+            d0 = n.dot(p0) - c
+            if d0 >= 0.0:
+                s = d0 / (d0 - d1)
+                a, b = edge(walls, e)
+                t = b - a
+                u = (p0 + s * d - a).dot(t) / t.dot(t)
+                if u >= -EDGE_SLACK and u <= 1.0 + EDGE_SLACK and s < s_min:
+                    s_min = s
+                    hit = e
     return s_min, hit
 
 
@@ -100,12 +116,8 @@ def stop_at_walls(p0, p, v, walls: ti.template(), E):
     hit = 0
     if e >= 0:
         hit = 1
-        a, b = edge(walls, e)
-        t = b - a
-        n = vec2(-t[1], t[0]).normalized()
-        if (p0 - a).dot(n) < 0.0:
-            n = -n  # the normal on p0's side
-        d0 = (p0 - a).dot(n)  # p0's distance from the edge's line
+        n = vec2(walls[e, 5], walls[e, 6])  # the walkable side's unit normal
+        d0 = n.dot(p0) - walls[e, 7]  # p0's distance from the edge's line (>= 0)
         dn = -d.dot(n)  # > 0: the move goes toward the line
         stop = 0.0
         if dn > 0.0 and d0 > wall_eps():
@@ -128,8 +140,13 @@ def inside_walkable(p, walls: ti.template(), E):
     for e in range(E):
         a, b = edge(walls, e)
         if (a[1] > p[1]) != (b[1] > p[1]):
-            x = a[0] + (p[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1])
-            if p[0] < x:
+            # p[0] < a[0] + (p[1] - a[1]) (b[0] - a[0]) / (b[1] - a[1]), without the division
+            lhs = (p[0] - a[0]) * (b[1] - a[1])
+            rhs = (p[1] - a[1]) * (b[0] - a[0])
+            left = lhs < rhs
+            if b[1] < a[1]:
+                left = lhs > rhs
+            if left:
                 inside = not inside
     return inside
 
@@ -164,7 +181,7 @@ def route_target(x, safe: ti.template(), route: ti.template(), route_on):
 @kernel
 def wall_queries_kernel(
     points: ti.types.ndarray(ndim=2),  # (P, 2)
-    walls: ti.types.ndarray(ndim=2),  # (E, 5) the walkable area's edges
+    walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges
     # outputs
     near: ti.types.ndarray(ndim=2),  # (P, 2) the nearest point on any edge
     dist: ti.types.ndarray(ndim=1),  # (P,) its distance
