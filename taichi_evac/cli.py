@@ -123,6 +123,7 @@ def cmd_run(args) -> int:
             "evacuation_rate": [float(x) for x in rate],
             "l2_error_final": [float(x) for x in l2],
             "safeguard_events": [int(x) for x in res.safeguard_events],
+            "violations": [int(x) for x in res.violations],
             "eta_max_raw": [float(x) for x in res.eta_max_raw],
             "nonfinite": [bool(x) for x in res.nonfinite],
             "peak_speed": [float(x) for x in res.peak_speed],
@@ -144,6 +145,8 @@ def cmd_run(args) -> int:
         print(f"final L2 error:  mean {l2.mean():.4f}, min {l2.min():.4f}, max {l2.max():.4f}")
         print(f"peak human speed: median {float(np.median(res.peak_speed)):.3f}; mean kinetic "
               f"energy {res.kinetic_energy.mean():.4f}")
+        print(f"wall/obstacle violations: {int(res.violations.sum())} (squares met: "
+              f"{int(res.safeguard_events.sum())})")
         if res.nonfinite.any():
             print(f"warning: {int(res.nonfinite.sum())} run(s) saw NaN/inf")
         print(f"seconds: {seconds:.2f} ({seconds / (args.runs * s.steps) * 1e3:.3f} ms per "

@@ -74,7 +74,8 @@ def cmd_sweep(args) -> int:
         return 130
     done = out.runs_before + out.runs_computed
     msg = (f"{done}/{out.runs_total} runs in {out.out_dir} ({out.runs_computed} computed now, "
-           f"{out.runs_before} already there) in {out.wall_seconds:.1f} s")
+           f"{out.runs_before} already there) in {out.wall_seconds:.1f} s; "
+           f"{out.violations} wall/obstacle violations in the runs computed now")
     if out.report_path is not None:
         msg += f"; report: {out.report_path}"
     print(msg)
