@@ -131,3 +131,31 @@ def test_domain_wkt_on_a_plan():
     cut = shapely.from_wkt(domain_wkt(np.array([[20.0, 5.0]]), 2.0, walkable=L_ROOM))
     assert cut.is_valid and len(cut.interiors) == 0 and cut.area == pytest.approx(298.0)
     assert shapely.from_wkt(domain_wkt(np.zeros((0, 2)), 1.0, walkable=L_ROOM)).area == 300.0
+
+
+def test_pedpy_finds_a_building_trajectory_valid(tmp_path):
+    """The shipped building (partitions, a corridor, pillars), squares moving among its walls,
+    herded humans: PedPy reads the trajectory and its walkable area, and every position is
+    valid in every frame."""
+    from pathlib import Path
+
+    from taichi_evac.params import ObstacleParams, RobotParams
+
+    plan = (Path(__file__).parent.parent / "configs" / "plans" / "building.wkt").read_text()
+    s = Scenario(geometry=Geometry(walkable=" ".join(plan.split()), length_unit=40.0,
+                                   robot_start=(17.5, 5.3)),
+                 safe_locations=((1.5, 7.0), (38.5, 7.0)), humans=150, robots=8, T=15.0,
+                 precision="f32", controller="herd", setup="dynamic", grid=40,
+                 obstacle=ObstacleParams(count=3, robot_box=0.1),
+                 robot=RobotParams(start_spacing=0.02))
+    path = tmp_path / "building.sqlite"
+    frames, res = write(path, s, run=0)
+    assert res.violations.tolist() == [0, 0]
+    traj = pedpy.load_trajectory_from_jupedsim_sqlite(trajectory_file=path)
+    assert traj.data.x.max() > 20  # metres
+    walk = pedpy.WalkableArea(read_walkable_wkt(path))
+    assert pedpy.is_trajectory_valid(traj_data=traj, walkable_area=walk)
+    for f in range(len(frames)):  # each frame's area: the plan less that frame's squares
+        area = pedpy.WalkableArea(read_walkable_wkt(path, frame=f))
+        frame = traj.data[traj.data.frame == f]
+        assert shapely.contains_xy(area.polygon, frame.x.to_numpy(), frame.y.to_numpy()).all()
