@@ -225,3 +225,21 @@ def test_whole_step_on_a_plan_matches_reference(precision, controller):
                   what=f"{k} run {b}")
         d = np.angle(np.exp(1j * (sim.state.robot_theta[b] - st["robot_theta"])))
         close(d, np.zeros_like(d), precision, scale=10, what="theta")
+
+
+def test_fused_controller_equals_stages_on_a_plan():
+    """On a plan the paper controller's masked path, fused and staged, agrees bit for bit."""
+    sims = [Simulator(_plan("f64", humans=90, robots=4, controller="paper",
+                            geometry=Geometry(walkable=BUILDING, robot_start=(2.0, 2.0))),
+                      runs=2, seed=7) for _ in range(2)]
+    for it in range(3):
+        for sim, staged in zip(sims, (False, True)):
+            sim.ws.human_vel[:] = 0.05 * np.random.default_rng(it).standard_normal(
+                sim.ws.human_vel.shape)
+            kf.estimate(sim.scenario, sim.ws)
+            (sim.controller.update_staged if staged else sim.controller.update)(sim, it == 0)
+        for name in ("ud", "w_hat", "Fd", "Ft", "robot_D", "robot_eta", "eta_max_raw"):
+            assert np.array_equal(getattr(sims[0].ws, name), getattr(sims[1].ws, name)), name
+    lay = layout(sims[0].scenario)
+    off = lay.mask == 0
+    assert np.all(sims[0].ws.ud[:, off] == 0) and np.all(sims[0].ws.Fd[:, off] == 0)
