@@ -243,3 +243,24 @@ def test_fused_controller_equals_stages_on_a_plan():
     lay = layout(sims[0].scenario)
     off = lay.mask == 0
     assert np.all(sims[0].ws.ud[:, off] == 0) and np.all(sims[0].ws.Fd[:, off] == 0)
+
+
+def test_a_move_that_rounds_onto_a_wall_is_stopped():
+    """float32: from 1 - WALL_EPS a small step rounds to x = 1.0 exactly, on the wall's line (not
+    inside): the move is stopped in front of it, not left on the boundary."""
+    sim = Simulator(Scenario(humans=4, robots=1, precision="f32", controller="none"), runs=1)
+    ws, s = sim.ws, sim.scenario
+    x0 = np.float32(1 - 1e-5)
+    ws.human_pos[:] = [[[x0, 0.3], [x0, 0.5], [0.5, 1 - np.float32(1e-5)], [0.5, 0.5]]]
+    dx = np.float32(1.0) - x0  # lands on 1.0 exactly
+    ws.human_vel[:] = [[[dx / s.dt, 0.1], [dx / s.dt * 0.9999, 0.0], [0.0, dx / s.dt], [0.0, 0.0]]]
+    ws.human_acc[:] = 0
+    events = np.zeros((1, 4), np.int32)
+    viol = np.zeros_like(events)
+    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
+                          0, ws.obs_par, ws.walls, s.dt, events, viol, np.zeros(1, ws.dtype),
+                          np.zeros(1, ws.dtype))
+    assert viol.sum() == 0
+    p = ws.human_pos[0].astype(float)
+    assert (p < 1).all() and (p > 0).all()
+    assert layout(s).contains(p).all()

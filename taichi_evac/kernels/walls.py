@@ -22,7 +22,8 @@ from .launch import kernel
 vec2 = ti.math.vec2
 
 # how far in front of an edge's line a stopped move ends (model units): hundreds of ulps of the
-# coordinates in float32, so the next crossing test sees the point on the right side
+# coordinates in float32, so the next crossing test sees the point on the right side; a move that
+# would end within half of it from a line is stopped too
 WALL_EPS = {False: 1e-5, True: 1e-9}
 # edges count as this much (relative) longer in the crossing test: a move through a corner,
 # within rounding of both edges' ends, is a crossing of both
@@ -82,23 +83,26 @@ def segment_crossing(p0, d, a, b):
 
 @ti.func
 def first_crossing(p0, d, walls: ti.template(), E):
-    """The first edge that the move p0 -> p0 + d crosses from its walkable side: (s, e), e = -1
-    when none. Each edge's line n·x = c has its unit normal n on the walkable side (columns 5-7
+    """The first edge that the move p0 -> p0 + d crosses from its walkable side, or ends within
+    WALL_EPS/2 of: (s, e), e = -1 when none. A move that ends that close is stopped too, so that
+    every point stays at least WALL_EPS/2 inside (one that rounds onto a wall's line would be on
+    the boundary, not inside). Each edge's line n·x = c has its unit normal n on the walkable side (columns 5-7
     of the table), so a move crosses it only if it goes from n·x >= c to n·x < c: two dot
     products an edge, and the rest only for those. A move from a walkable point leaves the
     walkable area, if it does, through the walkable side of some edge, so only these crossings
     can come first."""
     p = p0 + d
+    h = 0.5 * wall_eps()
     s_min = NO_HIT
     hit = -1
     for e in range(E):
         n = vec2(walls[e, 5], walls[e, 6])
         c = walls[e, 7]
         d1 = n.dot(p) - c
-        if d1 < 0.0:
+        if d1 < h:  # ends across the line, on it, or within h of it (rounding could land it there)
             d0 = n.dot(p0) - c
-            if d0 >= 0.0:
-                s = d0 / (d0 - d1)
+            if d0 >= 0.0 and d0 > d1:
+                s = ti.min(d0 / (d0 - d1), 1.0)  # where it meets the line (or its end)
                 a, b = edge(walls, e)
                 t = b - a
                 u = (p0 + s * d - a).dot(t) / t.dot(t)

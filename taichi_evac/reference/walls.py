@@ -42,14 +42,34 @@ def crossings(p0: np.ndarray, d: np.ndarray, walls: np.ndarray) -> np.ndarray:
     return np.where(ok, sn, np.inf)
 
 
+def _stops(p0: np.ndarray, d: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    """(P, E) where each move meets each edge (crossings), or, for a move that ends within
+    WALL_EPS/2 of an edge's line on its near side, with its foot on the edge, its end (s = 1);
+    inf elsewhere."""
+    s = crossings(p0, d, walls)
+    w = np.asarray(walls, p0.dtype)
+    a, b = w[None, :, 0:2], w[None, :, 2:4]
+    e = b - a
+    L = np.sqrt(np.sum(e * e, -1))
+    n = np.stack([-e[..., 1], e[..., 0]], -1) / L[..., None]  # left: the walkable side
+    p = p0 + d
+    d0 = np.sum((p0[:, None] - a) * n, -1)
+    d1 = np.sum((p[:, None] - a) * n, -1)
+    u = np.sum((p[:, None] - a) * e, -1) / (L * L)
+    near = (d1 >= 0) & (d1 < _eps(p0.dtype) / 2) & (d0 > d1) & (u >= -EDGE_SLACK) \
+        & (u <= 1 + EDGE_SLACK)
+    return np.where(np.isfinite(s), s, np.where(near, 1.0, np.inf))
+
+
 def stop_at_walls(p0, p, v, walls):
-    """The moves p0 -> p kept inside: the first crossed edge stops a move WALL_EPS in front of its
-    line and reflects the velocity's component into it; a stopped point whose segment from p0
-    still crosses an edge stays at p0. Returns (p, v, stopped (P,) bool)."""
+    """The moves p0 -> p kept inside: the first crossed edge (or one that the move would end
+    within WALL_EPS/2 of) stops a move WALL_EPS in front of its line and reflects the velocity's
+    component into it; a stopped point whose segment from p0 still meets an edge stays at p0.
+    Returns (p, v, stopped (P,) bool)."""
     p0, p, v = (np.array(a, copy=True) for a in (p0, p, v))
     eps = _eps(p0.dtype)
     d = p - p0
-    s = crossings(p0, d, walls)
+    s = _stops(p0, d, walls)
     e = np.argmin(s, axis=1)
     hit = np.isfinite(s[np.arange(len(p0)), e])
     w = np.asarray(walls, p0.dtype)
@@ -67,7 +87,7 @@ def stop_at_walls(p0, p, v, walls):
         vn = v[j] @ n
         if vn < 0:
             v[j] = v[j] - 2 * vn * n
-        if np.isfinite(crossings(p0[j:j + 1], (q - p0[j])[None], walls)).any():
+        if np.isfinite(_stops(p0[j:j + 1], (q - p0[j])[None], walls)).any():
             q = p0[j]
         p[j] = q
     return p, v, hit
