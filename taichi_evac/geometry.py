@@ -88,7 +88,6 @@ class Layout:
       route (G, G, 4)        per cell: the next waypoint (x, y) of the shortest path to the
                              geodesically nearest safe location, the path's length beyond it,
                              and that safe location's index (a float)
-      robot_corner (2,)      the robots' start array begins at robot_corner + start_origin
     """
 
     def __init__(self, geometry: Geometry, safe_locations, grid: int):
@@ -172,7 +171,6 @@ class Layout:
             self.polygon.area, self.polygon.convex_hull.area, rel_tol=1e-12, abs_tol=0.0)
         self._route_tables()
         rs = geometry.robot_start
-        self.robot_corner = np.zeros(2) if rs is None else None
         self._robot_start = None if rs is None else (np.asarray(rs, float) - self.origin) / unit
 
     # -- points -------------------------------------------------------------------------------
@@ -188,10 +186,11 @@ class Layout:
         return self.origin + self.unit * np.asarray(p, float)
 
     def robot_origin(self, start_origin: float) -> np.ndarray:
-        """Where the robots' start array [S-11] begins, model units."""
+        """Where the robots' start array [S-11] begins, model units: geometry.robot_start, else
+        (start_origin, start_origin) from the lower-left corner of the plan's bounding box."""
         if self._robot_start is not None:
             return self._robot_start.copy()
-        return self.robot_corner + start_origin
+        return np.full(2, float(start_origin))
 
     def clear_corner(self, start_origin: float) -> np.ndarray:
         """The lower-left corner of the box [corner, corner + robot_box]² that the generated
