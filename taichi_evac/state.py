@@ -20,7 +20,6 @@ is x. Randomness: run k of a batch with base seed S draws from
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from typing import Sequence
 
