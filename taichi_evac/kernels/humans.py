@@ -197,24 +197,29 @@ def _make_accel_kernel(one_exp: bool):
                                   obs_par[b, OBSTACLE.half], human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range],
                                   human_par[b, HUMAN.g2_floor])
                 # [S-7] the static obstacles, each seen at its nearest point (the nearest over
-                # its ring's edges, which are consecutive rows of the table)
+                # its ring's edges, which are consecutive rows of the table). An edge whose line
+                # lies beyond G2's range cannot hold a nearest point within it: skipped, with
+                # no division (most humans are far from every pillar)
+                g2_s, g2_r = human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range]
+                g2_f = human_par[b, HUMAN.g2_floor]
                 ring = -1.0
                 near = x
                 d2 = 0.0
                 for e in range(g2_first, E):
                     if walls[e, 4] != ring:
                         if ring >= 0.0:
-                            a += g2_from(x, near, human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range],
-                                         human_par[b, HUMAN.g2_floor])
+                            a += g2_from(x, near, g2_s, g2_r, g2_f)
                         ring = walls[e, 4]
+                        near = x  # no edge in range: no force (p - s = 0)
                         d2 = 1e30
-                    w0, w1 = edge(walls, e)
-                    q = nearest_on_segment(x, w0, w1)
-                    if (x - q).dot(x - q) < d2:
-                        d2 = (x - q).dot(x - q)
-                        near = q
+                    if ti.abs(walls[e, 5] * x[0] + walls[e, 6] * x[1] - walls[e, 7]) <= g2_r:
+                        w0, w1 = edge(walls, e)
+                        q = nearest_on_segment(x, w0, w1)
+                        if (x - q).dot(x - q) < d2:
+                            d2 = (x - q).dot(x - q)
+                            near = q
                 if ring >= 0.0:
-                    a += g2_from(x, near, human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range], human_par[b, HUMAN.g2_floor])
+                    a += g2_from(x, near, g2_s, g2_r, g2_f)
                 if nav_on != 0:
                     a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1],
                                             nav_par[b, NAV.amplitude], nav_par[b, NAV.width], nav_par[b, NAV.radius])
