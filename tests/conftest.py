@@ -25,3 +25,67 @@ def close(actual, expected, precision, scale=1.0, what=""):
     tol = TOL[precision]
     np.testing.assert_allclose(np.asarray(actual, float), np.asarray(expected, float),
                                rtol=tol["rtol"], atol=tol["atol"] * scale, err_msg=what)
+
+
+def assert_steps_match_reference(scenario, precision, runs=2, seed=3):
+    """A few whole iterations of the batched simulator against the reference step, run by run
+    (4 in f64, 2 in f32: the f32 paths part sooner)."""
+    from taichi_evac import Simulator
+    from taichi_evac import reference as ref
+    from taichi_evac.state import initial_state
+
+    steps = 4 if precision == "f64" else 2
+    sim = Simulator(scenario, runs=runs, seed=seed)
+    sim.step(steps)
+    dt = dtype_of(precision)
+    init = initial_state(scenario, seed, runs)
+    for b in range(runs):
+        st = {k: getattr(init, k)[b].astype(dt) for k in ref.STATE_KEYS}
+        cs: dict = {}
+        for it in range(steps):
+            st = ref.step(st, it, scenario, cs)
+            st.pop("diag")
+        for k in ("human_pos", "human_vel", "robot_pos", "robot_vel"):
+            got = getattr(sim.state, k)[b]
+            close(got, st[k], precision, scale=max(np.abs(st[k]).max(), 1e-3),
+                  what=f"{k} run {b}")
+        d = np.angle(np.exp(1j * (sim.state.robot_theta[b] - st["robot_theta"])))
+        close(d, np.zeros_like(d), precision, scale=10, what="theta")
+
+
+def trajectory_probe(every):
+    """A trajectory writer that keeps the simulator's own state (model units) at the frames the
+    SQLite writer records, to compare the file against."""
+    from taichi_evac.io import TrajectoryWriter
+
+    class Probe(TrajectoryWriter):
+        def __init__(self):
+            self.frames = []
+
+        def every_nth_frame(self):
+            return every
+
+        def begin_writing(self, sim):
+            pass
+
+        def write_iteration_state(self, sim):
+            if sim.iteration % every == 0:
+                st = sim.state
+                self.frames.append(dict(
+                    iteration=sim.iteration, human_pos=st.human_pos.copy(),
+                    human_vel=st.human_vel.copy(), robot_pos=st.robot_pos.copy(),
+                    robot_theta=st.robot_theta.copy(), obs_center=sim.obstacle_centers()))
+
+    return Probe()
+
+
+def assert_config_error(d, key, says):
+    """scenario_from_dict(d) raises one line that starts with the key and says what is wrong."""
+    from taichi_evac.config import ConfigError, scenario_from_dict
+
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(d)
+    msg = str(e.value)
+    assert "\n" not in msg
+    assert msg.startswith(key + ":"), msg
+    assert says in msg, msg

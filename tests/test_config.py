@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import pytest
+from conftest import assert_config_error
 
 from taichi_evac import ConfigError, Scenario, scenario_from_dict, scenario_to_dict
 from taichi_evac.config import load_scenario
@@ -32,12 +33,7 @@ from taichi_evac.config import load_scenario
     ({"grid": 0}, "grid", "positive integer"),
 ])
 def test_rejected_values(d, key, allowed):
-    with pytest.raises(ConfigError) as e:
-        scenario_from_dict(d)
-    msg = str(e.value)
-    assert "\n" not in msg
-    assert msg.startswith(key + ":"), msg
-    assert allowed in msg, msg
+    assert_config_error(d, key, allowed)
 
 
 def test_roundtrip_and_defaults():

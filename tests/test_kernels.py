@@ -3,7 +3,7 @@ f32, and the whole step against the reference step for a few iterations."""
 import numpy as np
 import pytest
 
-from conftest import SEEDS, close, dtype_of
+from conftest import SEEDS, assert_steps_match_reference, close, dtype_of
 from taichi_evac import Scenario, Simulator
 from taichi_evac.params import HerdParams
 from taichi_evac import reference as ref
@@ -13,7 +13,6 @@ from taichi_evac.kernels import herd as kherd
 from taichi_evac.kernels import humans as kh
 from taichi_evac.kernels import integrate as ki
 from taichi_evac.kernels import robots as kr
-from taichi_evac.state import initial_state
 
 
 def _sim(precision, B=3, **kw):
@@ -246,23 +245,7 @@ def test_whole_step_matches_reference(precision, controller, setup, contact):
     s = Scenario(humans=60, robots=6, setup=setup, controller=controller, precision=precision,
                  contact=contact, human=Scenario().human.__class__(friction=0.2),
                  herd=HerdParams(spread_time=0.1, min_group=0.05, herders=0.5))
-    steps = 4 if precision == "f64" else 2
-    sim = Simulator(s, runs=2, seed=3)
-    sim.step(steps)
-    dt = dtype_of(precision)
-    init = initial_state(s, 3, 2)
-    for b in range(2):
-        st = {k: getattr(init, k)[b].astype(dt) for k in ref.STATE_KEYS}
-        cs: dict = {}
-        for it in range(steps):
-            st = ref.step(st, it, s, cs)
-            st.pop("diag")
-        for k in ("human_pos", "human_vel", "robot_pos", "robot_vel"):
-            got = getattr(sim.state, k)[b]
-            close(got, st[k], precision, scale=max(np.abs(st[k]).max(), 1e-3),
-                  what=f"{k} run {b}")
-        d = np.angle(np.exp(1j * (sim.state.robot_theta[b] - st["robot_theta"])))
-        close(d, np.zeros_like(d), precision, scale=10, what="theta")
+    assert_steps_match_reference(s, precision)
 
 
 @pytest.mark.parametrize("seed", SEEDS)

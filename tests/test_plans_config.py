@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_config_error
 
 from taichi_evac import ConfigError, Scenario, scenario_from_dict, scenario_to_dict
 from taichi_evac.config import load_scenario
@@ -56,12 +57,7 @@ def plan(walkable=SQUARE, safe=((5.0, 5.0),), **kw):
     ({"safe_locations": [[5.0, 5.0]]}, "safe_locations", "outside the domain"),  # no plan: [0,1]²
 ])
 def test_bad_plans_name_the_key(d, key, says):
-    with pytest.raises(ConfigError) as e:
-        scenario_from_dict(d)
-    msg = str(e.value)
-    assert "\n" not in msg
-    assert msg.startswith(key + ":"), msg
-    assert says in msg, msg
+    assert_config_error(d, key, says)
 
 
 def test_a_moving_obstacle_that_cannot_be_placed():

@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import trajectory_probe
 
 from taichi_evac import Scenario, Simulator
-from taichi_evac.io import (DATABASE_VERSION, SqliteTrajectoryWriter, TrajectoryWriter, domain_wkt,
+from taichi_evac.io import (DATABASE_VERSION, SqliteTrajectoryWriter, domain_wkt,
                             read_metadata, read_table, run_with_writers)
 
 pedpy = pytest.importorskip("pedpy")
@@ -21,32 +22,11 @@ EVERY = 5
 RUNS, RUN, SEED = 2, 1, 3  # write run 1 of a batch of 2
 
 
-class Probe(TrajectoryWriter):
-    """Keeps the simulator's own state at the frames the writer records."""
-
-    def __init__(self, every):
-        self.every, self.frames = every, []
-
-    def every_nth_frame(self):
-        return self.every
-
-    def begin_writing(self, sim):
-        pass
-
-    def write_iteration_state(self, sim):
-        if sim.iteration % self.every == 0:
-            st = sim.state
-            self.frames.append(dict(iteration=sim.iteration, human_pos=st.human_pos.copy(),
-                                    human_vel=st.human_vel.copy(), robot_pos=st.robot_pos.copy(),
-                                    robot_theta=st.robot_theta.copy(),
-                                    obs_center=sim.obstacle_centers()))
-
-
 @pytest.fixture(scope="module")
 def written(tmp_path_factory):
     path = tmp_path_factory.mktemp("traj") / "run.sqlite"
     sim = Simulator(SCENARIO, runs=RUNS, seed=SEED)
-    probe = Probe(EVERY)
+    probe = trajectory_probe(EVERY)
     writer = SqliteTrajectoryWriter(output_file=path, run=RUN, every_nth_frame=EVERY)
     res = run_with_writers(sim, [writer, probe])
     return path, probe.frames, res

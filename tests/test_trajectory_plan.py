@@ -5,10 +5,11 @@ import sqlite3
 
 import numpy as np
 import pytest
+from conftest import trajectory_probe
 
 from taichi_evac import Scenario, Simulator
 from taichi_evac.geometry import Geometry, layout
-from taichi_evac.io import (SqliteTrajectoryWriter, TrajectoryWriter, domain_wkt, read_metadata,
+from taichi_evac.io import (SqliteTrajectoryWriter, domain_wkt, read_metadata,
                             read_table, read_walkable_wkt, run_with_writers)
 
 pedpy = pytest.importorskip("pedpy")
@@ -24,28 +25,9 @@ def scenario(**kw):
     return Scenario(**{**base, **kw})
 
 
-class Probe(TrajectoryWriter):
-    """Keeps the simulator's own state (model units) at the frames the writer records."""
-
-    def __init__(self, every):
-        self.every, self.frames = every, []
-
-    def every_nth_frame(self):
-        return self.every
-
-    def begin_writing(self, sim):
-        pass
-
-    def write_iteration_state(self, sim):
-        if sim.iteration % self.every == 0:
-            self.frames.append(dict(human_pos=sim.state.human_pos.copy(),
-                                    robot_pos=sim.state.robot_pos.copy(),
-                                    obs_center=sim.obstacle_centers()))
-
-
 def write(path, s, run=1):
     sim = Simulator(s, runs=2, seed=0)
-    probe = Probe(EVERY)
+    probe = trajectory_probe(EVERY)
     res = run_with_writers(sim, [SqliteTrajectoryWriter(output_file=path, run=run,
                                                         every_nth_frame=EVERY), probe])
     return probe.frames, res

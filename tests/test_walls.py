@@ -7,14 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from conftest import SEEDS, close, dtype_of
+from conftest import SEEDS, assert_steps_match_reference, close, dtype_of
 from taichi_evac import Scenario, Simulator, simulate
 from taichi_evac import reference as ref
 from taichi_evac.geometry import Geometry, layout
 from taichi_evac.kernels import fields as kf
 from taichi_evac.kernels import integrate as ki
 from taichi_evac.kernels import walls as kw
-from taichi_evac.state import initial_state
 
 # two rooms and a corridor (metres), a pillar in the left room
 BUILDING = ("POLYGON ((0 0, 16 0, 16 5, 24 5, 24 0, 40 0, 40 14, 24 14, 24 8, 16 8, 16 14, "
@@ -208,23 +207,7 @@ def test_whole_step_on_a_plan_matches_reference(precision, controller):
     s = _plan(precision, humans=80, robots=4, controller=controller,
               herd=HerdParams(spread_time=0.1, min_group=0.05, herders=0.5),
               geometry=Geometry(walkable=BUILDING, robot_start=(2.0, 2.0), wall_force=True))
-    steps = 4 if precision == "f64" else 2
-    sim = Simulator(s, runs=2, seed=3)
-    sim.step(steps)
-    dt = dtype_of(precision)
-    init = initial_state(s, 3, 2)
-    for b in range(2):
-        st = {k: getattr(init, k)[b].astype(dt) for k in ref.STATE_KEYS}
-        cs: dict = {}
-        for it in range(steps):
-            st = ref.step(st, it, s, cs)
-            st.pop("diag")
-        for k in ("human_pos", "human_vel", "robot_pos", "robot_vel"):
-            got = getattr(sim.state, k)[b]
-            close(got, st[k], precision, scale=max(np.abs(st[k]).max(), 1e-3),
-                  what=f"{k} run {b}")
-        d = np.angle(np.exp(1j * (sim.state.robot_theta[b] - st["robot_theta"])))
-        close(d, np.zeros_like(d), precision, scale=10, what="theta")
+    assert_steps_match_reference(s, precision)
 
 
 def test_fused_controller_equals_stages_on_a_plan():
