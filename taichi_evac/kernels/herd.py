@@ -167,7 +167,8 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
             ubar = vec2(0.0, 0.0)
             if acc[b, i, WS] > 0.0:
                 ubar = vec2(acc[b, i, WVX], acc[b, i, WVY]) / acc[b, i, WS]
-            g = guiding_velocity(r, safe, route, route_on, par[b, HERD.guide_speed], par[b, HERD.evac_radius]) - ubar
+            g = guiding_velocity(r, safe, route, route_on, par[b, HERD.guide_speed],
+                                 par[b, HERD.evac_radius]) - ubar
             if g.dot(g) > 0.0:
                 th = ti.atan2(g[1], g[0])
                 if th < 0.0:

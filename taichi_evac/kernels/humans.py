@@ -153,7 +153,7 @@ def _make_accel_kernel(one_exp: bool):
         dt: float,
         pair_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's pair coefficients (model.PAIR)
         human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (model.HUMAN)
-        obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacles.obstacle_rows: half side read
+        obs_par: ti.types.ndarray(ndim=2),  # (B, 4) model.OBSTACLE: half side read
         walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges (kernels/walls.py)
         g2_first: int,  # G2 acts from edges [g2_first, E): the static obstacles' sides
         nav_on: int,
@@ -194,8 +194,8 @@ def _make_accel_kernel(one_exp: bool):
                      + g1_force(t, human_par[b, HUMAN.g1_amplitude], human_par[b, HUMAN.g1_omega]))
                 for l in range(n_obs):
                     a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]),
-                                  obs_par[b, OBSTACLE.half], human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range],
-                                  human_par[b, HUMAN.g2_floor])
+                                  obs_par[b, OBSTACLE.half], human_par[b, HUMAN.g2_strength],
+                                  human_par[b, HUMAN.g2_range], human_par[b, HUMAN.g2_floor])
                 # [S-7] the static obstacles, each seen at its nearest point (the nearest over
                 # its ring's edges, which are consecutive rows of the table). An edge whose line
                 # lies beyond G2's range cannot hold a nearest point within it: skipped, with
@@ -222,7 +222,8 @@ def _make_accel_kernel(one_exp: bool):
                     a += g2_from(x, near, g2_s, g2_r, g2_f)
                 if nav_on != 0:
                     a += navigation_force_e(x, robot_pos, robot_e, b, robot_pos.shape[1],
-                                            nav_par[b, NAV.amplitude], nav_par[b, NAV.width], nav_par[b, NAV.radius])
+                                            nav_par[b, NAV.amplitude], nav_par[b, NAV.width],
+                                            nav_par[b, NAV.radius])
                 # [S-4] not in the paper: friction γ
                 a -= human_par[b, HUMAN.friction] * vec2(human_vel[b, j, 0], human_vel[b, j, 1])
                 human_acc[b, j, 0] = a[0]

@@ -163,7 +163,7 @@ def move_humans_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
     n_obs: int,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) model.OBSTACLE: the half side read here
+    obs_par: ti.types.ndarray(ndim=2),  # (B, 4) model.OBSTACLE: the half side read here
     walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges (kernels/walls.py)
     dt: float,
     # outputs (pos, vel updated in place)
@@ -176,8 +176,8 @@ def move_humans_kernel(
     E = walls.shape[0]
     ti.loop_config(serialize=rt.SERIAL)
     for b, j in ti.ndrange(pos.shape[0], pos.shape[1]):
-        move_point(pos, vel, acc, obs_center, obs_next, n_obs, obs_par[b, OBSTACLE.half], walls, E, dt,
-                   events, violations, b, j)
+        move_point(pos, vel, acc, obs_center, obs_next, n_obs, obs_par[b, OBSTACLE.half], walls,
+                   E, dt, events, violations, b, j)
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b in range(pos.shape[0]):
         kinetics_run(vel, speed_peak, ke_sum, b)
@@ -190,7 +190,7 @@ def move_robots_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
     n_obs: int,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) model.OBSTACLE: the half side read here
+    obs_par: ti.types.ndarray(ndim=2),  # (B, 4) model.OBSTACLE: the half side read here
     robot_par: ti.types.ndarray(ndim=2),  # (B, 5) model.ROBOT
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
     robot_cover: ti.types.ndarray(ndim=2),  # (B, n) weight of the coverage repulsion
@@ -214,8 +214,8 @@ def move_robots_kernel(
                        robot_cover, acc, b, i)
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
-        move_point(pos, vel, acc, obs_center, obs_next, n_obs, obs_par[b, OBSTACLE.half], walls, E, dt,
-                   events, violations, b, i)
+        move_point(pos, vel, acc, obs_center, obs_next, n_obs, obs_par[b, OBSTACLE.half], walls,
+                   E, dt, events, violations, b, i)
         th = robot_theta[b, i] + dt * robot_eta[b, i]  # eq:robot model, θ̇ = η
         th -= two_pi * ti.floor(th / two_pi)
         if th >= two_pi:  # rounding
@@ -236,7 +236,7 @@ def integrate_humans_stable_kernel(
     walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges
     t: float,
     dt: float,
-    # (B, N_OBS_PAR) model.OBSTACLE: amplitude, ω (c(t) = c0 + amplitude sin(ω t) dir),
+    # (B, 4) model.OBSTACLE: amplitude, ω (c(t) = c0 + amplitude sin(ω t) dir),
     # half side, sub-steps near a square
     obs_par: ti.types.ndarray(ndim=2),
     human_par: ti.types.ndarray(ndim=2),  # (B, 6) model.HUMAN: its G2 columns read here

@@ -51,7 +51,7 @@ def obstacle_centers_kernel(
     obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2)
     obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2)
     t: float,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: amplitude, ω read here
+    obs_par: ti.types.ndarray(ndim=2),  # (B, 4) model.OBSTACLE: amplitude, ω read here
     # outputs
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) at t
 ):

@@ -102,7 +102,7 @@ def robot_accel_kernel(
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     n_obs: int,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, N_OBS_PAR) obstacle_rows: the half side read here
+    obs_par: ti.types.ndarray(ndim=2),  # (B, 4) model.OBSTACLE: the half side read here
     walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges
     robot_par: ti.types.ndarray(ndim=2),  # (B, 5) each run's k_r, k_o, ν, m, floor (model.ROBOT)
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)

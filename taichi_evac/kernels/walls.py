@@ -65,23 +65,6 @@ def nearest_wall_point(p, walls: ti.template(), e0, e1):
 
 
 @ti.func
-def segment_crossing(p0, d, a, b):
-    """The parameter s in [0, 1] at which p0 + s d meets the segment [a, b], or NO_HIT (parallel
-    moves, which cannot cross it, included). Either direction; first_crossing uses the walls'
-    own side."""
-    e = b - a
-    den = d[0] * e[1] - d[1] * e[0]
-    w = a - p0
-    s = NO_HIT
-    if den != 0.0:
-        sn = (w[0] * e[1] - w[1] * e[0]) / den
-        un = (w[0] * d[1] - w[1] * d[0]) / den
-        if sn >= 0.0 and sn <= 1.0 and un >= -EDGE_SLACK and un <= 1.0 + EDGE_SLACK:
-            s = sn
-    return s
-
-
-@ti.func
 def first_crossing(p0, d, walls: ti.template(), E):
     """The first edge that the move p0 -> p0 + d crosses from its walkable side, or ends within
     WALL_EPS/2 of: (s, e), e = -1 when none. A move that ends that close is stopped too, so that
@@ -162,15 +145,8 @@ def route_target(x, safe: ti.template(), route: ti.template(), route_on):
     geometry.Layout.route), the path's length |x - w| + rest, and its safe location μ; without,
     the nearest safe location μ (straight line) as w, |x - μ| and μ."""
     mu = vec2(safe[0, 0], safe[0, 1])
-    d2 = (x - mu).dot(x - mu)
-    for s in range(1, safe.shape[0]):
-        m = vec2(safe[s, 0], safe[s, 1])
-        e2 = (x - m).dot(x - m)
-        if e2 < d2:
-            d2 = e2
-            mu = m
     w = mu
-    dist = ti.sqrt(d2)
+    dist = 0.0
     if route_on != 0:
         G = route.shape[0]
         i = ti.min(ti.max(ti.cast(ti.floor(x[0] * G), ti.i32), 0), G - 1)
@@ -179,6 +155,16 @@ def route_target(x, safe: ti.template(), route: ti.template(), route_on):
         dist = (x - w).norm() + route[i, k, 2]
         si = ti.cast(route[i, k, 3], ti.i32)
         mu = vec2(safe[si, 0], safe[si, 1])
+    else:
+        d2 = (x - mu).dot(x - mu)
+        for s in range(1, safe.shape[0]):
+            m = vec2(safe[s, 0], safe[s, 1])
+            e2 = (x - m).dot(x - m)
+            if e2 < d2:
+                d2 = e2
+                mu = m
+        w = mu
+        dist = ti.sqrt(d2)
     return w, dist, mu
 
 
