@@ -379,7 +379,8 @@ def measure(cfg: dict) -> List[dict]:
             sim.step(1)  # a state that has moved: ∂t terms, ŵ, velocities non-zero
             ws, hp, G = sim.ws, s.human, s.grid
             host = {k: ws.get(k) for k in ("human_pos", "human_vel", "robot_pos", "robot_vel",
-                                           "robot_theta", "w_hat", "obs_center0", "obs_dir")}
+                                           "robot_theta", "w_hat", "obs_center0", "obs_motion",
+                                           "obs_edges")}
             dt = host["human_pos"].dtype
             nb = max(1, min(B, cfg["numpy_runs"]))  # NumPy runs timed per repeat, times B / nb
             pair_out = ws.alloc("bench_pair", (B, N, 2))

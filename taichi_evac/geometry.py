@@ -24,9 +24,44 @@ from typing import Optional, Tuple
 import numpy as np
 
 UNIT_SQUARE_WKT = "POLYGON ((0 0, 1 0, 1 1, 0 1, 0 0))"
+MOTIONS = ("static", "oscillate", "orbit")
+#: the chords that approximate a moving obstacle's path when its swept area is built
+PATH_SAMPLES = 96
 #: humans "fit" in an area A when N hexagonally packed discs of this diameter (model units: 0.4 m
 #: when length_unit = 40 m) take no more than A
 HUMAN_DIAMETER = 0.01
+
+
+@dataclass(frozen=True, kw_only=True)
+class MovingObstacle:
+    """A moving obstacle of a plan (one ``[[geometry.moving]]`` table): a polygon without holes,
+    given where it lies at t = 0 (plan units), and a harmonic motion law. Every point of it is
+    displaced by d(t) - d(0), d(t) = u sin(ω t + φ) + w cos(ω t + φ), with
+
+    * ``static``: u = w = 0;
+    * ``oscillate``: u = amplitude · direction / |direction|, w = 0 (the paper's squares, φ = 0);
+    * ``orbit``: a circle of radius ``amplitude``, counter-clockwise: u = amplitude (0, 1),
+      w = amplitude (1, 0).
+
+    It is a translation: the obstacle does not turn. ``amplitude`` is in plan units, ``omega`` in
+    rad per second, ``phase`` in rad."""
+
+    polygon: str
+    motion: str = "oscillate"
+    direction: Tuple[float, float] = (1.0, 0.0)
+    amplitude: float = 0.0
+    omega: float = 0.2
+    phase: float = 0.0
+
+    def axes(self) -> Tuple[np.ndarray, np.ndarray]:
+        """(u, w) of the motion law, plan units."""
+        a = float(self.amplitude)
+        if self.motion == "oscillate":
+            e = np.asarray(self.direction, float)
+            return a * e / np.linalg.norm(e), np.zeros(2)
+        if self.motion == "orbit":
+            return np.array([0.0, a]), np.array([a, 0.0])
+        return np.zeros(2), np.zeros(2)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -40,6 +75,7 @@ class Geometry:
     robot_start: Optional[Tuple[float, float]] = None  # plan units: the first robot's start [S-11]
     wall_force: bool = False  # G2 acts from the outer walls too (else from obstacles only)
     clearance: float = 0.02  # model units: route waypoints sit this far from the corners
+    moving: Tuple[MovingObstacle, ...] = ()  # obstacles that move (plan units, at t = 0)
 
     @property
     def is_plan(self) -> bool:
@@ -172,6 +208,94 @@ class Layout:
         self._route_tables()
         rs = geometry.robot_start
         self._robot_start = None if rs is None else (np.asarray(rs, float) - self.origin) / unit
+        self._moving(geometry.moving)
+
+    # -- moving obstacles ---------------------------------------------------------------------
+    def _moving(self, moving) -> None:
+        """The plan's moving obstacles in model units:
+
+        moving_shapes [(K, 2)]      each one's vertices, counter-clockwise, relative to its
+                                    reference point (its centroid at t = 0)
+        moving_center0 (Lm, 2)      the centre of its reference point's path: the point is at
+                                    c(t) = center0 + u sin(ω t + φ) + w cos(ω t + φ)
+        moving_motion (Lm, 6)       u, w, ω, φ
+        moving_swept                the union of the areas they sweep (shapely), for the squares
+                                    [S-5] to keep clear of
+
+        Each must sweep only walkable ground, and no two may sweep the same ground."""
+        import shapely
+        import shapely.affinity
+        from shapely.geometry import Polygon
+        from shapely.geometry.polygon import orient
+
+        self.moving_shapes, centers, motions, swept = [], [], [], []
+        for k, mo in enumerate(moving):
+            key = f"geometry.moving[{k}]"
+            if mo.motion not in MOTIONS:
+                raise PlanError(f"{key}.motion: expected one of {', '.join(MOTIONS)}, got "
+                                f"{mo.motion!r}")
+            for name in ("amplitude", "omega", "phase"):
+                v = getattr(mo, name)
+                if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                    raise PlanError(f"{key}.{name}: expected a finite number, got {v!r}")
+            if mo.amplitude < 0:
+                raise PlanError(f"{key}.amplitude: must be >= 0, got {mo.amplitude!r}")
+            e = np.asarray(mo.direction, float)
+            if mo.motion == "oscillate" and (e.shape != (2,) or not np.all(np.isfinite(e))
+                                             or not np.any(e)):
+                raise PlanError(f"{key}.direction: expected a non-zero [x, y], got "
+                                f"{list(mo.direction)}")
+            g = _load(f"{key}.polygon", mo.polygon)
+            if g.interiors:
+                raise PlanError(f"{key}.polygon: a moving obstacle has no holes")
+            g = shapely.affinity.affine_transform(
+                g, [1 / self.unit, 0, 0, 1 / self.unit, -self.origin[0] / self.unit,
+                    -self.origin[1] / self.unit])
+            g = orient(g, 1.0)
+            ref = np.asarray(g.centroid.coords)[0]
+            verts = np.asarray(g.exterior.coords)[:-1] - ref
+            u, w = (a / self.unit for a in mo.axes())
+            phi = float(mo.phase)
+            path = lambda th: u * np.sin(th) + w * np.cos(th)  # noqa: E731
+            area = self._swept(Polygon(verts), path, phi)
+            area = shapely.affinity.translate(area, *(ref - path(phi)))
+            if not self.polygon.contains(area):
+                raise PlanError(f"{key}: its motion takes it outside the walkable area or into a "
+                                "static obstacle (lower its amplitude, or move it)")
+            for j, other in enumerate(swept):
+                if area.intersects(other):
+                    raise PlanError(f"{key}: it sweeps ground that geometry.moving[{j}] sweeps "
+                                    "too (moving obstacles may not meet)")
+            self.moving_shapes.append(verts)
+            centers.append(ref - path(phi))
+            motions.append([*u, *w, float(mo.omega), phi])
+            swept.append(area)
+        self.moving_center0 = np.asarray(centers, float).reshape(-1, 2)
+        self.moving_motion = np.asarray(motions, float).reshape(-1, 6)
+        self.moving_swept = shapely.union_all(swept) if swept else Polygon()
+
+    @staticmethod
+    def _swept(shape, path, phase: float):
+        """The area that `shape` (shapely, its reference point at 0) covers when its reference
+        point runs along path(θ), θ over a whole period from `phase`: the union over the path's
+        chords of the shape swept along each (its two ends, and each edge's parallelogram), grown
+        by the chords' largest distance from the path (a curved path)."""
+        import shapely
+        import shapely.affinity
+
+        th = phase + np.linspace(0.0, 2 * np.pi, PATH_SAMPLES + 1)
+        pts = np.array([path(t) for t in th])
+        if np.ptp(pts, axis=0).max() == 0.0:
+            return shapely.affinity.translate(shape, *pts[0])
+        verts = np.asarray(shape.exterior.coords)
+        parts = []
+        for p, q in zip(pts[:-1], pts[1:]):
+            parts.append(shapely.affinity.translate(shape, *p))
+            for a, b in zip(verts[:-1], verts[1:]):
+                parts.append(shapely.MultiPoint([a + p, b + p, a + q, b + q]).convex_hull)
+        area = shapely.union_all(parts)
+        radius = float(np.linalg.norm(pts, axis=1).max())
+        return area.buffer(radius * (1 - math.cos(math.pi / PATH_SAMPLES)) + 1e-9)
 
     # -- points -------------------------------------------------------------------------------
     def contains(self, p: np.ndarray) -> np.ndarray:
@@ -198,8 +322,23 @@ class Layout:
         return self.robot_origin(start_origin) - start_origin
 
     def capacity(self) -> int:
-        """How many humans fit: discs of HUMAN_DIAMETER in hexagonal packing."""
-        return int(self.area / (math.sqrt(3) / 2 * HUMAN_DIAMETER ** 2))
+        """How many humans fit: discs of HUMAN_DIAMETER in hexagonal packing, on the walkable
+        area less the moving obstacles at t = 0."""
+        free = self.area - sum(_shoelace(v) for v in self.moving_shapes)
+        return int(free / (math.sqrt(3) / 2 * HUMAN_DIAMETER ** 2))
+
+    def moving_at(self, k: int, t: float) -> np.ndarray:
+        """Moving obstacle k's vertices at time t (K, 2), model units."""
+        u, w, om, ph = np.split(self.moving_motion[k], [2, 4, 5])
+        th = float(om[0]) * t + float(ph[0])
+        return self.moving_center0[k] + u * math.sin(th) + w * math.cos(th) + self.moving_shapes[k]
+
+    def inside_moving(self, p: np.ndarray, k: int, t: float) -> np.ndarray:
+        """Mask of points p (P, 2) inside moving obstacle k at time t (its boundary excluded)."""
+        import shapely
+
+        p = np.asarray(p, float).reshape(-1, 2)
+        return shapely.contains_xy(shapely.Polygon(self.moving_at(k, t)), p[:, 0], p[:, 1])
 
     # -- routes -------------------------------------------------------------------------------
     def _nodes(self) -> np.ndarray:
@@ -307,6 +446,10 @@ class Layout:
         return self.route[i[:, 0], i[:, 1]]
 
 
+def _shoelace(v: np.ndarray) -> float:
+    return 0.5 * abs(float(np.dot(v[:, 0], np.roll(v[:, 1], -1)) - np.dot(v[:, 1], np.roll(v[:, 0], -1))))
+
+
 def robot_start(n: int, origin, spacing: float) -> np.ndarray:
     """[S-11] A regular array from `origin` (a number: the point (origin, origin)), ceil(√n)
     columns, row by row."""
@@ -326,13 +469,29 @@ def layout(scenario) -> Layout:
     return _layout(scenario.geometry, tuple(map(tuple, scenario.safe_locations)), scenario.grid)
 
 
+def square_shape(side: float) -> np.ndarray:
+    """The vertices of a square of side `side` about its centre, counter-clockwise."""
+    h = 0.5 * float(side)
+    return np.array([[-h, -h], [h, -h], [h, h], [-h, h]])
+
+
+def obstacle_shapes(scenario) -> list:
+    """The shapes of a run's L = scenario.n_obstacles moving obstacles, model units: the plan's
+    (Layout.moving_shapes), then the setup's squares [S-5]. Each is (K, 2), counter-clockwise,
+    about the point whose position at t the simulator reports (the ``obs_center`` arrays)."""
+    lay = layout(scenario)
+    count = scenario.n_obstacles - len(lay.moving_shapes)
+    return list(lay.moving_shapes) + [square_shape(scenario.obstacle.side)] * count
+
+
 def check(scenario) -> Layout:
     """The scenario's Layout, after the checks that need it: the humans fit in the walkable area
     and the robots' start array lies in it. One-line :class:`PlanError` s name the key."""
     lay = layout(scenario)
-    if scenario.humans > lay.capacity():
+    cap = lay.capacity()
+    if scenario.humans > cap:
         raise PlanError(f"humans: {scenario.humans} humans do not fit in the walkable area "
-                        f"(it holds at most {lay.capacity()} discs of {HUMAN_DIAMETER} model units)")
+                        f"(it holds at most {cap} discs of {HUMAN_DIAMETER} model units)")
     rp = scenario.robot
     start = lay.robot_origin(rp.start_origin) + robot_start(scenario.robots, 0.0, rp.start_spacing)
     bad = np.nonzero(~lay.contains(start))[0]
@@ -341,4 +500,11 @@ def check(scenario) -> Layout:
         raise PlanError(f"robots: robot {bad[0]} of {scenario.robots} would start at "
                         f"({p[0]:.4g}, {p[1]:.4g}), outside the walkable area (fewer robots, or "
                         "move geometry.robot_start / robot.start_spacing)")
+    for k, shape in enumerate(lay.moving_shapes):
+        inside = lay.inside_moving(start, k, 0.0)
+        if inside.any():
+            p = lay.to_plan(start[np.argmax(inside)])
+            raise PlanError(f"geometry.moving[{k}]: it covers robot {int(np.argmax(inside))}'s "
+                            f"start ({p[0]:.4g}, {p[1]:.4g}) at t = 0 (move it, or "
+                            "geometry.robot_start)")
     return lay

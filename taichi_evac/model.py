@@ -3,13 +3,13 @@
 * :class:`Rows`: each per-run parameter table (B, K) and the names of its K columns. The kernels
   read a value as ``human_par[b, HUMAN.friction]``: a column by its name, never by position, so
   two gains cannot be swapped silently. Each column is computed from a run's Scenario here, once.
-* :class:`ModelArrays` (constant over a run: the plan's tables, the target density, the squares'
+* :class:`ModelArrays` (constant over a run: the plan's tables, the target density, the moving obstacles'
   layout, the parameter rows), :class:`StateArrays` (what the step advances: positions,
   velocities, arrows, ŵ) and :class:`ControlArrays` (what a controller writes: arrow rates, the
   robots' force command and coverage weight). Their fields are the arrays; ``SHAPES`` gives each
   one's shape in the batch's dimensions (:class:`Dims`).
 
-Shapes use B runs, N humans (Np padded, kernels/fields.py), n robots, L obstacle slots, G grid
+Shapes use B runs, N humans (Np padded, kernels/fields.py), n robots, L moving obstacle slots of P edges, G grid
 cells a side, M RBF neurons, E plan edges, S safe locations.
 """
 from __future__ import annotations
@@ -87,14 +87,15 @@ KDE = Rows("kde_par", {
     "bandwidth": lambda s: s.estimator.bandwidth,
     "eps": lambda s: s.estimator.velocity_eps,
 })
-#: the squares: c(t) = c0 + amplitude sin(ω t) dir, half their side, the "stable" contact's
-#: sub-steps (a whole number, exact in float32; the kernels cast it back)
+#: the "stable" contact's sub-steps near a moving obstacle (a whole number, exact in float32;
+#: the kernels cast it back)
 OBSTACLE = Rows("obs_par", {
-    "amplitude": lambda s: s.obstacle.amplitude,
-    "omega": lambda s: s.obstacle.omega,
-    "half": lambda s: s.obstacle.side / 2,
     "substeps": lambda s: s.obstacle.contact_substeps,
 })
+#: the columns of a moving obstacle's row (state.obs_motion): its reference point is at
+#: c(t) = c0 + u sin(ω t + φ) + w cos(ω t + φ); ``radius`` bounds the distance of its vertices
+#: from that point, ``edges`` is how many rows of its edge table are used (a whole number)
+MOTION = namedtuple("obs_motion_columns", "ux uy wx wy omega phase radius edges")(*range(8))
 #: the paper's direction controller (eq:ud ... eq:direction controller, [S-20], [S-21])
 GAINS = Rows("ctrl_gains", {
     name: (lambda s, name=name: getattr(s.gains, name))
@@ -132,6 +133,7 @@ class Dims:
     Np: int
     n: int
     L: int
+    P: int  # edge rows of a moving obstacle
     G: int
     M: int
     E: int
@@ -159,7 +161,7 @@ class _Arrays:
 @dataclass
 class ModelArrays(_Arrays):
     """Constant over a run: the plan (geometry.Layout in model units), each run's target density
-    and squares, and the parameter rows."""
+    and moving obstacles, and the parameter rows."""
 
     walls: object  # the plan's edges (x0, y0, x1, y1, ring, nx, ny, c): geometry.Layout.walls
     cell_mask: object  # 1 on walkable cells, flat
@@ -167,8 +169,9 @@ class ModelArrays(_Arrays):
     safe: object  # safe locations
     rho_star_flat: object  # each run's ρ*, flat
     grad_rho_star: object  # each run's ∇ρ*
-    obs_center0: object  # the squares' centres at t = 0
-    obs_dir: object  # their axes of motion (0 when static)
+    obs_center0: object  # the moving obstacles' path centres (state.py)
+    obs_motion: object  # their motion laws and sizes (MOTION)
+    obs_edges: object  # their edges about their reference points
     human_par: object
     pair_par: object
     robot_par: object
@@ -178,7 +181,7 @@ class ModelArrays(_Arrays):
 
     SHAPES = {"walls": "E, 8", "cell_mask": "G*G", "route": "G, G, 4", "safe": "S, 2",
               "rho_star_flat": "B*G*G", "grad_rho_star": "B, G, G, 2",
-              "obs_center0": "B, L, 2", "obs_dir": "B, L, 2",
+              "obs_center0": "B, L, 2", "obs_motion": "B, L, 8", "obs_edges": "B, L, P, 8",
               **{r.name: f"B, {len(r)}" for r in BATCH_ROWS}}
 
 

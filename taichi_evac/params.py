@@ -181,7 +181,8 @@ class Scenario:
 
     @property
     def n_obstacles(self) -> int:
-        return 0 if self.setup == "none" else self.obstacle.count
+        """Moving obstacles of a run: the plan's (geometry.moving), then the setup's squares."""
+        return len(self.geometry.moving) + (0 if self.setup == "none" else self.obstacle.count)
 
 
 # Flat keys that live in a nested table (CLI and TOML spell them at the top level).

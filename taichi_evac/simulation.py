@@ -27,7 +27,7 @@ from .kernels import obstacles as kobstacles
 from .kernels import robots as krobots
 from .model import BATCH_ROWS, ControlArrays, Dims, ModelArrays, StateArrays
 from .params import Scenario, batch_key
-from .state import State, initial_state
+from .state import State, edge_slots, initial_state
 
 
 class Workspace:
@@ -48,7 +48,7 @@ class Workspace:
         "human_x": "B*Np", "human_y": "B*Np", "human_vx": "B*Np", "human_vy": "B*Np",
         "pair_x": "B*Np", "pair_y": "B*Np", "kde_wx": "B*G*Np", "kde_wy": "B*G*Np",
         "robot_e": "B, n, 2", "speed_peak": "B", "ke_sum": "B",
-        "obs_center": "B, L, 2", "obs_next": "B, L, 2",  # the squares at t and t + dt
+        "obs_center": "B, L, 2", "obs_next": "B, L, 2",  # moving obstacles at t and t + dt
         "eta_max_raw": "B", "rho": "B, G, G", "u": "B, G, G, 2", "l2": "B, K+1",
         "human_events": "B, N", "robot_events": "B, n",
         "human_violations": "B, N", "robot_violations": "B, n",
@@ -65,7 +65,8 @@ class Workspace:
         self.device = scenario.arch != "cpu"
         self.n_obstacles = scenario.n_obstacles
         self.dims = dims = Dims(B=batch, N=scenario.humans, Np=kfields.kde_padded(scenario.humans),
-                                n=scenario.robots, L=max(1, scenario.n_obstacles), G=scenario.grid,
+                                n=scenario.robots, L=max(1, scenario.n_obstacles),
+                                P=edge_slots(scenario), G=scenario.grid,
                                 M=scenario.gains.rbf_lattice ** 2, E=len(lay.walls),
                                 S=len(lay.safe), K=scenario.steps)
         self.model = ModelArrays(**dict.fromkeys(ModelArrays.names()))
@@ -74,7 +75,7 @@ class Workspace:
         for part in (StateArrays, ControlArrays):
             for name, spec in part.SHAPES.items():
                 self.alloc(name, dims.shape(spec))
-        for name in ("obs_center0", "obs_dir"):
+        for name in ("obs_center0", "obs_motion", "obs_edges"):
             self.alloc(name, dims.shape(ModelArrays.SHAPES[name]))
         for name, spec in self.SCRATCH.items():
             self.alloc(name, dims.shape(spec), int_=name in self.SCRATCH_INT)
@@ -229,7 +230,7 @@ class Simulator:
         st = initial_state(s, self.seed, self.run_indices, dtype=ws.dtype,
                            run_scenarios=self.run_scenarios)
         for name in ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta",
-                     "obs_center0", "obs_dir", "w_hat"):
+                     "obs_center0", "obs_motion", "obs_edges", "w_hat"):
             ws.put(name, getattr(st, name))
         for name in ("robot_eta", "eta_max_raw", "l2", "robot_cmd", "speed_peak", "ke_sum"):
             ws.put(name, np.zeros(tuple(getattr(ws, name).shape), ws.dtype))
@@ -251,11 +252,13 @@ class Simulator:
         g = (lambda n: getattr(ws, n)) if not ws.device else ws.get
         return State(human_pos=g("human_pos"), human_vel=g("human_vel"), robot_pos=g("robot_pos"),
                      robot_vel=g("robot_vel"), robot_theta=g("robot_theta"),
-                     obs_center0=g("obs_center0"), obs_dir=g("obs_dir"), w_hat=g("w_hat"),
+                     obs_center0=g("obs_center0"), obs_motion=g("obs_motion"),
+                     obs_edges=g("obs_edges"), w_hat=g("w_hat"),
                      n_obstacles=ws.n_obstacles, seeds=(self.seed, tuple(self.run_indices)))
 
     def obstacle_centers(self) -> np.ndarray:
-        """(B, L, 2) obstacle centres at the current time."""
+        """(B, L, 2) the moving obstacles' reference points (geometry.obstacle_shapes) at the
+        current time."""
         kobstacles.obstacle_centers(self.scenario, self.ws, self.t, self.ws.obs_center)
         return self.ws.get("obs_center")
 

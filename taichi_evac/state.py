@@ -7,12 +7,18 @@ Shapes (B runs, N humans, n robots, L obstacle slots, G grid cells a side, M RBF
     robot_pos    (B, n, 2)   positions r_i
     robot_vel    (B, n, 2)   velocities ṙ_i
     robot_theta  (B, n)      arrow directions θ_i in [0, 2π)
-    obs_center0  (B, L, 2)   obstacle centres at t = 0
-    obs_dir      (B, L, 2)   ± unit axis of motion (zeros when static); c(t) = c0 + A sin(ωt) dir
+    obs_center0  (B, L, 2)   moving obstacles: the centre of each one's path
+    obs_motion   (B, L, 8)   its motion law and size (model.MOTION): the obstacle's reference
+                             point is at c(t) = c0 + u sin(ωt + φ) + w cos(ωt + φ)
+    obs_edges    (B, L, P, 8) its edges about that point (x0, y0, x1, y1, 0, nx, ny, c), n the
+                             outward unit normal and n·x = c the edge's line, as for the walls
     w_hat        (B, 2, M)   adaptive weights ŵ, x-component then y-component (eq:ANN)
 
-L is max(1, number of obstacles): Taichi ndarrays may not have a zero-length axis, so the setup
-"none" carries one unused slot and the kernels take the real count as an argument.
+The moving obstacles are the plan's (geometry.moving), then the setup's squares [S-5], which are
+polygons too (u = amplitude · (± e_axis), w = 0, φ = 0). L is max(1, their number): Taichi
+ndarrays may not have a zero-length axis, so a run without any carries one unused slot and the
+kernels take the real count as an argument. P is the most edges an obstacle of the batch has;
+an obstacle with fewer leaves the rest of its rows unused (model.MOTION.edges says how many).
 
 Grid arrays are indexed [b, i, k] with cell centre x_a = ((i+½)/G, (k+½)/G): the first grid index
 is x. Randomness: run k of a batch with base seed S draws from
@@ -25,7 +31,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .geometry import Layout, PlanError, layout, robot_start
+from .geometry import Layout, PlanError, layout, obstacle_shapes, robot_start
+from .model import MOTION
 from .params import ObstacleParams, Scenario
 
 
@@ -37,7 +44,8 @@ class State:
     robot_vel: np.ndarray
     robot_theta: np.ndarray
     obs_center0: np.ndarray
-    obs_dir: np.ndarray
+    obs_motion: np.ndarray
+    obs_edges: np.ndarray
     w_hat: np.ndarray
     n_obstacles: int
     seeds: tuple  # (base seed, run indices)
@@ -75,13 +83,14 @@ def sample_obstacles(rng: np.random.Generator, op: ObstacleParams, max_tries: in
                      lay: Layout | None = None, corner=(0.0, 0.0)):
     """[S-5] Centres uniform over the plan's bounding box, squares apart by `gap`, clear of the
     robots' start box [corner, corner + robot_box]², inside the walkable area for the whole run
-    (the unit square without a plan). The layout is drawn for the moving case (swept boxes), so
+    (the unit square without a plan) and clear of the plan's moving obstacles' paths by `gap`. The layout is drawn for the moving case (swept boxes), so
     one seed gives the same squares for "static" and "dynamic"; static runs ignore the motion
     axis."""
     import shapely
 
     extent = np.ones(2) if lay is None else np.asarray(lay.polygon.bounds[2:], float)
     plan = lay is not None and lay.geometry.is_plan
+    plan_moving = lay is not None and len(lay.moving_shapes) > 0
     cx, cy = float(corner[0]), float(corner[1])
     centers = np.zeros((op.count, 2))
     dirs = np.zeros((op.count, 2))
@@ -106,6 +115,9 @@ def sample_obstacles(rng: np.random.Generator, op: ObstacleParams, max_tries: in
                 continue
             if x0 < cx + op.robot_box and y0 < cy + op.robot_box and x1 > cx and y1 > cy:
                 continue
+            if plan_moving and lay.moving_swept.intersects(
+                    shapely.box(x0 - op.gap, y0 - op.gap, x1 + op.gap, y1 + op.gap)):
+                continue
             if any(x0 < bx1 + op.gap and bx0 < x1 + op.gap and y0 < by1 + op.gap and by0 < y1 + op.gap
                    for bx0, bx1, by0, by1 in boxes):
                 continue
@@ -115,29 +127,85 @@ def sample_obstacles(rng: np.random.Generator, op: ObstacleParams, max_tries: in
     return centers, dirs
 
 
-def inside_any_square(p: np.ndarray, centers: np.ndarray, side: float) -> np.ndarray:
-    """Mask of points p (P, 2) strictly inside any square (L, 2)."""
-    if len(centers) == 0:
-        return np.zeros(len(p), bool)
-    d = np.abs(p[:, None, :] - centers[None, :, :])
-    return np.any(np.all(d < side / 2, axis=-1), axis=-1)
+def edge_table(shape: np.ndarray) -> np.ndarray:
+    """(K, 8) the edges of a polygon (K, 2), counter-clockwise: x0, y0, x1, y1, 0, nx, ny, c with
+    n the outward unit normal (the walkable side) and n·x = c the edge's line."""
+    a = np.asarray(shape, float)
+    b = np.roll(a, -1, axis=0)
+    e = b - a
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
+    c = np.sum(n * a, axis=1)
+    return np.concatenate([a, b, np.zeros((len(a), 1)), n, c[:, None]], axis=1)
 
 
-def initial_run(s: Scenario, seed: int, run: int) -> dict:
+def edge_slots(s: Scenario) -> int:
+    """P: the most edges a moving obstacle of the scenario has (1 without any)."""
+    return max([1] + [len(v) for v in obstacle_shapes(s)])
+
+
+def obstacle_tables(s: Scenario, centers: np.ndarray, dirs: np.ndarray, P: int) -> dict:
+    """A run's obs_center0 (L, 2), obs_motion (L, 8) and obs_edges (L, P, 8): the plan's moving
+    obstacles, then the squares of centres `centers` and axes `dirs` (zeros when static)."""
+    lay = layout(s)
+    shapes = obstacle_shapes(s)
+    L = max(1, len(shapes))
+    c0 = np.zeros((L, 2))
+    motion = np.zeros((L, len(MOTION)))
+    edges = np.zeros((L, P, 8))
+    m = len(lay.moving_shapes)
+    for l, shape in enumerate(shapes):
+        if l < m:
+            c0[l] = lay.moving_center0[l]
+            motion[l, :6] = lay.moving_motion[l]
+        else:
+            c0[l] = centers[l - m]
+            motion[l, MOTION.ux:MOTION.uy + 1] = s.obstacle.amplitude * dirs[l - m]
+            motion[l, MOTION.omega] = s.obstacle.omega
+        # the reject test's disc, a little larger than the polygon (rounding in float32)
+        motion[l, MOTION.radius] = np.linalg.norm(shape, axis=1).max() * (1 + 1e-5)
+        motion[l, MOTION.edges] = len(shape)
+        edges[l, :len(shape)] = edge_table(shape)
+    return dict(obs_center0=c0, obs_motion=motion, obs_edges=edges)
+
+
+def obstacles_at(obs_center0: np.ndarray, obs_motion: np.ndarray, t: float) -> np.ndarray:
+    """(..., L, 2) the obstacles' reference points at time t (float64)."""
+    m = np.asarray(obs_motion, float)
+    th = m[..., MOTION.omega] * t + m[..., MOTION.phase]
+    return (np.asarray(obs_center0, float) + np.sin(th)[..., None] * m[..., 0:2]
+            + np.cos(th)[..., None] * m[..., 2:4])
+
+
+def inside_obstacles(p: np.ndarray, centers: np.ndarray, shapes: Sequence[np.ndarray]) -> np.ndarray:
+    """Mask of points p (P, 2) strictly inside any obstacle of the given shapes at `centers`."""
+    import shapely
+
+    p = np.asarray(p, float).reshape(-1, 2)
+    out = np.zeros(len(p), bool)
+    for c, v in zip(centers, shapes):
+        out |= shapely.contains_xy(shapely.Polygon(np.asarray(v) + c), p[:, 0], p[:, 1])
+    return out
+
+
+def initial_run(s: Scenario, seed: int, run: int, P: int | None = None) -> dict:
     """Initial arrays of one run (float64, model units): humans uniform over the walkable area
-    (outside the squares), the robots' array [S-11], the squares [S-5]."""
+    (outside the moving obstacles), the robots' array [S-11], the moving obstacles: the plan's
+    and the squares [S-5]."""
     ss = run_seed_sequence(seed, run)
     s_obs, s_hum, s_rob = ss.spawn(3)
     lay = layout(s)
     rp = s.robot
-    L = s.n_obstacles
-    if L:
+    count = 0 if s.setup == "none" else s.obstacle.count
+    if count:
         centers, dirs = sample_obstacles(np.random.default_rng(s_obs), s.obstacle, lay=lay,
                                          corner=lay.clear_corner(rp.start_origin))
         if s.setup == "static":
             dirs = np.zeros_like(dirs)
     else:
-        centers, dirs = np.zeros((1, 2)), np.zeros((1, 2))
+        centers, dirs = np.zeros((0, 2)), np.zeros((0, 2))
+    obs = obstacle_tables(s, centers, dirs, edge_slots(s) if P is None else P)
+    shapes = obstacle_shapes(s)
+    start = obstacles_at(obs["obs_center0"], obs["obs_motion"], 0.0)[:len(shapes)]
     rng = np.random.default_rng(s_hum)
     plan = s.geometry.is_plan
     extent = np.asarray(lay.polygon.bounds[2:], float)
@@ -146,12 +214,12 @@ def initial_run(s: Scenario, seed: int, run: int) -> dict:
         return rng.random((k, 2)) * extent if plan else rng.random((k, 2))
 
     def outside(p):
-        bad = inside_any_square(p, centers, s.obstacle.side) if L else np.zeros(len(p), bool)
+        bad = inside_obstacles(p, start, shapes) if shapes else np.zeros(len(p), bool)
         return bad | ~lay.contains(p) if plan else bad
 
     pos = draw(s.humans)
     bad = outside(pos)
-    while bad.any():  # redraw humans that start outside the walkable area or inside a square
+    while bad.any():  # redraw humans that start outside the walkable area or in an obstacle
         pos[bad] = draw(int(bad.sum()))
         bad = outside(pos)
     theta = np.random.default_rng(s_rob).random(s.robots) * 2 * np.pi
@@ -161,8 +229,7 @@ def initial_run(s: Scenario, seed: int, run: int) -> dict:
         robot_pos=robot_start(s.robots, lay.robot_origin(rp.start_origin), rp.start_spacing),
         robot_vel=np.zeros((s.robots, 2)),
         robot_theta=theta,
-        obs_center0=centers,
-        obs_dir=dirs,
+        **obs,
         w_hat=np.zeros((2, s.gains.rbf_lattice ** 2)),
     )
 
@@ -176,6 +243,7 @@ def initial_state(s: Scenario, seed: int, runs: int | Sequence[int] = 1,
     if len(idx) == 0:
         raise ValueError("runs: must be a positive integer (>= 1)")
     scen = run_scenarios if run_scenarios is not None else (s,) * len(idx)
-    per = [initial_run(rs, seed, k) for rs, k in zip(scen, idx)]
+    P = edge_slots(s)
+    per = [initial_run(rs, seed, k, P) for rs, k in zip(scen, idx)]
     arrs = {k: np.ascontiguousarray(np.stack([p[k] for p in per]), dtype=dtype) for k in per[0]}
     return State(**arrs, n_obstacles=s.n_obstacles, seeds=(int(seed), idx))

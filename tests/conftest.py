@@ -53,6 +53,17 @@ def assert_steps_match_reference(scenario, precision, runs=2, seed=3):
         close(d, np.zeros_like(d), precision, scale=10, what="theta")
 
 
+def obstacles(ws, centers, b, n, dtype=None):
+    """The reference's view (reference.Obstacles) of run b's first n moving obstacles of a
+    workspace, their reference points `centers` (B, L, 2), in `dtype` (default the workspace's)."""
+    from taichi_evac import reference as ref
+    from taichi_evac.model import MOTION
+
+    dt = ws.dtype if dtype is None else dtype
+    return ref.Obstacles(np.asarray(centers[b][:n], dt), np.asarray(ws.obs_edges[b][:n], dt),
+                         np.asarray(ws.obs_motion[b][:n, MOTION.edges]).astype(int))
+
+
 def trajectory_probe(every):
     """A trajectory writer that keeps the simulator's own state (model units) at the frames the
     SQLite writer records, to compare the file against."""

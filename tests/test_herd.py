@@ -6,6 +6,7 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import obstacles
 from taichi_evac import ConfigError, Scenario, Simulator, runtime, scenario_from_dict, simulate
 from taichi_evac import reference as ref
 from taichi_evac.params import HerdParams, ObstacleParams
@@ -54,8 +55,7 @@ def _one_human_at_a_square(contact, speed=0.3):
     for _ in range(s.steps):
         sim.step()
         peak = max(peak, float(np.linalg.norm(ws.human_vel[0, 0])))
-        assert not ref.inside_squares(ws.human_pos[0], sim.obstacle_centers()[0, :5],
-                                      s.obstacle.side).any()
+        assert not obstacles(ws, sim.obstacle_centers(), 0, 5).inside(ws.human_pos[0]).any()
     return peak, float(np.linalg.norm(ws.human_vel[0, 0]))
 
 

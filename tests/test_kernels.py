@@ -3,7 +3,7 @@ f32, and the whole step against the reference step for a few iterations."""
 import numpy as np
 import pytest
 
-from conftest import SEEDS, assert_steps_match_reference, close, dtype_of
+from conftest import SEEDS, assert_steps_match_reference, close, dtype_of, obstacles
 from taichi_evac import Scenario, Simulator
 from taichi_evac.params import HerdParams
 from taichi_evac import reference as ref
@@ -57,11 +57,11 @@ def test_human_accel(precision, seed, setup):
     kh.human_accel(s, ws, t, nav_on=True)
     for b in range(ws.batch):
         x, v = ws.human_pos[b].astype(float), ws.human_vel[b].astype(float)
-        st = {k: getattr(ws, k)[b].astype(float) for k in ("obs_center0", "obs_dir")}
-        centers = ref.squares_at(st, t, s)
+        st = {k: getattr(ws, k)[b].astype(float) for k in ("obs_center0", "obs_motion",
+                                                               "obs_edges")}
         want = ref.pair_accel(x, s.human) + ref.g1(t, s.human)
         if setup != "none":
-            want = want + ref.g2(x, centers, s.obstacle)
+            want = want + ref.g2(x, ref.obstacles_at(st, t, s), s.obstacle)
         want = want + ref.navigation_force(x, ws.robot_pos[b].astype(float),
                                            ws.robot_theta[b].astype(float), s.robot)
         want = want - s.human.friction * v
@@ -76,9 +76,8 @@ def test_robot_accel(precision, seed):
     sim.obstacle_centers()
     kr.robot_accel(s, ws)
     for b in range(ws.batch):
-        c = ws.obs_center[b].astype(float)
-        want = ref.robot_accel(ws.robot_pos[b].astype(float), ws.robot_vel[b].astype(float), c,
-                               s.robot, s.obstacle.side)
+        want = ref.robot_accel(ws.robot_pos[b].astype(float), ws.robot_vel[b].astype(float),
+                               obstacles(ws, ws.obs_center, b, s.n_obstacles, float), s.robot)
         close(ws.robot_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
 
 
@@ -202,7 +201,7 @@ def _move_humans(ws, s, n_obs, dt):
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
     ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          n_obs, ws.obs_par, ws.walls, dt, events, viol,
+                          n_obs, ws.obs_motion, ws.obs_edges, ws.walls, dt, events, viol,
                           np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
     return events, viol
 
@@ -259,12 +258,11 @@ def test_squares_stop_moves_as_reference(precision, seed):
     t = 3.7
     ko.obstacle_centers(s, ws, t, ws.obs_center)
     ko.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
-    half = s.obstacle.side / 2
     # humans around the squares (outside them) with velocities that carry many inside
     c = ws.obs_center[:, rng.integers(0, 5, 400)]
     p = c + rng.uniform(-0.06, 0.06, c.shape)
     for b in range(ws.batch):
-        inside = ref.inside_squares(p[b], ws.obs_center[b], s.obstacle.side).any(-1)
+        inside = obstacles(ws, ws.obs_center, b, 5, float).inside(p[b])
         p[b, inside] = ws.obs_center[b, 0] + 2 * s.obstacle.side
     ws.human_pos[:] = np.clip(p, 0.01, 0.99).astype(ws.dtype)
     ws.human_vel[:] = (0.3 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
@@ -274,13 +272,14 @@ def test_squares_stop_moves_as_reference(precision, seed):
     total = 0
     for b in range(ws.batch):
         x = x0[b] + s.dt * v0[b]
-        x, v, hit = ref.stop_at_squares(x0[b], x, v0[b], ws.obs_center[b], ws.obs_next[b], half)
+        x, v, hit = ref.stop_at_obstacles(x0[b], x, v0[b], obstacles(ws, ws.obs_center, b, 5),
+                                          obstacles(ws, ws.obs_next, b, 5))
         x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.walls.astype(x.dtype))
         assert hit.sum() == events[b].sum() and hit.sum() > 0
         total += hit.sum()
         close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
         close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
-        assert not ref.inside_squares(ws.human_pos[b], ws.obs_next[b], s.obstacle.side).any()
+        assert not obstacles(ws, ws.obs_next, b, 5).inside(ws.human_pos[b]).any()
     assert viol.sum() == 0
 
 
@@ -297,7 +296,7 @@ def test_robot_accel_with_command(precision, seed):
     kr.robot_accel(s, ws)
     for b in range(ws.batch):
         want = ref.robot_accel(ws.robot_pos[b].astype(float), ws.robot_vel[b].astype(float),
-                               ws.obs_center[b].astype(float), s.robot, s.obstacle.side,
+                               obstacles(ws, ws.obs_center, b, s.n_obstacles, float), s.robot,
                                cmd=ws.robot_cmd[b].astype(float),
                                cover=ws.robot_cover[b].astype(float), walls=ws.walls)
         close(ws.robot_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
@@ -363,7 +362,7 @@ def test_stable_contact_move(precision, seed):
     p = np.clip(np.where(rng.random(c.shape[:2])[..., None] < 0.7, near, far), 0.01, 0.99)
     ws.human_pos[:] = p.astype(ws.dtype)
     for b in range(ws.batch):  # start outside the squares, as the simulator keeps them
-        inside = ref.inside_squares(ws.human_pos[b], ws.obs_center[b], s.obstacle.side).any(-1)
+        inside = obstacles(ws, ws.obs_center, b, 5).inside(ws.human_pos[b])
         ws.human_pos[b, inside] = ws.obs_center[b, 0] + s.obstacle.side
     ws.human_vel[:] = (0.3 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
     ws.human_acc[:] = (0.05 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
@@ -371,15 +370,16 @@ def test_stable_contact_move(precision, seed):
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
     ki.integrate_humans_stable_kernel(
-        ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_dir, ws.obs_center,
-        ws.obs_next, 5, ws.walls, t, s.dt, ws.obs_par, ws.human_par, events, viol,
+        ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_motion, ws.obs_edges,
+        ws.obs_center, ws.obs_next, 5, ws.walls, t, s.dt, ws.obs_par, ws.human_par, events, viol,
         np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
     assert viol.sum() == 0
-    half = s.obstacle.side / 2
     for b in range(ws.batch):
-        st = {k: getattr(ws, k)[b].astype(x0.dtype) for k in ("obs_center0", "obs_dir")}
+        st = {k: getattr(ws, k)[b].astype(x0.dtype) for k in ("obs_center0", "obs_motion",
+                                                                "obs_edges")}
         x, v = ref.stable_contact(x0[b], v0[b], a0[b], st, t, s)
-        x, v, _ = ref.stop_at_squares(x0[b], x, v, ws.obs_center[b], ws.obs_next[b], half)
+        x, v, _ = ref.stop_at_obstacles(x0[b], x, v, obstacles(ws, ws.obs_center, b, 5),
+                                        obstacles(ws, ws.obs_next, b, 5))
         x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.walls.astype(x.dtype))
         # the sub-steps accumulate rounding near the stiff squares: a few more ulps in f32
         close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")

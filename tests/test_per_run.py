@@ -104,7 +104,7 @@ _TABLE_KEYS = [
 ]
 
 _STATE = ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta", "obs_center0",
-          "obs_dir", "w_hat")
+          "obs_motion", "obs_edges", "w_hat")
 
 
 def _with(base: dict, key: str, value) -> dict:

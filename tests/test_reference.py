@@ -56,24 +56,47 @@ def test_g1_g2_analytic():
     x = np.array([[0.5 + half + d, 0.5],  # right of the square, d from the face
                   [0.5 + half + 0.031, 0.5],  # beyond the range 0.03
                   [0.5 + half + 0.001, 0.5]])  # inside the floor 0.005
-    g = ref.g2(x, c, OP)
+    g = ref.g2(x, ref.Obstacles.squares(c, OP.side), OP)
     np.testing.assert_allclose(g[0], [OP.g2_strength / d ** 2, 0.0], rtol=1e-12)
     np.testing.assert_allclose(g[1], [0.0, 0.0])
     np.testing.assert_allclose(g[2], [OP.g2_strength * 0.001 / OP.g2_floor ** 3, 0.0], rtol=1e-9)
     # nearest point of a corner region is the corner
-    s = ref.nearest_points(np.array([[0.6, 0.7], [0.51, 0.49]]), c, OP.side)
+    s = ref.Obstacles.squares(c, OP.side).nearest(np.array([[0.6, 0.7], [0.51, 0.49]]))
     np.testing.assert_allclose(s[0, 0], [0.5 + half, 0.5 + half])
     np.testing.assert_allclose(s[1, 0], [0.51, 0.49])  # inside: the point itself
 
 
-def test_obstacle_centers():
+def test_nearest_point_of_a_concave_polygon():
+    """An L-shaped obstacle: the nearest point from its notch is on the notch's edges; a point
+    in the notch is outside; a point inside is its own nearest point."""
+    L = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float)
+    ob = ref.Obstacles.polygons([[0.0, 0.0]], [L])
+    p = np.array([[1.5, 1.2], [1.2, 1.5], [0.5, 0.5], [3.0, 0.5]])
+    s = ob.nearest(p)[:, 0]
+    np.testing.assert_allclose(s, [[1.5, 1.0], [1.0, 1.5], [0.5, 0.5], [2.0, 0.5]])
+    np.testing.assert_array_equal(ob.inside(p), [False, False, True, False])
+
+
+def test_obstacle_motion_laws():
+    """c(t) = c0 + u sin(ω t + φ) + w cos(ω t + φ): the paper's squares (u = ±A e_axis), and a
+    plan's orbit."""
+    from taichi_evac.model import MOTION
+
     c0 = np.array([[0.5, 0.6], [0.7, 0.2]])
-    dirs = np.array([[1.0, 0.0], [0.0, -1.0]])
+    m = np.zeros((2, len(MOTION)))
+    m[0, MOTION.ux] = 0.1
+    m[1, MOTION.uy] = -0.1
+    m[:, MOTION.omega] = 0.2
+    m[:, MOTION.edges] = 4
+    edges = np.zeros((2, 4, 8))
     t = 3.0
-    c = ref.obstacle_centers(c0, dirs, t, OP)
+    c = ref.Obstacles.at(c0, m, edges, t, 2).centers
     s = 0.1 * math.sin(0.2 * t)
     np.testing.assert_allclose(c, [[0.5 + s, 0.6], [0.7, 0.2 - s]])
-    np.testing.assert_array_equal(ref.obstacle_centers(c0, np.zeros_like(dirs), t, OP), c0)
+    orbit = np.zeros((1, len(MOTION)))
+    orbit[0, [MOTION.uy, MOTION.wx, MOTION.omega, MOTION.phase]] = [0.1, 0.1, 0.5, 0.3]
+    c = ref.Obstacles.at(c0[:1], orbit, edges[:1], t, 1).centers
+    np.testing.assert_allclose(c[0], c0[0] + 0.1 * np.array([math.cos(1.5 + 0.3), math.sin(1.8)]))
 
 
 # ----------------------------------------------------------------------------- robots
@@ -96,16 +119,16 @@ def test_kbar_values_and_support():
 def test_robot_accel_walls_analytic():
     k_o = RP.k_o
     # centre at rest: the four walls cancel
-    a = ref.robot_accel(np.array([[0.5, 0.5]]), np.zeros((1, 2)), np.zeros((0, 2)), RP, OP.side)
+    a = ref.robot_accel(np.array([[0.5, 0.5]]), np.zeros((1, 2)), None, RP)
     np.testing.assert_allclose(a, 0, atol=1e-15)
     # off centre in x, moving: walls x = 0 and x = 1 push, viscosity -ν v
     v = np.array([[0.1, -0.2]])
-    a = ref.robot_accel(np.array([[0.25, 0.5]]), v, np.zeros((0, 2)), RP, OP.side)
+    a = ref.robot_accel(np.array([[0.25, 0.5]]), v, None, RP)
     fx = k_o * (0.25 / 0.25 ** 3 - 0.75 / 0.75 ** 3)
     np.testing.assert_allclose(a[0], [fx - 0.1, 0.2], rtol=1e-12)
     # two robots: equal and opposite pair forces, distance floored at 0.01 [S-12]
     r = np.array([[0.5, 0.5], [0.505, 0.5]])
-    a = ref.robot_accel(r, np.zeros((2, 2)), np.zeros((0, 2)), RP, OP.side)
+    a = ref.robot_accel(r, np.zeros((2, 2)), None, RP)
     pair = RP.k_r * 0.005 / RP.distance_floor ** 3
     wall1 = k_o * (1 / 0.505 ** 2 - 1 / 0.495 ** 2)  # walls x = 0 and x = 1 on robot 1
     np.testing.assert_allclose(a[:, 0], [-pair, pair + wall1], rtol=1e-12)
@@ -327,7 +350,8 @@ def test_stop_at_squares_units():
     p0 = np.array([[0.44, 0.5], [0.7, 0.7]])
     p1 = np.array([[0.50, 0.5], [0.71, 0.71]])
     v = np.array([[0.6, 0.0], [0.1, 0.1]])
-    p, v2, hit = ref.stop_at_squares(p0, p1, v, c0, c1, 0.025)
+    p, v2, hit = ref.stop_at_obstacles(p0, p1, v, ref.Obstacles.squares(c0, 0.05),
+                                       ref.Obstacles.squares(c1, 0.05))
     np.testing.assert_array_equal(hit, [True, False])
     # in the square's frame the human goes from -0.06 to -0.02 and meets the face at -0.025
     np.testing.assert_allclose(p[0], [0.52 - 0.025 - 1e-9, 0.5], atol=1e-12)
@@ -357,10 +381,10 @@ def test_no_human_inside_obstacle(setup):
     for it in range(s.steps):
         st = ref.step(st, it, s, cs)
         events += st.pop("diag")["safeguard_events"]
-        c = ref.squares_at(st, (it + 1) * s.dt, s)
-        inside = ref.inside_squares(st["human_pos"], c, s.obstacle.side).any(axis=1)
+        ob = ref.obstacles_at(st, (it + 1) * s.dt, s)
+        inside = ob.inside(st["human_pos"])
         assert not inside.any(), f"{inside.sum()} humans inside a square after iteration {it}"
-        assert not ref.inside_squares(st["robot_pos"], c, s.obstacle.side).any()
+        assert not ob.inside(st["robot_pos"]).any()
     assert events > 0, "the test should exercise the safeguard"
 
 
@@ -423,13 +447,12 @@ def test_functions_keep_float32():
     v = rng(9).normal(size=(20, 2)).astype(f32)
     r = rng(10).random((3, 2)).astype(f32)
     th = rng(11).random(3).astype(f32)
-    c = np.array([[0.5, 0.5]], f32)
+    ob = ref.Obstacles.squares(np.array([[0.5, 0.5]]), 0.05)
     assert ref.pair_accel(x, HP).dtype == f32
-    assert ref.g2(x, c, OP).dtype == f32
-    assert ref.nearest_points(x, c, 0.05).dtype == f32
+    assert ref.g2(x, ob, OP).dtype == f32
+    assert ob.nearest(x).dtype == f32
     assert ref.navigation_force(x, r, th, RP).dtype == f32
-    assert ref.robot_accel(r, r, c, RP, 0.05).dtype == f32
-    assert ref.obstacle_centers(c, c, 1.0, OP).dtype == f32
+    assert ref.robot_accel(r, r, ob, RP).dtype == f32
     rho, u = ref.kde(x, v, 12, 0.07, 1e-3)
     assert rho.dtype == f32 and u.dtype == f32
     assert ref.linear_velocity(x, v, 12).dtype == f32

@@ -13,8 +13,8 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from .fields import FAR, exp_neg, soa_row
-from ..model import HUMAN, NAV, OBSTACLE, PAIR
-from .obstacles import g2_force, g2_from, obstacle_center
+from ..model import HUMAN, NAV, PAIR
+from .obstacles import g2_from, g2_moving, obstacle_at
 from .robots import navigation_force_e, robot_arrows
 from .walls import edge, nearest_on_segment
 
@@ -146,14 +146,14 @@ def _make_accel_kernel(one_exp: bool):
         human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
         robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
         robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
-        obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacle centres at t = 0
-        obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2) their axes of motion
-        n_obs: int,  # squares whose G2 acts here (0 under contact = "stable")
+        obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2) the moving obstacles' path centres
+        obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8) their motion laws (model.MOTION)
+        obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8) their edges (kernels/obstacles.py)
+        n_obs: int,  # moving obstacles whose G2 acts here (0 under contact = "stable")
         t: float,
         dt: float,
         pair_par: ti.types.ndarray(ndim=2),  # (B, 4) each run's pair coefficients (model.PAIR)
         human_par: ti.types.ndarray(ndim=2),  # (B, 6) each run's γ and G1, G2 values (model.HUMAN)
-        obs_par: ti.types.ndarray(ndim=2),  # (B, 4) model.OBSTACLE: half side read
         walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges (kernels/walls.py)
         g2_first: int,  # G2 acts from edges [g2_first, E): the static obstacles' sides
         nav_on: int,
@@ -164,8 +164,8 @@ def _make_accel_kernel(one_exp: bool):
         pair_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: Σ_k -∇U, x-component
         pair_y: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: y-component
         robot_e: ti.types.ndarray(ndim=3),  # (B, n, 2) scratch: arrows [cos θ, sin θ]
-        obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) the squares at t (for this step's
-        obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2)   forces) and at t + dt (its safeguard)
+        obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) the obstacles at t (for this step's
+        obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2)   forces) and at t + dt (its move)
         human_acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
@@ -173,8 +173,8 @@ def _make_accel_kernel(one_exp: bool):
         E = walls.shape[0]
         ti.loop_config(serialize=rt.SERIAL_SMALL)
         for b, l in ti.ndrange(B, obs_center0.shape[1]):
-            c = obstacle_center(obs_center0, obs_dir, obs_par, t, b, l)
-            d = obstacle_center(obs_center0, obs_dir, obs_par, t + dt, b, l)
+            c = obstacle_at(obs_center0, obs_motion, t, b, l)
+            d = obstacle_at(obs_center0, obs_motion, t + dt, b, l)
             for k in ti.static(range(2)):
                 obs_center[b, l, k] = c[k]
                 obs_next[b, l, k] = d[k]
@@ -192,16 +192,13 @@ def _make_accel_kernel(one_exp: bool):
                 # eq:human model
                 a = (inv_n * vec2(pair_x[b * Np + j], pair_y[b * Np + j])
                      + g1_force(t, human_par[b, HUMAN.g1_amplitude], human_par[b, HUMAN.g1_omega]))
-                for l in range(n_obs):
-                    a += g2_force(x, vec2(obs_center[b, l, 0], obs_center[b, l, 1]),
-                                  obs_par[b, OBSTACLE.half], human_par[b, HUMAN.g2_strength],
-                                  human_par[b, HUMAN.g2_range], human_par[b, HUMAN.g2_floor])
+                g2_s, g2_r = human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range]
+                g2_f = human_par[b, HUMAN.g2_floor]
+                a += g2_moving(x, obs_center, obs_motion, obs_edges, n_obs, g2_s, g2_r, g2_f, b)
                 # [S-7] the static obstacles, each seen at its nearest point (the nearest over
                 # its ring's edges, which are consecutive rows of the table). An edge whose line
                 # lies beyond G2's range cannot hold a nearest point within it: skipped, with
                 # no division (most humans are far from every pillar)
-                g2_s, g2_r = human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range]
-                g2_f = human_par[b, HUMAN.g2_floor]
                 ring = -1.0
                 near = x
                 d2 = 0.0
@@ -257,12 +254,12 @@ _accel_kernels = {True: _make_accel_kernel(True), False: _make_accel_kernel(Fals
 
 def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
     """Launcher: ws.human_acc (B, N, 2) at time t, without G2 under contact = "stable"; and, in the
-    same launch, the squares at t and t + dt into ws.obs_center and ws.obs_next."""
+    same launch, the moving obstacles at t and t + dt into ws.obs_center and ws.obs_next."""
     # contact = "stable" integrates G2 in the move (kernels/integrate.py)
     n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
     _accel_kernels[scenario.human.one_exponential][0](
-        ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center0, ws.obs_dir,
-        n_g2, t, scenario.dt, ws.pair_par, ws.human_par, ws.obs_par, ws.walls, ws.g2_first,
+        ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center0, ws.obs_motion,
+        ws.obs_edges, n_g2, t, scenario.dt, ws.pair_par, ws.human_par, ws.walls, ws.g2_first,
         int(nav_on), ws.nav_par,
         ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, ws.robot_e, ws.obs_center, ws.obs_next,
         ws.human_acc)

@@ -1,32 +1,104 @@
-"""Obstacles: moving squares and the repulsive force G2 (SPEC §3); kernels/integrate.py keeps
-moves out of them."""
+"""Moving obstacles: polygons with a harmonic motion law (the plan's, and the setup's squares
+[S-5]), the nearest point on them, the repulsive force G2 (SPEC §3), and the check that keeps
+moves out of them (docs/model.md, "Moving obstacles").
+
+Obstacle l of run b is the polygon whose edges, about its reference point, are
+obs_edges[b, l, :K] (x0, y0, x1, y1, 0, nx, ny, c; n the outward unit normal, n·x = c the edge's
+line, K = obs_motion[b, l, MOTION.edges]); the point is at c(t) = c0 + u sin(ω t + φ) +
+w cos(ω t + φ). Every query works in the obstacle's frame (q = x - c(t)), where the polygon
+stands still; a disc of radius obs_motion[b, l, MOTION.radius] about the point holds it, so most
+queries end with one comparison.
+"""
 import taichi as ti
 
 from .. import runtime as rt
-from ..model import OBSTACLE
+from ..model import MOTION
 from .launch import kernel
+from .walls import EDGE_SLACK, NO_HIT, nearest_on_segment, wall_eps
 
 
 vec2 = ti.math.vec2
 
 
+@ti.func
+def obstacle_at(obs_center0: ti.template(), obs_motion: ti.template(), t, b, l):
+    """Obstacle l of run b's reference point at time t: c0 + u sin(ω t + φ) + w cos(ω t + φ)
+    (the paper's dynamic squares: u = ±amplitude e_axis, w = 0, φ = 0)."""
+    th = obs_motion[b, l, MOTION.omega] * t + obs_motion[b, l, MOTION.phase]
+    return (vec2(obs_center0[b, l, 0], obs_center0[b, l, 1])
+            + ti.sin(th) * vec2(obs_motion[b, l, MOTION.ux], obs_motion[b, l, MOTION.uy])
+            + ti.cos(th) * vec2(obs_motion[b, l, MOTION.wx], obs_motion[b, l, MOTION.wy]))
+
 
 @ti.func
-def nearest_point_on_square(p, c, half):
-    """[S-6] Nearest point of the square of centre c and half side `half` to p."""
-    return ti.math.clamp(p, c - half, c + half)
+def obstacle_speed(obs_motion: ti.template(), b, l):
+    """A bound on obstacle l's speed: |ω| (|u| + |w|)."""
+    u = vec2(obs_motion[b, l, MOTION.ux], obs_motion[b, l, MOTION.uy])
+    w = vec2(obs_motion[b, l, MOTION.wx], obs_motion[b, l, MOTION.wy])
+    return ti.abs(obs_motion[b, l, MOTION.omega]) * (u.norm() + w.norm())
 
 
 @ti.func
-def g2_force(p, c, half, strength, rng, floor):
-    """[S-7] G2 = strength (x - s)/d³ for d <= range, d floored; s nearest point (G2 in Simulation
-    study, Static obstacle)."""
-    return g2_from(p, nearest_point_on_square(p, c, half), strength, rng, floor)
+def obstacle_edge(obs_edges: ti.template(), b, l, e):
+    return (vec2(obs_edges[b, l, e, 0], obs_edges[b, l, e, 1]),
+            vec2(obs_edges[b, l, e, 2], obs_edges[b, l, e, 3]))
+
+
+@ti.func
+def edge_count(obs_motion: ti.template(), b, l):
+    return ti.cast(obs_motion[b, l, MOTION.edges], ti.i32)  # stored as a float: a whole number
+
+
+@ti.func
+def ray_crosses(q, a, b):
+    """Whether the ray from q to +x crosses the edge [a, b] (the crossing-number rule, without a
+    division)."""
+    out = False
+    if (a[1] > q[1]) != (b[1] > q[1]):
+        # q[0] < a[0] + (q[1] - a[1]) (b[0] - a[0]) / (b[1] - a[1])
+        lhs = (q[0] - a[0]) * (b[1] - a[1])
+        rhs = (q[1] - a[1]) * (b[0] - a[0])
+        out = lhs < rhs
+        if b[1] < a[1]:
+            out = lhs > rhs
+    return out
+
+
+@ti.func
+def nearest_on_obstacle(q, obs_edges: ti.template(), b, l, K):
+    """[S-6] The point of the solid polygon l nearest to q (its frame): q itself inside, else
+    the nearest point of its edges."""
+    best = q
+    d2 = 1e30
+    inside = False
+    for e in range(K):
+        a, c = obstacle_edge(obs_edges, b, l, e)
+        s = nearest_on_segment(q, a, c)
+        if (q - s).dot(q - s) < d2:
+            d2 = (q - s).dot(q - s)
+            best = s
+        if ray_crosses(q, a, c):
+            inside = not inside
+    if inside:
+        best = q
+    return best
+
+
+@ti.func
+def inside_obstacle(q, obs_edges: ti.template(), b, l, K):
+    """Whether q (the obstacle's frame) lies inside polygon l."""
+    inside = False
+    for e in range(K):
+        a, c = obstacle_edge(obs_edges, b, l, e)
+        if ray_crosses(q, a, c):
+            inside = not inside
+    return inside
 
 
 @ti.func
 def g2_from(p, s, strength, rng, floor):
-    """[S-7] G2 of one obstacle whose nearest point to p is s."""
+    """[S-7] G2 = strength (p - s)/d³ of one obstacle whose nearest point to p is s, for
+    d = |p - s| <= range, d floored (G2 in Simulation study, Static obstacle)."""
     d_vec = p - s
     d = d_vec.norm()
     f = vec2(0.0, 0.0)
@@ -37,32 +109,145 @@ def g2_from(p, s, strength, rng, floor):
 
 
 @ti.func
-def obstacle_center(obs_center0: ti.template(), obs_dir: ti.template(), obs_par: ti.template(),
-                    t, b, l):
-    """Square l of run b at time t: c(t) = c(0) ± amplitude sin(ω t) e_axis (Simulation study,
-    Dynamic obstacle: amplitude 0.1, ω 0.2)."""
-    s = obs_par[b, OBSTACLE.amplitude] * ti.sin(obs_par[b, OBSTACLE.omega] * t)
-    return vec2(obs_center0[b, l, 0], obs_center0[b, l, 1]) + s * vec2(obs_dir[b, l, 0],
-                                                                      obs_dir[b, l, 1])
+def g2_moving(x, centers: ti.template(), obs_motion: ti.template(), obs_edges: ti.template(),
+              n_obs, strength, rng, floor, b):
+    """[S-7] Σ_l G2 of the moving obstacles at x, the obstacles' reference points at `centers`
+    (B, L, 2). An obstacle whose disc lies beyond G2's range is skipped."""
+    f = vec2(0.0, 0.0)
+    for l in range(n_obs):
+        q = x - vec2(centers[b, l, 0], centers[b, l, 1])
+        reach = obs_motion[b, l, MOTION.radius] + rng
+        if q.dot(q) <= reach * reach:
+            f += g2_from(q, nearest_on_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l)),
+                         strength, rng, floor)
+    return f
+
+
+@ti.func
+def obstacle_crossing(q0, d, obs_edges: ti.template(), b, l, K):
+    """The first edge of polygon l that the move q0 -> q0 + d (its frame) crosses from outside,
+    or ends within WALL_EPS/2 of: (s, e), e = -1 when none. The test of walls.first_crossing,
+    on the obstacle's edges (their normals point out of the obstacle: the walkable side)."""
+    q = q0 + d
+    h = 0.5 * wall_eps()
+    s_min = NO_HIT
+    hit = -1
+    for e in range(K):
+        n = vec2(obs_edges[b, l, e, 5], obs_edges[b, l, e, 6])
+        c = obs_edges[b, l, e, 7]
+        d1 = n.dot(q) - c
+        if d1 < h:
+            d0 = n.dot(q0) - c
+            if d0 >= 0.0 and d0 > d1:
+                s = ti.min(d0 / (d0 - d1), 1.0)
+                a, a1 = obstacle_edge(obs_edges, b, l, e)
+                t = a1 - a
+                u = (q0 + s * d - a).dot(t) / t.dot(t)
+                if u >= -EDGE_SLACK and u <= 1.0 + EDGE_SLACK and s < s_min:
+                    s_min = s
+                    hit = e
+    return s_min, hit
+
+
+@ti.func
+def stop_at_obstacles(p0, p, v, obs_now: ti.template(), obs: ti.template(), n_obs,
+                      obs_motion: ti.template(), obs_edges: ti.template(), b):
+    """The move p0 -> p checked against the moving obstacles, each in its own frame (its reference
+    point at t, obs_now, and at t + dt, obs: the move q0 = p0 - c(t) -> q1 = p - c(t + dt)). A move
+    that would enter one stops WALL_EPS in front of the line of the edge it would enter by,
+    carried with the obstacle, its velocity into that edge reflected [S-8]. A move whose box
+    misses an obstacle's disc is rejected without a division (most moves are far from every
+    obstacle). Returns (p, v, 1 if stopped else 0)."""
+    s_min = NO_HIT
+    hit_l = -1
+    hit_e = -1
+    for l in range(n_obs):
+        q0 = p0 - vec2(obs_now[b, l, 0], obs_now[b, l, 1])
+        q1 = p - vec2(obs[b, l, 0], obs[b, l, 1])
+        R = obs_motion[b, l, MOTION.radius]
+        far = False
+        for k in ti.static(range(2)):
+            if (q0[k] >= R and q1[k] >= R) or (q0[k] <= -R and q1[k] <= -R):
+                far = True
+        if not far:
+            s, e = obstacle_crossing(q0, q1 - q0, obs_edges, b, l, edge_count(obs_motion, b, l))
+            if s < s_min:
+                s_min = s
+                hit_l = l
+                hit_e = e
+    hit = 0
+    if hit_l >= 0:
+        hit = 1
+        c1 = vec2(obs[b, hit_l, 0], obs[b, hit_l, 1])
+        q0 = p0 - vec2(obs_now[b, hit_l, 0], obs_now[b, hit_l, 1])
+        d = (p - c1) - q0
+        n = vec2(obs_edges[b, hit_l, hit_e, 5], obs_edges[b, hit_l, hit_e, 6])
+        d0 = n.dot(q0) - obs_edges[b, hit_l, hit_e, 7]  # q0's distance from the line (>= 0)
+        dn = -d.dot(n)
+        stop = 0.0
+        if dn > 0.0 and d0 > wall_eps():
+            stop = ti.min(s_min, (d0 - wall_eps()) / dn)
+        p = c1 + (q0 + stop * d)
+        vn = v.dot(n)
+        if vn < 0.0:
+            v = v - 2.0 * vn * n
+    return p, v, hit
+
+
+@ti.func
+def inside_any_obstacle(p, centers: ti.template(), n_obs, obs_motion: ti.template(),
+                        obs_edges: ti.template(), b):
+    """Whether p lies inside a moving obstacle whose reference points are `centers` (B, L, 2)."""
+    bad = False
+    for l in range(n_obs):
+        q = p - vec2(centers[b, l, 0], centers[b, l, 1])
+        R = obs_motion[b, l, MOTION.radius]
+        if q.dot(q) < R * R:
+            if inside_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l)):
+                bad = True
+    return bad
 
 
 @kernel
 def obstacle_centers_kernel(
     obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2)
-    obs_dir: ti.types.ndarray(ndim=3),  # (B, L, 2)
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8) model.MOTION
     t: float,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, 4) model.OBSTACLE: amplitude, ω read here
     # outputs
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) at t
 ):
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, l in ti.ndrange(obs_center0.shape[0], obs_center0.shape[1]):
-        c = obstacle_center(obs_center0, obs_dir, obs_par, t, b, l)
+        c = obstacle_at(obs_center0, obs_motion, t, b, l)
         for k in ti.static(range(2)):
             obs_center[b, l, k] = c[k]
 
 
+@kernel
+def obstacle_queries_kernel(
+    points: ti.types.ndarray(ndim=3),  # (B, P, 2)
+    centers: ti.types.ndarray(ndim=3),  # (B, L, 2) the obstacles' reference points
+    n_obs: int,
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8)
+    obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8)
+    # outputs
+    near: ti.types.ndarray(ndim=4),  # (B, P, L, 2) the nearest point of each obstacle
+    inside: ti.types.ndarray(ndim=2),  # (B, P) int32: 1 inside some obstacle
+):
+    """The point queries of the obstacles, one thread per point (for tests and tools)."""
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
+    for b, j in ti.ndrange(points.shape[0], points.shape[1]):
+        p = vec2(points[b, j, 0], points[b, j, 1])
+        for l in range(n_obs):
+            c = vec2(centers[b, l, 0], centers[b, l, 1])
+            s = c + nearest_on_obstacle(p - c, obs_edges, b, l, edge_count(obs_motion, b, l))
+            near[b, j, l, 0] = s[0]
+            near[b, j, l, 1] = s[1]
+        inside[b, j] = ti.select(inside_any_obstacle(p, centers, n_obs, obs_motion, obs_edges, b),
+                                 1, 0)
+
+
 def obstacle_centers(scenario, ws, t: float, out) -> None:
-    """Launcher: the squares at t into `out` (B, L, 2), for snapshots and tests (the step computes
-    them at t and t + dt inside humans.human_accel_kernel)."""
-    obstacle_centers_kernel(ws.obs_center0, ws.obs_dir, t, ws.obs_par, out)
+    """Launcher: the obstacles' reference points at t into `out` (B, L, 2), for snapshots and
+    tests (the step computes them at t and t + dt inside humans.human_accel_kernel)."""
+    obstacle_centers_kernel(ws.obs_center0, ws.obs_motion, t, out)

@@ -3,8 +3,8 @@ import taichi as ti
 
 from .. import runtime as rt
 from .launch import kernel
-from ..model import NAV, OBSTACLE, ROBOT
-from .obstacles import nearest_point_on_square
+from ..model import NAV, ROBOT
+from .obstacles import edge_count, nearest_on_obstacle
 from .walls import edge, nearest_on_segment
 
 
@@ -65,7 +65,8 @@ def coverage_repulsion(d_vec, gain, floor):
 
 @ti.func
 def robot_accel_at(robot_pos: ti.template(), robot_vel: ti.template(), obs_center: ti.template(),
-                   n_obs, obs_par: ti.template(), walls: ti.template(), robot_par: ti.template(),
+                   n_obs, obs_motion: ti.template(), obs_edges: ti.template(),
+                   walls: ti.template(), robot_par: ti.template(),
                    robot_cmd: ti.template(), robot_cover: ti.template(),
                    robot_acc: ti.template(), b, i):
     """robot_acc[b, i]: robot i of run b at time t (eq:position controller, [S-12])."""
@@ -73,15 +74,15 @@ def robot_accel_at(robot_pos: ti.template(), robot_vel: ti.template(), obs_cente
     k_r, k_o = robot_par[b, ROBOT.k_r], robot_par[b, ROBOT.k_o]
     nu, mass = robot_par[b, ROBOT.nu], robot_par[b, ROBOT.mass]
     floor = robot_par[b, ROBOT.distance_floor]
-    half = obs_par[b, OBSTACLE.half]
     r = vec2(robot_pos[b, i, 0], robot_pos[b, i, 1])
     f = vec2(0.0, 0.0)
     for k in range(n_rob):
         if k != i:
             f += coverage_repulsion(r - vec2(robot_pos[b, k, 0], robot_pos[b, k, 1]), k_r, floor)
-    for l in range(n_obs):
-        s = nearest_point_on_square(r, vec2(obs_center[b, l, 0], obs_center[b, l, 1]), half)
-        f += coverage_repulsion(r - s, k_o, floor)
+    for l in range(n_obs):  # every moving obstacle, seen at its nearest point [S-12]
+        q = r - vec2(obs_center[b, l, 0], obs_center[b, l, 1])
+        s = nearest_on_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l))
+        f += coverage_repulsion(q - s, k_o, floor)
     # every edge of the walkable area (the unit square's four walls), seen at its nearest point
     # [S-12]
     for e in range(walls.shape[0]):
@@ -102,7 +103,8 @@ def robot_accel_kernel(
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     n_obs: int,
-    obs_par: ti.types.ndarray(ndim=2),  # (B, 4) model.OBSTACLE: the half side read here
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8) model.MOTION
+    obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8) the obstacles' edges
     walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges
     robot_par: ti.types.ndarray(ndim=2),  # (B, 5) each run's k_r, k_o, ν, m, floor (model.ROBOT)
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
@@ -112,15 +114,15 @@ def robot_accel_kernel(
 ):
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(robot_pos.shape[0], robot_pos.shape[1]):
-        robot_accel_at(robot_pos, robot_vel, obs_center, n_obs, obs_par, walls, robot_par,
-                       robot_cmd, robot_cover, robot_acc, b, i)
+        robot_accel_at(robot_pos, robot_vel, obs_center, n_obs, obs_motion, obs_edges, walls,
+                       robot_par, robot_cmd, robot_cover, robot_acc, b, i)
 
 
 def robot_accel(scenario, ws) -> None:
     """Launcher: ws.robot_acc at time t (the step itself does this inside
     integrate.move_robots_kernel)."""
-    robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles, ws.obs_par,
-                       ws.walls, ws.robot_par, ws.robot_cmd, ws.robot_cover, ws.robot_acc)
+    robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles, ws.obs_motion,
+                       ws.obs_edges, ws.walls, ws.robot_par, ws.robot_cmd, ws.robot_cover, ws.robot_acc)
 
 
 @kernel

@@ -14,20 +14,19 @@ from .control import (REFERENCE_CONTROLLERS, RefController, herd_command, naive_
 from .fields import (conv_gradU, conv_gradU_bruteforce, convective, grid_centers,
                      grid_gradient, grid_points, integrate, kde, l2_norm, linear_velocity,
                      rbf_basis, target_density)
-from .model import (g1, g2, grad_U, inside_squares, kbar, kbar_grad, navigation_force,
-                    nearest_points, obstacle_centers, pair_accel, robot_accel)
-from .simulation import (STATE_KEYS, estimate, evacuation_rate, simulate, squares_at,
-                         stable_contact, step)
+from .model import (Obstacles, g1, g2, grad_U, kbar, kbar_grad, navigation_force, pair_accel,
+                    robot_accel)
+from .simulation import (STATE_KEYS, estimate, evacuation_rate, obstacles_at, simulate,
+                         obstacle_centers_at, stable_contact, step)
 from .walls import (crossings, g2_edges, inside_walkable, nearest_on_segments, route_target,
-                    square_entry, stop_at_squares, stop_at_walls)
+                    stop_at_obstacles, stop_at_walls)
 
 __all__ = [
     "grid_centers", "grid_points", "integrate", "l2_norm", "kde", "linear_velocity",
     "grid_gradient", "target_density", "conv_gradU", "conv_gradU_bruteforce", "convective",
-    "rbf_basis", "grad_U", "pair_accel", "g1", "g2", "obstacle_centers", "nearest_points",
-    "inside_squares", "kbar", "kbar_grad", "navigation_force",
+    "rbf_basis", "grad_U", "pair_accel", "g1", "g2", "Obstacles", "obstacles_at", "kbar", "kbar_grad", "navigation_force",
     "robot_accel", "paper_direction", "naive_theta", "wrap_angle", "step", "simulate",
-    "estimate", "evacuation_rate", "squares_at", "STATE_KEYS", "herd_command", "RefController",
+    "estimate", "evacuation_rate", "obstacle_centers_at", "STATE_KEYS", "herd_command", "RefController",
     "REFERENCE_CONTROLLERS", "stable_contact", "crossings", "g2_edges", "inside_walkable",
-    "nearest_on_segments", "route_target", "square_entry", "stop_at_squares", "stop_at_walls",
+    "nearest_on_segments", "route_target", "stop_at_obstacles", "stop_at_walls",
 ]

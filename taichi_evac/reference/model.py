@@ -10,9 +10,11 @@ independently of the Taichi kernels so the two can be compared.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..model import MOTION
 from ..params import HumanParams, ObstacleParams, RobotParams
 
 
@@ -49,43 +51,98 @@ def g1(t: float, hp: HumanParams, dtype=np.float64) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- obstacles
-def obstacle_centers(center0: np.ndarray, direction: np.ndarray, t: float,
-                     op: ObstacleParams) -> np.ndarray:
-    """c(t) = c0 + A sin(ω t) dir (SPEC §3; dir = 0 for static squares).  (L, 2) -> (L, 2)."""
-    c0 = np.asarray(center0)
-    s = op.amplitude * math.sin(op.omega * float(t))
-    return c0 + s * np.asarray(direction, dtype=c0.dtype)
+@dataclass(frozen=True)
+class Obstacles:
+    """A run's moving obstacles at one time: L polygons, obstacle l the edges edges[l, :K_l]
+    (x0, y0, x1, y1, 0, nx, ny, c about its reference point, n outward; state.edge_table) at
+    `centers[l]`. Queries compute in the dtype of their points."""
+
+    centers: np.ndarray  # (L, 2) reference points
+    edges: np.ndarray  # (L, P, 8)
+    counts: np.ndarray  # (L,) edges used
+
+    @classmethod
+    def at(cls, center0, motion, edges, t: float, count: int) -> "Obstacles":
+        """The first `count` obstacles of a state's tables at time t: c(t) = c0 + u sin(ω t + φ)
+        + w cos(ω t + φ) (SPEC §3; the paper's squares: u = ±A e_axis, w = 0, φ = 0), in the
+        dtype of center0."""
+        c0 = np.asarray(center0)[:count]
+        m = np.asarray(motion, c0.dtype)[:count]
+        ft = c0.dtype.type
+        th = m[:, MOTION.omega] * ft(t) + m[:, MOTION.phase]
+        c = c0 + np.sin(th)[:, None] * m[:, 0:2] + np.cos(th)[:, None] * m[:, 2:4]
+        return cls(c, np.asarray(edges, c0.dtype)[:count],
+                   m[:, MOTION.edges].astype(int))
+
+    @classmethod
+    def polygons(cls, centers, shapes) -> "Obstacles":
+        """Obstacles of the given shapes ((K, 2) each, counter-clockwise, about their reference
+        points) at `centers` (L, 2)."""
+        from ..state import edge_table
+
+        c = np.asarray(centers, float).reshape(-1, 2)
+        P = max([1] + [len(v) for v in shapes])
+        edges = np.zeros((len(c), P, 8))
+        for l, v in enumerate(shapes):
+            edges[l, :len(v)] = edge_table(v)
+        return cls(c, edges, np.array([len(v) for v in shapes], int))
+
+    @classmethod
+    def squares(cls, centers, side: float) -> "Obstacles":
+        """Squares of side `side` at `centers` (L, 2)."""
+        from ..geometry import square_shape
+
+        c = np.asarray(centers, float).reshape(-1, 2)
+        return cls.polygons(c, [square_shape(side)] * len(c))
+
+    def __len__(self) -> int:
+        return len(self.centers)
+
+    def local(self, l: int, dtype) -> np.ndarray:
+        """Obstacle l's edge table (K, 8) in `dtype`."""
+        return np.asarray(self.edges[l, :self.counts[l]], dtype)
+
+    def nearest(self, points: np.ndarray) -> np.ndarray:
+        """(P, L, 2) the point of each solid polygon nearest to each point [S-6] (a point inside
+        is its own nearest point)."""
+        from .walls import inside_walkable, nearest_on_segments
+
+        p = np.asarray(points)
+        out = np.empty((len(p), len(self), 2), p.dtype)
+        for l in range(len(self)):
+            c = np.asarray(self.centers[l], p.dtype)
+            q = p - c
+            e = self.local(l, p.dtype)
+            near = nearest_on_segments(q, e)  # (P, K, 2)
+            d2 = np.sum((q[:, None, :] - near) ** 2, axis=-1)
+            s = near[np.arange(len(p)), np.argmin(d2, axis=1)]
+            s = np.where(inside_walkable(q, e)[:, None], q, s)
+            out[:, l] = c + s
+        return out
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """(P,) whether each point lies inside some obstacle (crossing number)."""
+        from .walls import inside_walkable
+
+        p = np.asarray(points)
+        out = np.zeros(len(p), bool)
+        for l in range(len(self)):
+            out |= inside_walkable(p - np.asarray(self.centers[l], p.dtype), self.local(l, p.dtype))
+        return out
 
 
-def nearest_points(points: np.ndarray, centers: np.ndarray, side: float) -> np.ndarray:
-    """Nearest point s_l of each (solid) square to each point [S-6].  (P,2),(L,2) -> (P,L,2).
-
-    A point inside a square is its own nearest point (distance 0)."""
-    p = np.asarray(points)
-    c = np.asarray(centers, dtype=p.dtype)
-    half = side / 2
-    return np.clip(p[:, None, :], (c - half)[None, :, :], (c + half)[None, :, :])
-
-
-def g2(human_pos: np.ndarray, centers: np.ndarray, op: ObstacleParams) -> np.ndarray:
-    """G2(x_j) = Σ_l k (x_j - s_l)/d³ over squares with d = |x_j - s_l| <= range, d floored at
-    `g2_floor` [S-7] (the paper's G_2 = -∇ Σ k/|x_j - s_l|).  (N, 2), (L, 2) -> (N, 2)."""
+def g2(human_pos: np.ndarray, obstacles: Obstacles, op: ObstacleParams) -> np.ndarray:
+    """G2(x_j) = Σ_l k (x_j - s_l)/d³ over the moving obstacles with d = |x_j - s_l| <= range,
+    d floored at `g2_floor` [S-7] (the paper's G_2 = -∇ Σ k/|x_j - s_l|).  (N, 2) -> (N, 2)."""
     x = np.asarray(human_pos)
-    if len(centers) == 0:
+    if len(obstacles) == 0:
         return np.zeros_like(x)
-    s = nearest_points(x, centers, op.side)  # [S-6]
+    s = obstacles.nearest(x)  # [S-6]
     xi = x[:, None, :] - s  # (N, L, 2)
     d = np.sqrt(np.sum(xi * xi, axis=-1))
     df = np.maximum(d, op.g2_floor)  # [S-7] floor
     coef = np.where(d <= op.g2_range, op.g2_strength / df ** 3, 0).astype(x.dtype, copy=False)
     return np.sum(coef[..., None] * xi, axis=1)  # [S-7]
-
-
-def inside_squares(points: np.ndarray, centers: np.ndarray, side: float) -> np.ndarray:
-    """(P, L) mask: point strictly inside square l."""
-    p = np.asarray(points)
-    c = np.asarray(centers, dtype=p.dtype)
-    return np.all(np.abs(p[:, None, :] - c[None, :, :]) < side / 2, axis=-1)
 
 
 # ----------------------------------------------------------------------------- robots
@@ -116,14 +173,14 @@ def navigation_force(points: np.ndarray, robot_pos: np.ndarray, robot_theta: np.
     return K @ e  # eq:navigation force
 
 
-def robot_accel(robot_pos: np.ndarray, robot_vel: np.ndarray, centers: np.ndarray,
-                rp: RobotParams, side: float, cmd=None, cover=None, walls=None) -> np.ndarray:
+def robot_accel(robot_pos: np.ndarray, robot_vel: np.ndarray, obstacles: Obstacles | None,
+                rp: RobotParams, cmd=None, cover=None, walls=None) -> np.ndarray:
     """τ_i = (f_i - ν ṙ_i)/m_i (eq:position controller), with
     f_i = k_r Σ_{k≠i} (r_i - r_k)/|r_i - r_k|³ + k_o Σ_l (r_i - s_l)/|r_i - s_l|³, the obstacles
-    being every square (nearest point [S-6]) and every edge of the walkable area (walls (E, 5),
-    geometry.Layout.walls; the unit square's four walls by default), each at its nearest point;
-    every distance, robot-robot too, floored at `distance_floor` [S-12].
-    (n,2),(n,2),(L,2) -> (n,2).
+    being every moving obstacle (nearest point [S-6]) and every edge of the walkable area
+    (walls (E, 5), geometry.Layout.walls; the unit square's four walls by default), each at its
+    nearest point; every distance, robot-robot too, floored at `distance_floor` [S-12].
+    (n,2),(n,2) -> (n,2).
     A controller's position law (not in the paper) adds cmd (n, 2) and weighs f by cover (n,):
     τ_i = (c_i f_i + u_i - ν ṙ_i)/m."""
     r = np.asarray(robot_pos)
@@ -141,8 +198,8 @@ def robot_accel(robot_pos: np.ndarray, robot_vel: np.ndarray, centers: np.ndarra
     if walls is None:  # the unit square's four walls
         walls = np.array([[0, 0, 1, 0, 0], [1, 0, 1, 1, 0], [1, 1, 0, 1, 0], [0, 1, 0, 0, 0]], float)
     s = nearest_on_segments(r, walls)  # [S-12]
-    if len(centers):
-        s = np.concatenate([nearest_points(r, centers, side), s], axis=1)  # [S-6], [S-12]
+    if obstacles is not None and len(obstacles):
+        s = np.concatenate([obstacles.nearest(r), s], axis=1)  # [S-6], [S-12]
     f = f + rp.k_o * repel(r[:, None, :] - s).sum(axis=1)  # eq:position controller
     if cover is not None:
         f = np.asarray(cover, r.dtype)[:, None] * f

@@ -1,8 +1,8 @@
 """Plain NumPy reference of one iteration and of one run (SPEC §8 order, §10 outputs).
 
 Per iteration, from t = it·dt to t + dt [S-18]: obstacles at t → estimate ρ, u → controller
-(θ, η) → accelerations at t → semi-implicit Euler [S-13] → the moves kept out of the squares
-(from t to t + dt) and inside the walls (reference/walls.py).
+(θ, η) → accelerations at t → semi-implicit Euler [S-13] → the moves kept out of the moving
+obstacles (from t to t + dt) and inside the walls (reference/walls.py).
 """
 from __future__ import annotations
 
@@ -13,23 +13,30 @@ import numpy as np
 
 from .. import tables
 from ..geometry import layout
+from ..model import MOTION
 from ..params import Scenario
 from ..state import initial_run
 from .control import REFERENCE_CONTROLLERS, wrap_angle
 from .fields import kde, l2_norm, linear_velocity, target_density
-from .model import g1, g2, navigation_force, nearest_points, obstacle_centers, pair_accel, robot_accel
-from .walls import g2_edges, inside_squares_any, inside_walkable, stop_at_squares, stop_at_walls
+from .model import Obstacles, g1, g2, navigation_force, pair_accel, robot_accel
+from .walls import g2_edges, inside_walkable, stop_at_obstacles, stop_at_walls
 
 STATE_KEYS = ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta",
-              "obs_center0", "obs_dir", "w_hat")
+              "obs_center0", "obs_motion", "obs_edges", "w_hat")
 
 
-def squares_at(st: dict, t: float, scenario: Scenario) -> np.ndarray:
-    """Centres of the real obstacles at time t, (L, 2); (0, 2) for the setup "none" (whose state
-    carries one unused slot)."""
-    L = scenario.n_obstacles
-    c0 = np.asarray(st["obs_center0"])[:L]
-    return obstacle_centers(c0, np.asarray(st["obs_dir"])[:L], t, scenario.obstacle)
+def obstacles_at(st: dict, t: float, scenario: Scenario, dtype=None) -> Obstacles:
+    """The run's moving obstacles at time t (none for a run without: its state carries one unused
+    slot), in `dtype` (default: the state's)."""
+    c0 = np.asarray(st["obs_center0"])
+    if dtype is not None:
+        c0 = c0.astype(dtype)
+    return Obstacles.at(c0, st["obs_motion"], st["obs_edges"], t, scenario.n_obstacles)
+
+
+def obstacle_centers_at(st: dict, t: float, scenario: Scenario) -> np.ndarray:
+    """(L, 2) the moving obstacles' reference points at time t (float64)."""
+    return np.asarray(obstacles_at(st, t, scenario, np.float64).centers)
 
 
 def estimate(human_pos, human_vel, scenario: Scenario):
@@ -82,10 +89,10 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     t = it * dt
     G = scenario.grid
     op, rp, hp = scenario.obstacle, scenario.robot, scenario.human
-    has_obstacles = scenario.setup != "none"
+    has_obstacles = scenario.n_obstacles > 0
     stable = scenario.contact == "stable"
 
-    centers_t = squares_at(st, t, scenario).astype(ft)  # obstacles at time t
+    obs_t = obstacles_at(st, t, scenario, ft)  # the moving obstacles at time t
     lay = layout(scenario)
     walls = lay.walls.astype(ft)
 
@@ -106,15 +113,14 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     # 3. accelerations at time t
     a_h = pair_accel(x, hp) + g1(t, hp, ft)  # eq:human model, G1
     if has_obstacles and not stable:
-        a_h = a_h + g2(x, centers_t, op)  # [S-7] G2 at the squares' positions at t
+        a_h = a_h + g2(x, obs_t, op)  # [S-7] G2 of the moving obstacles at t
     a_h = a_h + g2_edges(x, walls, lay.g2_first, op)  # [S-7] the static obstacles
     if ctrl.navigation:
         a_h = a_h + navigation_force(x, r, th, rp)  # eq:navigation force
     a_h = a_h - hp.friction * v  # [S-4] not in the paper: friction γ (default 0)
-    a_r = robot_accel(r, rv, centers_t, rp, op.side, cmd=c["cmd"], cover=c["cover"],
-                      walls=walls)
+    a_r = robot_accel(r, rv, obs_t, rp, cmd=c["cmd"], cover=c["cover"], walls=walls)
 
-    # 4. semi-implicit Euler [S-13]; contact = "stable" sub-steps G2 near the squares
+    # 4. semi-implicit Euler [S-13]; contact = "stable" sub-steps G2 near the obstacles
     if has_obstacles and stable:
         x_new, v_new = stable_contact(x, v, a_h, st, t, scenario)
     else:
@@ -124,20 +130,18 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
     r_new = r + dt * rv_new
     th_new = wrap_angle(th + dt * eta)  # eq:robot model, θ̇ = η, θ in [0, 2π)
 
-    # 5. the moves kept out of the squares (from t to t + dt), then inside the walls
-    centers_next = squares_at(st, (it + 1) * dt, scenario).astype(ft)  # time t + dt
-    half = op.side / 2
-    x_new, v_new, hit_h = stop_at_squares(x, x_new, v_new, centers_t, centers_next, half)
-    r_new, rv_new, hit_r = stop_at_squares(r, r_new, rv_new, centers_t, centers_next, half)
+    # 5. the moves kept out of the moving obstacles (from t to t + dt), then inside the walls
+    obs_next = obstacles_at(st, (it + 1) * dt, scenario, ft)  # time t + dt
+    x_new, v_new, hit_h = stop_at_obstacles(x, x_new, v_new, obs_t, obs_next)
+    r_new, rv_new, hit_r = stop_at_obstacles(r, r_new, rv_new, obs_t, obs_next)
     x_new, v_new, _ = stop_at_walls(x, x_new, v_new, walls)
     r_new, rv_new, _ = stop_at_walls(r, r_new, rv_new, walls)
     ev_h, ev_r = int(hit_h.sum()), int(hit_r.sum())
-    viol = sum(int(np.sum(~inside_walkable(p, walls) | inside_squares_any(p, centers_next, half)))
-               for p in (x_new, r_new))
+    viol = sum(int(np.sum(~inside_walkable(p, walls) | obs_next.inside(p))) for p in (x_new, r_new))
 
     new = dict(human_pos=x_new, human_vel=v_new, robot_pos=r_new, robot_vel=rv_new,
-               robot_theta=th_new, obs_center0=st["obs_center0"], obs_dir=st["obs_dir"],
-               w_hat=w_new)
+               robot_theta=th_new, obs_center0=st["obs_center0"], obs_motion=st["obs_motion"],
+               obs_edges=st["obs_edges"], w_hat=w_new)
     new["diag"] = dict(
         l2_error=l2, rho=rho, u=u, eta=eta, eta_raw=eta_raw,
         eta_raw_max_abs=float(np.max(np.abs(eta_raw))) if eta_raw.size else 0.0,
@@ -151,26 +155,28 @@ def step(st: dict, it: int, scenario: Scenario, ctrl_state: dict) -> dict:
 def stable_contact(x, v, a, st: dict, t: float, scenario: Scenario):
     """contact = "stable" (not in the paper): the move of humans from t to t + dt with G2 integrated
     in ``contact_substeps`` semi-implicit Euler sub-steps for a human that may come within G2's
-    range during the step (the squares moving with the sub-steps), the other forces `a` held at
-    their value at t; a human farther away takes the explicit step.  Returns (x, v) before walls
-    and the safeguard."""
+    range of an obstacle during the step (the obstacles moving with the sub-steps), the other
+    forces `a` held at their value at t; a human farther away takes the explicit step.
+    Returns (x, v) before walls and the moves' checks."""
     op, dt = scenario.obstacle, scenario.dt
     ft = x.dtype
-    reach = (dt * (np.sqrt(np.sum(v * v, axis=-1)) + dt * np.sqrt(np.sum(a * a, axis=-1)))
-             + op.amplitude * op.omega * dt)
-    c_t = squares_at(st, t, scenario).astype(ft)
-    d = np.sqrt(np.sum((x[:, None, :] - nearest_points(x, c_t, op.side)) ** 2, axis=-1))
-    near = np.any(d <= op.g2_range + reach[:, None], axis=1)
+    reach = dt * (np.sqrt(np.sum(v * v, axis=-1)) + dt * np.sqrt(np.sum(a * a, axis=-1)))
+    m_ = np.asarray(st["obs_motion"], np.float64)[:scenario.n_obstacles]
+    speed = np.abs(m_[:, MOTION.omega]) * (np.linalg.norm(m_[:, 0:2], axis=1)
+                                           + np.linalg.norm(m_[:, 2:4], axis=1))
+    obs_t = obstacles_at(st, t, scenario, ft)
+    d = np.sqrt(np.sum((x[:, None, :] - obs_t.nearest(x)) ** 2, axis=-1))
+    near = np.any(d <= op.g2_range + reach[:, None] + dt * speed[None, :], axis=1)
     x_new, v_new = x.copy(), v.copy()
     far = ~near
-    v_new[far] = v[far] + dt * (a[far] + g2(x[far], c_t, op))  # G2 is 0 there unless it reaches
+    v_new[far] = v[far] + dt * (a[far] + g2(x[far], obs_t, op))  # G2 is 0 there unless it reaches
     x_new[far] = x[far] + dt * v_new[far]
     m = op.contact_substeps
     h = dt / m
     p, q_v, a_n = x[near], v[near], a[near]
     for q in range(m):
-        c_q = squares_at(st, t + q * h, scenario).astype(ft)
-        q_v = q_v + h * (a_n + g2(p, c_q, op))
+        obs_q = obstacles_at(st, t + q * h, scenario, ft)
+        q_v = q_v + h * (a_n + g2(p, obs_q, op))
         p = p + h * q_v
     x_new[near], v_new[near] = p, q_v
     return x_new, v_new
@@ -191,7 +197,7 @@ def _snapshot(st: dict, t: float, rho, u, theta_used, scenario: Scenario) -> dic
                 human_vel=np.array(st["human_vel"]), robot_pos=np.array(st["robot_pos"]),
                 robot_theta=np.array(st["robot_theta"]),
                 robot_theta_used=np.array(theta_used), rho=np.array(rho), u=np.array(u),
-                obs_center=squares_at(st, t, scenario))
+                obs_center=obstacle_centers_at(st, t, scenario))
 
 
 def _finite(st: dict) -> bool:

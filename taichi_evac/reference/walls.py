@@ -1,5 +1,6 @@
 """Plain NumPy reference of the walls (kernels/walls.py, kernels/integrate.py): nearest edge
-points, the crossing check that keeps moves inside the walkable area and out of the squares,
+points, the crossing check that keeps moves inside the walkable area and out of the moving
+obstacles,
 the inside test, G2 from the static obstacles, and the routes' lookup.
 
 Points are (P, 2) arrays in model units; the edge table walls (E, 5) holds (x0, y0, x1, y1, ring)
@@ -93,55 +94,36 @@ def stop_at_walls(p0, p, v, walls):
     return p, v, hit
 
 
-def square_entry(q0: np.ndarray, d: np.ndarray, half: float):
-    """Slab test: (s, axis) where q0 + s d enters the open square |q| < half, s = inf, axis = -1
-    where it does not (a start inside counts as no entry).  (P, 2), (P, 2) -> (P,), (P,)."""
-    P = len(q0)
-    t0 = np.zeros(P, q0.dtype)
-    t1 = np.ones(P, q0.dtype)
-    axis = np.full(P, -1)
-    miss = np.zeros(P, bool)
-    for k in range(2):
-        zero = d[:, k] == 0
-        miss |= zero & (np.abs(q0[:, k]) >= half)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1 / np.where(zero, 1, d[:, k])
-            ta = (-half - q0[:, k]) * inv
-            tb = (half - q0[:, k]) * inv
-        lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
-        up = ~zero & (lo > t0)
-        t0 = np.where(up, lo, t0)
-        axis = np.where(up, k, axis)
-        t1 = np.where(zero, t1, np.minimum(t1, hi))
-    ok = ~miss & (axis >= 0) & (t0 < t1)
-    return np.where(ok, t0, np.inf), np.where(ok, axis, -1)
-
-
-def stop_at_squares(p0, p, v, c_now, c_next, half):
-    """The moves p0 -> p checked against each square in its frame (centre c_now at t, c_next at
-    t + dt): the first entry stops a move WALL_EPS in front of the face, carried with the square,
-    the velocity into the face reflected. Returns (p, v, stopped (P,) bool)."""
+def stop_at_obstacles(p0, p, v, now, nxt):
+    """The moves p0 -> p checked against each moving obstacle in its frame (reference.Obstacles
+    at t, `now`, and at t + dt, `nxt`): the first entry (or end within WALL_EPS/2 of an edge's
+    line) stops a move WALL_EPS in front of that edge's line, carried with the obstacle, the
+    velocity into the edge reflected. Returns (p, v, stopped (P,) bool)."""
     p0, p, v = (np.array(a, copy=True) for a in (p0, p, v))
-    c_now = np.asarray(c_now, p0.dtype)
-    c_next = np.asarray(c_next, p0.dtype)
     eps = _eps(p0.dtype)
-    if len(c_now) == 0:
+    L = len(now)
+    if L == 0:
         return p, v, np.zeros(len(p0), bool)
-    S = np.full((len(p0), len(c_now)), np.inf, p0.dtype)
-    A = np.full((len(p0), len(c_now)), -1)
-    for l in range(len(c_now)):
+    c_now = np.asarray(now.centers, p0.dtype)
+    c_next = np.asarray(nxt.centers, p0.dtype)
+    S = np.full((len(p0), L), np.inf, p0.dtype)
+    E = np.full((len(p0), L), -1)
+    for l in range(L):
         q0 = p0 - c_now[l]
-        S[:, l], A[:, l] = square_entry(q0, (p - c_next[l]) - q0, half)
+        e = now.local(l, p0.dtype)
+        # reversed, each edge has the obstacle on its right: its left side is the walkable one
+        st = _stops(q0, (p - c_next[l]) - q0, e[:, [2, 3, 0, 1, 4]])
+        E[:, l] = np.argmin(st, axis=1)
+        S[:, l] = st[np.arange(len(p0)), E[:, l]]
     first = np.argmin(S, axis=1)
     hit = np.isfinite(S[np.arange(len(p0)), first])
     for j in np.nonzero(hit)[0]:
-        l, ax = first[j], A[j, first[j]]
+        l = first[j]
+        e = now.local(l, p0.dtype)[E[j, l]]
         q0 = p0[j] - c_now[l]
         d = (p[j] - c_next[l]) - q0
-        sign = 1.0 if q0[ax] > 0 else -1.0
-        n = np.zeros(2, p0.dtype)
-        n[ax] = sign
-        d0 = abs(q0[ax]) - half
+        n = e[5:7]
+        d0 = q0 @ n - e[7]
         dn = -(d @ n)
         stop = min(S[j, l], (d0 - eps) / dn) if (dn > 0 and d0 > eps) else 0.0
         p[j] = c_next[l] + (q0 + p0.dtype.type(stop) * d)
@@ -161,13 +143,6 @@ def inside_walkable(p: np.ndarray, walls: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         x = a[..., 0] + (py - a[..., 1]) * (b[..., 0] - a[..., 0]) / (b[..., 1] - a[..., 1])
     return (np.sum(straddle & (px < x), axis=1) % 2) == 1
-
-
-def inside_squares_any(p: np.ndarray, centers: np.ndarray, half: float) -> np.ndarray:
-    if len(centers) == 0:
-        return np.zeros(len(p), bool)
-    q = np.abs(np.asarray(p)[:, None, :] - np.asarray(centers, p.dtype)[None])
-    return np.any(np.all(q < half, axis=-1), axis=1)
 
 
 def g2_edges(x: np.ndarray, walls: np.ndarray, first: int, op) -> np.ndarray:
