@@ -11,7 +11,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any, Mapping
 
-from .geometry import Geometry, PlanError
+from .geometry import MOTIONS, Geometry, MovingObstacle, PlanError
 from .params import (
     ARCHES,
     CONTACTS,
@@ -32,9 +32,13 @@ _TOP = ("humans", "robots", "setup", "controller", "safe_locations", "evac_radiu
         "grid", "precision", "arch", "contact")
 SCENARIO_KEYS = _TOP + tuple(FLAT_ALIASES) + tuple(TABLES) + ("geometry",)
 #: Keys of the ``[geometry]`` table (the plan, :class:`taichi_evac.geometry.Geometry`); ``file`` is
-#: a file holding the ``walkable`` WKT (read into ``walkable``), relative to the TOML file.
+#: a file holding the ``walkable`` WKT (read into ``walkable``), relative to the TOML file;
+#: ``moving`` is an array of tables (``[[geometry.moving]]``, MOVING_KEYS).
 GEOMETRY_KEYS = ("walkable", "file", "obstacles", "length_unit", "safe_weights", "robot_start",
-                 "wall_force", "clearance")
+                 "wall_force", "clearance", "moving")
+#: Keys of a ``[[geometry.moving]]`` table (:class:`taichi_evac.geometry.MovingObstacle`):
+#: ``polygon`` (WKT) or ``file`` (a WKT file, relative to the TOML file, read into ``polygon``).
+MOVING_KEYS = ("polygon", "file", "motion", "direction", "amplitude", "omega", "phase")
 #: Tables whose keys a sweep axis or a dotted key may name (``gains.k_eta``, ``geometry.wall_force``).
 NESTED_TABLES = tuple(TABLES) + ("geometry",)
 
@@ -128,6 +132,56 @@ def _read_plan(key: str, value: Any, root: Path | None) -> str:
     return wkt
 
 
+def _moving(value: Any, root: Path | None) -> tuple:
+    """The ``[[geometry.moving]]`` tables as MovingObstacles. The checks that need the plan (the
+    polygon's shape, where its motion takes it) are :class:`taichi_evac.geometry.Layout`'s."""
+    name = "geometry.moving"
+    if not isinstance(value, (list, tuple)) or not all(isinstance(m, Mapping) for m in value):
+        raise ConfigError(f"{name}: expected an array of tables ([[geometry.moving]]) of "
+                          f"{', '.join(MOVING_KEYS)}, got {value!r}")
+    out = []
+    for k, m in enumerate(value):
+        key = f"{name}[{k}]"
+        for sub in m:
+            if sub not in MOVING_KEYS:
+                raise ConfigError(f"{key}.{sub}: unknown key; allowed: {', '.join(MOVING_KEYS)}")
+        if ("polygon" in m) == ("file" in m):
+            raise ConfigError(f"{key}.polygon: give {key}.polygon (the WKT) or {key}.file (a file "
+                              "holding it), one of them")
+        kw: dict = {}
+        if "polygon" in m:
+            kw["polygon"] = _wkt_text(f"{key}.polygon", m["polygon"])
+        else:
+            kw["polygon"] = _read_plan(f"{key}.file", m["file"], root)
+        if "motion" in m:
+            kw["motion"] = _choice(f"{key}.motion", m["motion"], MOTIONS)
+        if "direction" in m:
+            v = m["direction"]
+            if not isinstance(v, (list, tuple)) or len(v) != 2:
+                raise ConfigError(f"{key}.direction: expected a non-zero [x, y], got {v!r}")
+            e = tuple(_number(f"{key}.direction", x) for x in v)
+            if e == (0.0, 0.0):
+                raise ConfigError(f"{key}.direction: expected a non-zero [x, y], got {list(v)!r}")
+            kw["direction"] = e
+        if "amplitude" in m:
+            v = _number(f"{key}.amplitude", m["amplitude"])
+            if v < 0:
+                raise ConfigError(f"{key}.amplitude: must be >= 0 (plan units), got "
+                                  f"{m['amplitude']!r}")
+            kw["amplitude"] = v
+        for sub in ("omega", "phase"):  # any sign: omega < 0 runs the motion backwards
+            if sub in m:
+                kw[sub] = _number(f"{key}.{sub}", m[sub])
+        out.append(MovingObstacle(**kw))
+    return tuple(out)
+
+
+def moving_to_dict(m: MovingObstacle) -> dict:
+    """A ``[[geometry.moving]]`` table of a MovingObstacle (every key; ``polygon`` as WKT text)."""
+    return {"polygon": m.polygon, "motion": m.motion, "direction": list(m.direction),
+            "amplitude": m.amplitude, "omega": m.omega, "phase": m.phase}
+
+
 def _geometry(value: Any, base: Geometry, root: Path | None = None) -> Geometry:
     """The ``[geometry]`` table over ``base``: the keys given replace base's values."""
     name = "geometry"
@@ -181,6 +235,8 @@ def _geometry(value: Any, base: Geometry, root: Path | None = None) -> Geometry:
         if v < 0:
             raise ConfigError(f"{name}.clearance: must be >= 0, got {value['clearance']!r}")
         kw["clearance"] = v
+    if "moving" in value:  # replaces base's moving obstacles, all of them
+        kw["moving"] = _moving(value["moving"], root)
     return replace(base, **kw)
 
 
@@ -206,9 +262,10 @@ def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None,
                        root: str | Path | None = None) -> Scenario:
     """Build a validated Scenario from flat keys (+ optional nested tables).
 
-    ``root``: the folder that a relative ``geometry.file`` is read from (default: the working
-    directory; :func:`load_toml` makes the paths of a TOML file absolute). A plan is checked here
-    too (:func:`taichi_evac.geometry.check`), before any kernel runs.
+    ``root``: the folder that a relative ``geometry.file`` (or ``geometry.moving[k].file``) is
+    read from (default: the working directory; :func:`load_toml` makes the paths of a TOML file
+    absolute). A plan is checked here too (:func:`taichi_evac.geometry.check`), before any kernel
+    runs.
     """
     from .controllers import available as available_controllers
 
@@ -265,12 +322,15 @@ def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None,
 
 def geometry_to_dict(g: Geometry) -> dict:
     """The ``[geometry]`` table of a Geometry (``walkable`` as WKT text; no ``robot_start`` when
-    it is None: TOML has no null)."""
+    it is None: TOML has no null; no ``moving`` when there are none, so that the dicts, and the
+    study's hashes, of plans without moving obstacles are those they always were)."""
     d = {"walkable": g.walkable, "obstacles": list(g.obstacles), "length_unit": g.length_unit,
          "safe_weights": list(g.safe_weights), "wall_force": g.wall_force,
          "clearance": g.clearance}
     if g.robot_start is not None:
         d["robot_start"] = list(g.robot_start)
+    if g.moving:
+        d["moving"] = [moving_to_dict(m) for m in g.moving]
     return d
 
 
@@ -291,7 +351,8 @@ def scenario_to_dict(s: Scenario) -> dict:
 def _resolve_plan_files(d: Any, root: Path) -> Any:
     """``d`` with every ``geometry.file`` path (a string, or a sweep axis's list of strings) made
     absolute, relative to ``root``: in ``[geometry]``, ``[base.geometry]``, ``[axes.geometry]``,
-    a dotted ``"geometry.file"`` axis, and the tables of lists (``exclude``, cells) alike."""
+    a dotted ``"geometry.file"`` axis, and the tables of lists (``exclude``, cells) alike; and the
+    ``file`` of each ``[[geometry.moving]]`` table."""
     def path(v):
         if isinstance(v, str) and v.strip() and not Path(v).expanduser().is_absolute():
             return str(root / v)
@@ -303,8 +364,13 @@ def _resolve_plan_files(d: Any, root: Path) -> Any:
     if isinstance(d, Mapping):
         out = {}
         for k, v in d.items():
-            if k == "geometry" and isinstance(v, Mapping) and "file" in v:
-                v = {**v, "file": fix(v["file"])}
+            if k == "geometry" and isinstance(v, Mapping):
+                if "file" in v:
+                    v = {**v, "file": fix(v["file"])}
+                if isinstance(v.get("moving"), list):
+                    v = {**v, "moving": [{**m, "file": path(m["file"])}
+                                         if isinstance(m, Mapping) and "file" in m else m
+                                         for m in v["moving"]]}
             elif k == "geometry.file":
                 v = fix(v)
             out[k] = _resolve_plan_files(v, root)
@@ -315,8 +381,8 @@ def _resolve_plan_files(d: Any, root: Path) -> Any:
 
 
 def load_toml(path: str | Path) -> dict:
-    """A TOML file as a dict; a ``geometry.file`` in it is made absolute, relative to the file's
-    folder."""
+    """A TOML file as a dict; a ``geometry.file`` (and a ``geometry.moving[k].file``) in it is
+    made absolute, relative to the file's folder."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"config: no such file {str(p)!r}")

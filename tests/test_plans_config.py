@@ -1,5 +1,6 @@
-"""Plans in scenario dicts, TOML files, sweeps and the CLI: the [geometry] table, its one-line
-errors naming the key (before any kernel runs), its round trip, and the plans that ship."""
+"""Plans in scenario dicts, TOML files, sweeps and the CLI: the [geometry] table and its moving
+obstacles ([[geometry.moving]]), their one-line errors naming the key (before any kernel runs),
+their round trip, and the plans that ship."""
 import json
 import subprocess
 import sys
@@ -11,7 +12,7 @@ from conftest import assert_config_error
 
 from taichi_evac import ConfigError, Scenario, scenario_from_dict, scenario_to_dict
 from taichi_evac.config import load_scenario
-from taichi_evac.geometry import Geometry, PlanError, layout
+from taichi_evac.geometry import Geometry, MovingObstacle, PlanError, layout
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -58,6 +59,158 @@ def plan(walkable=SQUARE, safe=((5.0, 5.0),), **kw):
 ])
 def test_bad_plans_name_the_key(d, key, says):
     assert_config_error(d, key, says)
+
+
+BOX = "POLYGON ((4 14, 6 14, 6 15, 4 15, 4 14))"  # in the L room's upper arm
+
+
+def moving(*tables, walkable=L_ROOM, **kw):
+    """A scenario dict on the L room with the [[geometry.moving]] tables `tables`."""
+    d = plan(walkable, safe=[(18.0, 18.0)], **kw)
+    d["geometry"]["moving"] = list(tables)
+    return d
+
+
+@pytest.mark.parametrize("d, key, says", [
+    (moving({"polygon": BOX, "speed": 1.0}), "geometry.moving[0].speed",
+     "unknown key; allowed: polygon, file, motion, direction, amplitude, omega, phase"),
+    (moving({"polygon": BOX}, {"polygon": BOX, "motion": "spin"}), "geometry.moving[1].motion",
+     "allowed: static, oscillate, orbit"),
+    (moving({"polygon": BOX, "direction": [0, 0]}), "geometry.moving[0].direction",
+     "non-zero [x, y]"),
+    (moving({"polygon": BOX, "direction": [1.0]}), "geometry.moving[0].direction", "[x, y]"),
+    (moving({"polygon": BOX, "direction": ["x", 1]}), "geometry.moving[0].direction",
+     "expected a number"),
+    (moving({"polygon": BOX, "amplitude": -1.0}), "geometry.moving[0].amplitude", ">= 0"),
+    (moving({"polygon": BOX, "omega": "fast"}), "geometry.moving[0].omega", "expected a number"),
+    (moving({"polygon": BOX, "phase": float("nan")}), "geometry.moving[0].phase", "finite"),
+    (moving({"motion": "orbit"}), "geometry.moving[0].polygon", "one of them"),
+    (moving({"polygon": BOX, "file": "box.wkt"}), "geometry.moving[0].polygon", "one of them"),
+    (moving({"file": "/nonexistent/box.wkt"}), "geometry.moving[0].file", "no such file"),
+    (moving({"polygon": 3}), "geometry.moving[0].polygon", "expected a WKT POLYGON"),
+    (moving({"polygon": "POLYGON ((4 14, 6 14, 6"}), "geometry.moving[0].polygon",
+     "not a WKT POLYGON"),
+    (moving({"polygon": "POLYGON ((3 13, 7 13, 7 17, 3 17, 3 13), "
+                        "(4 14, 5 14, 5 15, 4 15, 4 14))"}),
+     "geometry.moving[0].polygon", "no holes"),
+    # 1 m from the left wall, swinging 2 m each way
+    (moving({"polygon": "POLYGON ((1 14, 2 14, 2 15, 1 15, 1 14))", "amplitude": 2.0}),
+     "geometry.moving[0]", "outside the walkable area"),
+    # an orbit that clips the inner corner (10, 10)
+    (moving({"polygon": "POLYGON ((11 11, 12 11, 12 12, 11 12, 11 11))", "motion": "orbit",
+             "amplitude": 1.5}), "geometry.moving[0]", "outside the walkable area"),
+    # into a static obstacle
+    (moving({"polygon": BOX, "amplitude": 3.0},
+            obstacles=["POLYGON ((9 14, 10 14, 10 15, 9 15, 9 14))"]),
+     "geometry.moving[0]", "into a static obstacle"),
+    # the second's path crosses the first's, though they never lie over each other at t = 0
+    (moving({"polygon": BOX, "amplitude": 2.0},
+            {"polygon": "POLYGON ((7 11, 8 11, 8 12, 7 12, 7 11))", "direction": [0, 1],
+             "amplitude": 2.5}), "geometry.moving[1]", "geometry.moving[0] sweeps too"),
+    (moving({"polygon": "POLYGON ((0.5 0.5, 2 0.5, 2 2, 0.5 2, 0.5 0.5))"}),
+     "geometry.moving[0]", "covers robot 0's start"),
+    (plan(L_ROOM, safe=[(18.0, 18.0)], moving={"polygon": BOX}), "geometry.moving",
+     "expected an array of tables"),
+    (plan(L_ROOM, safe=[(18.0, 18.0)], moving=[BOX]), "geometry.moving",
+     "expected an array of tables"),
+])
+def test_bad_moving_obstacles_name_the_key(d, key, says):
+    assert_config_error(d, key, says)
+
+
+def test_moving_obstacles_parse_and_round_trip():
+    s = scenario_from_dict(moving(
+        {"polygon": "POLYGON ((4 14,\n 6 14, 6 15, 4 15, 4 14))", "direction": [0, 2],
+         "amplitude": 2, "omega": 0.3},
+        {"polygon": "POLYGON ((14 14, 16 14, 15 16, 14 14))", "motion": "orbit", "amplitude": 1.5,
+         "omega": -0.2, "phase": 1},
+        {"polygon": "POLYGON ((5 5, 6 5, 6 6, 5 6, 5 5))", "motion": "static"},
+        robots=1))
+    a, b, c = s.geometry.moving
+    assert a == MovingObstacle(polygon=BOX, direction=(0.0, 2.0), amplitude=2.0, omega=0.3)
+    assert a.motion == "oscillate" and a.phase == 0.0  # the defaults
+    assert b == MovingObstacle(polygon="POLYGON ((14 14, 16 14, 15 16, 14 14))", motion="orbit",
+                               amplitude=1.5, omega=-0.2, phase=1.0)
+    assert c.motion == "static" and s.n_obstacles == 3
+    assert isinstance(a.direction, tuple) and isinstance(a.amplitude, float)
+    assert len(layout(s).moving_shapes) == 3
+    out = scenario_to_dict(s)
+    assert out["geometry"]["moving"][1] == {
+        "polygon": "POLYGON ((14 14, 16 14, 15 16, 14 14))", "motion": "orbit",
+        "direction": [1.0, 0.0], "amplitude": 1.5, "omega": -0.2, "phase": 1.0}
+    assert scenario_from_dict(out) == s
+    assert scenario_from_dict(json.loads(json.dumps(out))) == s
+    # the tune's TOML writer writes them as inline tables, which read back
+    import tomllib
+
+    from taichi_evac.study.tune import to_toml
+    assert scenario_from_dict(tomllib.loads(to_toml(out))) == s
+    # a plan without moving obstacles has no moving key (its hashes are those it always had)
+    assert "moving" not in scenario_to_dict(scenario_from_dict(moving()))["geometry"]
+    assert scenario_from_dict(moving()).geometry.moving == ()
+    # a geometry table over a base replaces the base's moving obstacles, all of them
+    s2 = scenario_from_dict({"geometry": {"moving": [{"polygon": BOX}]}}, base=s)
+    assert s2.geometry.moving == (MovingObstacle(polygon=BOX),)
+    assert s2.geometry.walkable == L_ROOM
+    s3 = scenario_from_dict({"geometry": {"wall_force": True}}, base=s)
+    assert s3.geometry.moving == (a, b, c)
+
+
+def test_toml_moving_tables_and_files_relative_to_it(tmp_path, monkeypatch):
+    (tmp_path / "plans").mkdir()
+    (tmp_path / "plans" / "l.wkt").write_text(L_ROOM)
+    (tmp_path / "plans" / "tri.wkt").write_text(
+        "# a triangle\nPOLYGON ((14 14, 16 14,\n  15 16, 14 14))\n")
+    p = tmp_path / "s.toml"
+    p.write_text('humans = 30\nrobots = 2\nsafe_locations = [[18.0, 18.0]]\n'
+                 '[geometry]\nfile = "plans/l.wkt"\n'
+                 f'[[geometry.moving]]\npolygon = "{BOX}"\ndirection = [0.0, 1.0]\n'
+                 'amplitude = 1.0\n'
+                 '[[geometry.moving]]\nfile = "plans/tri.wkt"\nmotion = "orbit"\n'
+                 'amplitude = 1.0\nphase = 3.0\n')
+    monkeypatch.chdir(tmp_path / "plans")  # the paths are the TOML's, not the working directory's
+    s = load_scenario(p)
+    assert s.geometry.moving == (
+        MovingObstacle(polygon=BOX, direction=(0.0, 1.0), amplitude=1.0),
+        MovingObstacle(polygon="POLYGON ((14 14, 16 14, 15 16, 14 14))", motion="orbit",
+                       amplitude=1.0, phase=3.0))
+    # the dict holds the polygon's text, not the file's path
+    assert "tri.wkt" not in json.dumps(scenario_to_dict(s))
+    p.write_text(p.read_text() + 'omega = "slow"\n')
+    with pytest.raises(ConfigError, match=r"^geometry\.moving\[1\]\.omega: expected a number"):
+        load_scenario(p)
+    p.write_text('safe_locations = [[18.0, 18.0]]\n[geometry]\nfile = "plans/l.wkt"\n'
+                 '[[geometry.moving]]\nfile = "plans/missing.wkt"\n')
+    with pytest.raises(ConfigError,
+                       match=r"^geometry\.moving\[0\]\.file: no such file .*plans/missing"):
+        load_scenario(p)
+
+
+def test_sweep_base_moving_obstacles(tmp_path):
+    from taichi_evac.study.grid import load_sweep
+
+    (tmp_path / "l.wkt").write_text(L_ROOM)
+    (tmp_path / "box.wkt").write_text(BOX)
+    head = ('name = "t"\nseeds = 1\n[base]\nhumans = 20\nsafe_locations = [[18.0, 18.0]]\n'
+            '[base.geometry]\nfile = "l.wkt"\n'
+            '[[base.geometry.moving]]\nfile = "box.wkt"\namplitude = 1.0\n')
+    p = tmp_path / "sweep.toml"
+    p.write_text(head + '[axes]\nrobots = [2, 4]\n[axes.geometry]\nwall_force = [false, true]\n')
+    sw = load_sweep(p)
+    assert len(sw.cells) == 4
+    assert all(c.scenario.geometry.moving == (MovingObstacle(polygon=BOX, amplitude=1.0),)
+               for c in sw.cells)
+    assert BOX in json.dumps(sw.hashed()) and "box.wkt" not in json.dumps(sw.hashed())
+    json.dumps(sw.resolved())  # JSON-friendly
+    # not an axis
+    p.write_text(head.split("[[base")[0] + '[axes.geometry]\nmoving = [[], []]\n')
+    with pytest.raises(ConfigError, match=r"^axes\.geometry\.moving: .*\[base\.geometry\]"):
+        load_sweep(p)
+    # the base's robots (16, the default) meet a moving obstacle over their start
+    p.write_text(head.replace('file = "box.wkt"', 'polygon = "POLYGON ((4 4, 6 4, 6 6, 4 6, 4 4))"')
+                 + '[axes]\nrobots = [1, 2]\n')
+    with pytest.raises(ConfigError, match=r"^\[base\] geometry\.moving\[0\]: it covers robot"):
+        load_sweep(p)
 
 
 def test_a_moving_obstacle_that_cannot_be_placed():
@@ -200,6 +353,20 @@ def test_cli_run_options_build_the_plan():
     assert s.safe_locations == ((18.0, 18.0), (2.0, 18.0)) and s.humans == 40
     args = build_parser().parse_args(["run", "--safe-location", "0.2", "0.8"])
     assert _scenario_from_args(args).safe_locations == ((0.2, 0.8),)  # no plan: model units
+
+
+def test_cli_run_config_with_moving_obstacles_and_geometry_option(tmp_path):
+    from taichi_evac.cli import _scenario_from_args, build_parser
+
+    p = tmp_path / "s.toml"
+    p.write_text(f'safe_locations = [[18.0, 18.0]]\n[geometry]\nwalkable = "{SQUARE}"\n'
+                 f'[[geometry.moving]]\npolygon = "{BOX}"\namplitude = 1.0\n')
+    # the option's plan replaces the config's walkable area; the moving obstacles stay
+    args = build_parser().parse_args(["run", "--config", str(p), "--geometry",
+                                      str(CONFIGS / "plans" / "l-room.wkt"), "--humans", "40"])
+    s = _scenario_from_args(args)
+    assert s.geometry.walkable == L_ROOM
+    assert s.geometry.moving == (MovingObstacle(polygon=BOX, amplitude=1.0),)
 
 
 def test_cli_run_on_a_plan():

@@ -21,7 +21,8 @@ random draws (common random numbers: seed ``k`` has the same obstacle layout in 
 
 A plan goes in ``[base.geometry]`` (the ``[geometry]`` table of a scenario file:
 ``file = "plans/building.wkt"``, relative to the sweep file, or ``walkable = "POLYGON (...)"``); its
-keys can be axes too (``[axes.geometry]``, ``wall_force = [false, true]``).
+keys can be axes too (``[axes.geometry]``, ``wall_force = [false, true]``), all but ``moving``:
+the moving obstacles (``[[base.geometry.moving]]`` tables) go in [base] only.
 
 ``exclude`` drops the combinations that match every key of one of its tables, e.g.
 ``exclude = [{setup = "none", contact = "stable"}]`` (the contact mode matters only with obstacles).
@@ -194,6 +195,9 @@ def _flatten_axes(axes: Any) -> list:
         else:
             out.append((key, values))
     for key, values in out:
+        if key == "geometry.moving":
+            raise ConfigError("axes.geometry.moving: the moving obstacles are not an axis; give "
+                              "them in [base.geometry] ([[base.geometry.moving]] tables)")
         if not isinstance(values, list):
             raise ConfigError(f"axes.{key}: expected a list of values, got {values!r}")
         if len(values) == 0:

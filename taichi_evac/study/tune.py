@@ -388,6 +388,9 @@ def _parse_cells(cells: Any, base: dict, searched: set) -> tuple:
     for raw_key, values in axes:
         where = f"cells.{raw_key}"
         key = _canonical_key(raw_key)
+        if key == "geometry.moving":
+            raise ConfigError(f"{where}: the moving obstacles are not a cell key; give them in "
+                              "[base.geometry] ([[base.geometry.moving]] tables)")
         if not isinstance(values, list) or not values:
             raise ConfigError(f"{where}: expected a non-empty list of values, got {values!r}")
         if key in searched:
@@ -503,6 +506,8 @@ def _toml_value(v: Any) -> str:
         return json.dumps(v, ensure_ascii=False)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):  # an inline table (a [[geometry.moving]] table in a list)
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
     if isinstance(v, (np.floating, np.integer)):
         return _toml_value(v.item())
     raise TypeError(f"cannot write {v!r} as TOML")
