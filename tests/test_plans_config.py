@@ -310,7 +310,7 @@ def test_sweep_geometry_option_replaces_the_walkable_area(tmp_path):
 
 
 @pytest.mark.parametrize("name, cells, plan_file", [
-    ("building", 36, "building.wkt"), ("l-room", 8, "l-room.wkt")])
+    ("building", 36, "building.wkt"), ("l-room", 8, "l-room.wkt"), ("moving", 6, "l-room.wkt")])
 def test_shipped_configs_load_and_validate(name, cells, plan_file):
     from taichi_evac.controllers import available
     from taichi_evac.study.grid import load_sweep
@@ -338,6 +338,15 @@ def test_shipped_configs_load_and_validate(name, cells, plan_file):
         assert blocked.mean() > 0.3
         # both exits serve a part of the building
         assert set(nearest) == {0, 1}
+    if name == "moving":
+        assert {c.value("controller") for c in sw.cells} == {"none", "naive", "herd"}
+        moving = sw.cells[0].scenario.geometry.moving
+        assert all(c.scenario.geometry.moving == moving for c in sw.cells)
+        assert [m.motion for m in moving] == ["oscillate", "orbit", "oscillate"]
+        lay = layout(sw.cells[0].scenario)
+        assert [len(v) for v in lay.moving_shapes] == [4, 6, 6]  # a cart, a hexagon, an L
+        # every path keeps 1 m (0.05 model units) from the walls
+        assert lay.moving_swept.distance(lay.polygon.boundary) * lay.unit >= 0.99
 
 
 def test_cli_run_options_build_the_plan():
