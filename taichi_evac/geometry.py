@@ -294,6 +294,9 @@ class Layout:
             for a, b in zip(verts[:-1], verts[1:]):
                 parts.append(shapely.MultiPoint([a + p, b + p, a + q, b + q]).convex_hull)
         area = shapely.union_all(parts)
+        sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+        if sv[1] <= 1e-12 * sv[0]:
+            return area  # a straight path: the chords are the path
         radius = float(np.linalg.norm(pts, axis=1).max())
         return area.buffer(radius * (1 - math.cos(math.pi / PATH_SAMPLES)) + 1e-9)
 
