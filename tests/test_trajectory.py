@@ -11,8 +11,9 @@ import pytest
 from conftest import trajectory_probe
 
 from taichi_evac import Scenario, Simulator
+from taichi_evac.geometry import square_shape
 from taichi_evac.io import (DATABASE_VERSION, SqliteTrajectoryWriter, domain_wkt,
-                            read_metadata, read_table, run_with_writers)
+                            read_metadata, read_obstacles, read_table, run_with_writers)
 
 pedpy = pytest.importorskip("pedpy")
 shapely = pytest.importorskip("shapely")
@@ -74,7 +75,17 @@ def test_robots_and_moving_obstacles_tables(written):
         assert o.id.tolist() == list(range(L))
         np.testing.assert_array_equal(o[["center_x", "center_y"]].to_numpy(),
                                       snap["obs_center"][RUN, :L])
-        assert (o.side == SCENARIO.obstacle.side).all()
+        polys = read_obstacles(path, f)
+        assert len(polys) == L
+        for c, p in zip(snap["obs_center"][RUN, :L], polys):
+            np.testing.assert_allclose(p, c + square_shape(SCENARIO.obstacle.side), atol=1e-15)
+    shapes = read_table(path, "obstacle_shape").sort_values("id")
+    assert shapes.id.tolist() == list(range(L))
+    for wkt in shapes.wkt:  # each square about its centre
+        sq = shapely.from_wkt(wkt)
+        h = SCENARIO.obstacle.side / 2
+        assert sq.equals(shapely.box(-h, -h, h, h)) and sq.exterior.is_ccw
+    assert int(read_metadata(path)["n_obstacles"]) == L
     c = obst[obst.id == 0][["center_x", "center_y"]].to_numpy()
     assert np.abs(c[-1] - c[0]).max() > 1e-3, "dynamic obstacles move between frames"
 
@@ -146,6 +157,8 @@ def test_domain_wkt_holes_and_fallback():
     assert poly.is_valid and len(poly.interiors) == 2
     assert poly.area == pytest.approx(1 - 2 * side ** 2, rel=1e-12)
     assert shapely.from_wkt(domain_wkt(np.zeros((0, 2)), side)).area == pytest.approx(1.0)
+    # the squares given as shapes: the same WKT, character for character
+    assert domain_wkt(c, [square_shape(side)] * 2) == domain_wkt(c, side)
     # squares that touch the wall or each other still give a valid polygon (through shapely)
     odd = shapely.from_wkt(domain_wkt(np.array([[0.01, 0.5], [0.5, 0.5], [0.53, 0.5]]), side))
     assert odd.is_valid

@@ -9,7 +9,7 @@ from conftest import trajectory_probe
 
 from taichi_evac import Scenario, Simulator
 from taichi_evac.geometry import Geometry, layout
-from taichi_evac.io import (SqliteTrajectoryWriter, domain_wkt, read_metadata,
+from taichi_evac.io import (SqliteTrajectoryWriter, domain_wkt, read_metadata, read_obstacles,
                             read_table, read_walkable_wkt, run_with_writers)
 
 pedpy = pytest.importorskip("pedpy")
@@ -95,7 +95,9 @@ def test_static_squares_are_holes_in_plan_units(tmp_path):
     obst = read_table(path, "obstacle_data")
     np.testing.assert_allclose(obst[obst.frame == 0].sort_values("id")[["center_x", "center_y"]],
                                centers, rtol=1e-12)
-    assert np.allclose(obst.side, side)
+    for c, p in zip(centers, read_obstacles(path, 0)):  # squares of side `side`, plan units
+        np.testing.assert_allclose(p, c + side / 2 * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]),
+                                   rtol=1e-12)
     traj = pedpy.load_trajectory_from_jupedsim_sqlite(trajectory_file=path)
     walk = pedpy.WalkableArea(wkts[0])
     assert pedpy.is_trajectory_valid(traj_data=traj, walkable_area=walk)

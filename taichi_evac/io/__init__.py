@@ -7,7 +7,8 @@ reads them) and animations.
     cli.py          the ``taichi-evac run`` options --trajectory, --every, --animate, ...
 """
 from .trajectory import (DATABASE_VERSION, SqliteTrajectoryWriter, TrajectoryWriter, domain_wkt,
-                         read_metadata, read_table, read_walkable_wkt, run_with_writers)
+                         obstacle_polygons, read_metadata, read_obstacles, read_table,
+                         read_walkable_wkt, run_with_writers)
 
 _ANIMATE = ("Frame", "Scene", "FrameRecorder", "frame_from_snapshot", "scene_for", "plot_crowd",
             "plot_density", "save_animation", "gif_bytes", "animation_html",
@@ -23,4 +24,5 @@ def __getattr__(name):  # animate.py on first use (it is where matplotlib gets i
 
 
 __all__ = ["DATABASE_VERSION", "SqliteTrajectoryWriter", "TrajectoryWriter", "domain_wkt",
-           "read_metadata", "read_table", "read_walkable_wkt", "run_with_writers", *_ANIMATE]
+           "obstacle_polygons", "read_metadata", "read_obstacles", "read_table",
+           "read_walkable_wkt", "run_with_writers", *_ANIMATE]

@@ -10,16 +10,24 @@ The file :class:`SqliteTrajectoryWriter` writes holds the tables of JuPedSim's
 
     trajectory_data(frame INTEGER, id INTEGER, pos_x REAL, pos_y REAL, ori_x REAL, ori_y REAL)
     metadata(key TEXT UNIQUE PRIMARY KEY, value TEXT)   version = 2, fps, xmin, xmax, ymin, ymax
-    geometry(hash INTEGER UNIQUE, wkt TEXT)             walkable area: the plan less the squares
+    geometry(hash INTEGER UNIQUE, wkt TEXT)             walkable area: the plan less the moving
+                                                        obstacles
     frame_data(frame INTEGER, geometry_hash INTEGER)    the geometry of each frame
 
 and, not in JuPedSim's format (readers that do not know them ignore them)::
 
     robot_data(frame INTEGER, id INTEGER, pos_x REAL, pos_y REAL, theta REAL)   θ_i in [0, 2π)
-    obstacle_data(frame INTEGER, id INTEGER, center_x REAL, center_y REAL, side REAL)
+    obstacle_data(frame INTEGER, id INTEGER, center_x REAL, center_y REAL)
+    obstacle_shape(id INTEGER UNIQUE PRIMARY KEY, wkt TEXT)
     metadata: dt, every_nth_frame, length_unit, time_unit, time_of_frame, seed, run_index,
-              humans, robots, setup, controller, n_obstacles, obstacle_side, scenario (JSON),
+              humans, robots, setup, controller, n_obstacles, scenario (JSON),
               generator, walkable_wkt, model_unit, origin_x, origin_y
+
+The moving obstacles (ids 0..n_obstacles-1: the plan's ``geometry.moving``, then the setup's
+squares) are polygons that translate: ``obstacle_shape`` holds each one's polygon about its
+reference point (WKT, counter-clockwise; a square of side s is ``POLYGON ((-s/2 -s/2, ...))``),
+``obstacle_data`` where that point is at each frame (the simulator's ``obs_center``). Obstacle l at
+frame f is the shape's vertices plus (center_x, center_y) (:func:`read_obstacles`).
 
 Frame f holds the state at iteration f·K (K = ``every_nth_frame``), i.e. at t = f·K·dt, so
 fps = 1 / (dt·K). Human ids are their index j in ``human_pos[:, j]`` and robot ids their index i
@@ -30,12 +38,12 @@ for a changing geometry; PedPy's walkable-area loader returns the union of them.
 Lengths are in the plan's own units (:meth:`taichi_evac.geometry.Layout.to_plan`): the units of
 ``geometry.walkable``'s WKT (metres, say; PedPy reads metres). Without a plan the plan is the paper's
 unit square and lengths are fractions of its side, as the simulator holds them. Positions, the
-squares' centres and side, the bounds and every WKT are in these units; ``walkable_wkt`` is the
-plan's walkable area (static plan obstacles removed, the squares not), ``model_unit`` the plan
-length of one model unit and ``origin_x``, ``origin_y`` the plan point of the model's (0, 0). The
-geometry table's WKT of a frame is ``walkable_wkt`` less that frame's squares (holes where they lie
-inside, else cut out), so ``pedpy.WalkableArea(wkt)`` holds every position of the frame. Times are
-the paper's seconds.
+obstacles' reference points and shapes, the bounds and every WKT are in these units;
+``walkable_wkt`` is the plan's walkable area (static plan obstacles removed, the moving ones not),
+``model_unit`` the plan length of one model unit and ``origin_x``, ``origin_y`` the plan point of
+the model's (0, 0). The geometry table's WKT of a frame is ``walkable_wkt`` less that frame's
+moving obstacles (holes where they lie inside, else cut out), so ``pedpy.WalkableArea(wkt)`` holds
+every position of the frame. Times are the paper's seconds.
 """
 from __future__ import annotations
 
@@ -122,44 +130,79 @@ def run_with_writers(sim, writers: Sequence[TrajectoryWriter], seconds_from: Opt
 
 
 # -- geometry -------------------------------------------------------------------------------------
-def domain_wkt(centers: np.ndarray, side: float, walkable: Optional[str] = None) -> str:
-    """WKT of the walkable area less the squares of side `side` at `centers` (L, 2).
+def obstacle_polygons(centers: np.ndarray, shapes) -> list:
+    """The moving obstacles' polygons [(K_l, 2)]: shape l about reference point l, ``centers[l] +
+    shapes[l]``. `shapes` is a list of L (K_l, 2) vertex arrays about the reference points (the
+    units of `centers`), or a number: squares of that side about their centres."""
+    centers = np.asarray(centers, dtype=float).reshape(-1, 2)
+    if np.isscalar(shapes) or (isinstance(shapes, np.ndarray) and shapes.ndim == 0):
+        from ..geometry import square_shape
+
+        shapes = [square_shape(float(shapes))] * len(centers)
+    if len(shapes) != len(centers):
+        raise ValueError(f"shapes: {len(shapes)} shapes for {len(centers)} obstacles")
+    out = []
+    for c, v in zip(centers, shapes):
+        v = np.asarray(v, dtype=float).reshape(-1, 2)
+        if len(v) > 3 and np.array_equal(v[0], v[-1]):  # a closed ring: drop its repeated point
+            v = v[:-1]
+        out.append(c + v)
+    return out
+
+
+def polygon_wkt(vertices: np.ndarray) -> str:
+    """WKT of the polygon of `vertices` (K, 2), closed, coordinates at full precision."""
+    import shapely
+
+    return shapely.to_wkt(shapely.Polygon(np.asarray(vertices, dtype=float)), rounding_precision=-1)
+
+
+def _signed_area(v: np.ndarray) -> float:
+    x, y = v[:, 0], v[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def domain_wkt(centers: np.ndarray, shapes, walkable: Optional[str] = None) -> str:
+    """WKT of the walkable area less the moving obstacles: the polygons ``centers[l] + shapes[l]``
+    (see :func:`obstacle_polygons`; `shapes` a number: squares of that side at `centers`).
 
     ``walkable`` is the area as WKT (a plan's :attr:`~taichi_evac.geometry.Layout.wkt`, in the same
-    units as `centers` and `side`); None is Ω = [0,1]². The squares of SPEC [S-5] lie inside Ω and
-    apart from each other, so on Ω they are written as holes directly; squares that touch ∂Ω or
-    each other (a user's own obstacle parameters), and any square on a plan, go through shapely's
-    difference instead, which keeps the polygon valid.
+    units as `centers` and `shapes`); None is Ω = [0,1]². Obstacles that lie inside Ω with
+    bounding boxes apart from each other (the squares of SPEC [S-5]) are written on Ω as holes
+    directly, clockwise, their coordinates exact; obstacles that touch ∂Ω or each other (a user's
+    own obstacle parameters), and any obstacle on a plan, go through shapely's difference instead,
+    which keeps the polygon valid.
     """
-    centers = np.asarray(centers, dtype=float).reshape(-1, 2)
-    h = 0.5 * float(side)
-    lo, hi = centers - h, centers + h
+    polys = obstacle_polygons(centers, shapes)
     if walkable is not None:
         import shapely
 
         area = shapely.from_wkt(walkable)
-        if not len(centers):
+        if not polys:
             return shapely.to_wkt(area, rounding_precision=-1)
-        squares = shapely.union_all([shapely.box(*lo[k], *hi[k]) for k in range(len(centers))])
-        return shapely.to_wkt(area.difference(squares), rounding_precision=-1)
-    inside = bool(np.all(lo > 0.0) and np.all(hi < 1.0))
+        holes = shapely.union_all([shapely.Polygon(p) for p in polys])
+        return shapely.to_wkt(area.difference(holes), rounding_precision=-1)
+    inside = all(bool(np.all(p > 0.0) and np.all(p < 1.0)) for p in polys)
+    lo = [p.min(axis=0) for p in polys]
+    hi = [p.max(axis=0) for p in polys]
     apart = True
-    for a in range(len(centers)):
-        for b in range(a + 1, len(centers)):
+    for a in range(len(polys)):
+        for b in range(a + 1, len(polys)):
             if np.all(lo[a] <= hi[b]) and np.all(lo[b] <= hi[a]):
                 apart = False
     if not (inside and apart):
         import shapely
 
         dom = shapely.box(0.0, 0.0, 1.0, 1.0)
-        if len(centers):
-            dom = dom.difference(shapely.union_all([shapely.box(*lo[k], *hi[k])
-                                                    for k in range(len(centers))]))
+        if polys:
+            dom = dom.difference(shapely.union_all([shapely.Polygon(p) for p in polys]))
         return shapely.to_wkt(dom, rounding_precision=-1)
     f = lambda v: repr(float(v))  # noqa: E731 - shortest exact decimal of a double
     rings = ["(0 0, 1 0, 1 1, 0 1, 0 0)"]  # shell counter-clockwise, holes clockwise
-    for (x0, y0), (x1, y1) in zip(lo, hi):
-        pts = [(x0, y0), (x0, y1), (x1, y1), (x1, y0), (x0, y0)]
+    for p in polys:
+        if _signed_area(p) > 0:  # counter-clockwise: reversed, from the same first point
+            p = np.concatenate([p[:1], p[:0:-1]])
+        pts = np.concatenate([p, p[:1]])
         rings.append("(" + ", ".join(f"{f(x)} {f(y)}" for x, y in pts) + ")")
     return "POLYGON (" + ", ".join(rings) + ")"
 
@@ -219,6 +262,8 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
         con.execute("PRAGMA synchronous=OFF")
         con.execute("PRAGMA journal_mode=OFF")
         fps = frame_rate(s.dt, self._every)
+        # plan units, about each obstacle's reference point (a translation: no origin)
+        shapes = [np.asarray(v, dtype=np.float64) * lay.unit for v in geometry.obstacle_shapes(s)]
         x0, y0, x1, y1 = plan_bounds(lay)
         meta = {
             "version": DATABASE_VERSION, "fps": fps,
@@ -231,7 +276,7 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
             "time_of_frame": "t = frame / fps = frame * every_nth_frame * dt",
             "seed": sim.seed, "run_index": int(sim.run_indices[self._run]),
             "humans": s.humans, "robots": s.robots, "setup": s.setup, "controller": s.controller,
-            "n_obstacles": s.n_obstacles, "obstacle_side": s.obstacle.side * lay.unit,
+            "n_obstacles": s.n_obstacles,
             "scenario": json.dumps(scenario_to_dict(s)),
             "generator": "taichi-evac",
             "walkable_wkt": lay.wkt, "model_unit": lay.unit,
@@ -254,12 +299,16 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
             con.execute("CREATE TABLE robot_data(frame INTEGER NOT NULL, id INTEGER NOT NULL,"
                         " pos_x REAL NOT NULL, pos_y REAL NOT NULL, theta REAL NOT NULL)")
             con.execute("CREATE TABLE obstacle_data(frame INTEGER NOT NULL, id INTEGER NOT NULL,"
-                        " center_x REAL NOT NULL, center_y REAL NOT NULL, side REAL NOT NULL)")
+                        " center_x REAL NOT NULL, center_y REAL NOT NULL)")
+            con.execute("CREATE TABLE obstacle_shape(id INTEGER NOT NULL UNIQUE PRIMARY KEY,"
+                        " wkt TEXT NOT NULL)")
+            con.executemany("INSERT INTO obstacle_shape VALUES(?, ?)",
+                            [(l, polygon_wkt(v)) for l, v in enumerate(shapes)])
         self._con = con
         self._ori = np.tile(np.array([1.0, 0.0]), (s.humans, 1))
         self._n_obstacles = s.n_obstacles
         self._layout = lay
-        self._side = float(s.obstacle.side) * lay.unit  # plan units
+        self._shapes = shapes
         self._walkable = lay.wkt if plan else None  # None: Ω, written exactly (domain_wkt)
         self._last_centers: Optional[bytes] = None
 
@@ -291,12 +340,11 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
         L = self._n_obstacles
         centers = lay.to_plan(np.asarray(sim.obstacle_centers()[k, :L], dtype=np.float64) if L
                               else np.zeros((0, 2)))
-        con.executemany("INSERT INTO obstacle_data VALUES(?, ?, ?, ?, ?)",
-                        zip([frame] * L, range(L), centers[:, 0].tolist(), centers[:, 1].tolist(),
-                            [self._side] * L))
+        con.executemany("INSERT INTO obstacle_data VALUES(?, ?, ?, ?)",
+                        zip([frame] * L, range(L), centers[:, 0].tolist(), centers[:, 1].tolist()))
         key = centers.tobytes()
-        if key != self._last_centers:  # static squares: the geometry is built once
-            wkt = domain_wkt(centers, self._side, self._walkable)
+        if key != self._last_centers:  # static obstacles: the geometry is built once
+            wkt = domain_wkt(centers, self._shapes, self._walkable)
             ghash = geometry_hash(wkt)
             if ghash != self._last_geometry:
                 con.execute("INSERT OR IGNORE INTO geometry(hash, wkt) VALUES(?, ?)", (ghash, wkt))
@@ -338,7 +386,7 @@ def plan_bounds(lay) -> tuple:
 
 def read_walkable_wkt(path, frame: Optional[int] = None) -> str:
     """The walkable area stored in a trajectory file, plan units: the geometry of `frame` (the
-    plan less that frame's squares), or with ``frame=None`` the plan's walkable area alone
+    plan less that frame's moving obstacles), or with ``frame=None`` the plan's walkable area alone
     (``walkable_wkt``; files without that key: the first frame's geometry)."""
     with sqlite3.connect(path) as con:
         if frame is None:
@@ -353,6 +401,22 @@ def read_walkable_wkt(path, frame: Optional[int] = None) -> str:
     return row[0]
 
 
+def read_obstacles(path, frame: int) -> list:
+    """The moving obstacles of `frame` in a trajectory file: their polygons [(K_l, 2)], plan units,
+    in id order (each one's shape from ``obstacle_shape`` about its centre in ``obstacle_data``)."""
+    import shapely
+
+    with sqlite3.connect(path) as con:
+        shapes = dict(con.execute("SELECT id, wkt FROM obstacle_shape").fetchall())
+        rows = con.execute("SELECT id, center_x, center_y FROM obstacle_data WHERE frame = ? "
+                           "ORDER BY id", (int(frame),)).fetchall()
+    out = []
+    for l, x, y in rows:
+        ring = np.asarray(shapely.from_wkt(shapes[l]).exterior.coords, dtype=np.float64)[:-1]
+        out.append(ring + np.array([x, y]))
+    return out
+
+
 def read_metadata(path) -> dict:
     """The metadata table of a trajectory file as a dict of strings."""
     with sqlite3.connect(path) as con:
@@ -363,8 +427,8 @@ def read_table(path, table: str):
     """One table of a trajectory file (``robot_data``, ``obstacle_data``, ...) as a DataFrame."""
     import pandas as pd
 
-    allowed = {"trajectory_data", "robot_data", "obstacle_data", "frame_data", "geometry",
-               "metadata"}
+    allowed = {"trajectory_data", "robot_data", "obstacle_data", "obstacle_shape", "frame_data",
+               "geometry", "metadata"}
     if table not in allowed:
         raise ValueError(f"table: unknown table {table!r}; allowed: {', '.join(sorted(allowed))}")
     with sqlite3.connect(path) as con:
