@@ -25,6 +25,10 @@ def test_recorded_frames(recorded):
     f = frames[-1]
     assert f.human_pos.shape == (30, 2) and f.robot_dir.shape == (3, 2)
     assert f.obstacle_centers.shape == (SCENARIO.n_obstacles, 2)
+    h = SCENARIO.obstacle.side / 2
+    assert len(f.obstacles) == SCENARIO.n_obstacles
+    for c, p in zip(f.obstacle_centers, f.obstacles):  # the squares, counter-clockwise
+        np.testing.assert_allclose(p, c + h * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]))
     np.testing.assert_allclose(np.linalg.norm(f.robot_dir, axis=-1), 1.0)
     assert len(f.nav_points) > 0 and f.rho.shape == (SCENARIO.grid, SCENARIO.grid)
     assert scene.fps == pytest.approx(1 / (SCENARIO.dt * EVERY))
@@ -68,6 +72,10 @@ def test_plot_functions_take_axes_and_return_them(recorded):
     img = ax2.images[0].get_array()
     np.testing.assert_array_equal(img, frames[0].rho.T)  # first grid index is x
     assert len(ax1.collections) >= 4  # humans, their arrows, robots, their arrows, (F)
+    for ax in (ax1, ax2):
+        drawn = [p for p in ax.patches if p.get_gid() == "moving-obstacle"]
+        assert len(drawn) == SCENARIO.n_obstacles
+        np.testing.assert_allclose(drawn[0].get_xy()[:4], frames[0].obstacles[0])
 
 
 def test_mp4_needs_ffmpeg(recorded, tmp_path, monkeypatch):

@@ -1,9 +1,9 @@
 """Animations of one run: the crowd beside its density estimate ρ.
 
 Left panel: humans with their velocity arrows, robots with their arrows [cos θ_i, sin θ_i] and the
-navigation force F they make on the grid (eq:navigation force), the obstacle squares, the safe
-area(s) ‖x − μ‖ < evac_radius. Right panel: the kernel density estimate ρ (eq:KDE) with ρ*'s
-contours (SPEC §7).
+navigation force F they make on the grid (eq:navigation force), the moving obstacles (polygons),
+the safe area(s) ‖x − μ‖ < evac_radius. Right panel: the kernel density estimate ρ (eq:KDE) with
+ρ*'s contours (SPEC §7).
 
 On a plan (``scenario.geometry``) both panels are drawn in the plan's units: positions go through
 :meth:`~taichi_evac.geometry.Layout.to_plan`, the walls are a thick dark outline, the plan's own
@@ -31,7 +31,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .trajectory import TrajectoryWriter, frame_rate, run_with_writers
+from .trajectory import TrajectoryWriter, frame_rate, obstacle_polygons, run_with_writers
 
 ANIMATION_SUFFIXES = (".gif", ".mp4")
 DEFAULT_FIGSIZE = (10.0, 4.5)  # inches; at DEFAULT_DPI an 800 × 360 px frame (even, for H.264)
@@ -51,7 +51,8 @@ class Frame:
     rho: np.ndarray  # (G, G) ρ at cell centres, [i, k] with the first index x; NaN off the walkable cells
     nav_points: np.ndarray  # (K, 2) cell centres where F ≠ 0
     nav_force: np.ndarray  # (K, 2) F at those cells (the model's force, drawn to the scene's scale)
-    obstacle_centers: np.ndarray  # (L, 2) the real obstacles only (L = 0 for setup "none")
+    obstacle_centers: np.ndarray  # (L, 2) the moving obstacles' reference points (L = 0: none)
+    obstacles: tuple  # ((K_l, 2), ...) the moving obstacles' polygons, counter-clockwise
     evacuated: float  # fraction of humans within evac_radius of a safe location
 
 
@@ -62,7 +63,7 @@ class Scene:
 
     safe_locations: np.ndarray  # (S, 2)
     evac_radius: float
-    obstacle_side: float
+    obstacle_shapes: tuple  # ((K_l, 2), ...) each moving obstacle about its reference point
     grid: int
     rho_star: np.ndarray  # (G, G), NaN off the walkable cells
     rho_max: float  # colour scale of ρ: the largest ρ over the frames
@@ -92,6 +93,8 @@ def frame_from_snapshot(snap: dict, run: int, scenario) -> Frame:
     keep = np.hypot(nav[:, 0], nav[:, 1]) > 0
     d2 = ((pos[:, None, :] - lay.safe[None, :, :]) ** 2).sum(-1)
     L = scenario.n_obstacles
+    centers = lay.to_plan(np.array(snap["obs_center"][run, :L], dtype=np.float64).reshape(L, 2))
+    shapes = [np.asarray(v, np.float64) * lay.unit for v in geometry.obstacle_shapes(scenario)]
     rho = np.array(snap["rho"][run], dtype=np.float64)
     rho[lay.mask == 0] = np.nan
     return Frame(
@@ -102,8 +105,8 @@ def frame_from_snapshot(snap: dict, run: int, scenario) -> Frame:
         robot_dir=np.stack([np.cos(theta), np.sin(theta)], axis=-1),
         rho=rho,
         nav_points=lay.to_plan(cells[keep]), nav_force=nav[keep],
-        obstacle_centers=lay.to_plan(
-            np.array(snap["obs_center"][run, :L], dtype=np.float64).reshape(L, 2)),
+        obstacle_centers=centers,
+        obstacles=tuple(obstacle_polygons(centers, shapes)),
         evacuated=float((d2 < scenario.evac_radius ** 2).any(-1).mean()),
     )
 
@@ -129,7 +132,8 @@ def scene_for(scenario, frames: Sequence[Frame], every_nth_frame: int = 1, title
     return Scene(
         safe_locations=lay.to_plan(lay.safe).reshape(-1, 2),
         evac_radius=float(scenario.evac_radius) * u,
-        obstacle_side=float(scenario.obstacle.side) * u,
+        obstacle_shapes=tuple(np.asarray(v, dtype=np.float64) * u
+                              for v in geometry.obstacle_shapes(scenario)),
         grid=G, rho_star=rho_star, rho_max=rho_max, speed_max=speed,
         nav_max=nav, fps=frame_rate(scenario.dt, every_nth_frame), title=title,
         is_plan=bool(scenario.geometry.is_plan), unit=u, rings=rings,
@@ -219,10 +223,9 @@ def _draw_domain(ax, frame: Frame, scene: Scene, edge: str) -> None:
         ax.set_ylim(0, 1)
         ax.add_patch(Rectangle((0, 0), 1, 1, fill=False, edgecolor="black", linewidth=1.0))
     ax.set_aspect("equal")
-    h = scene.obstacle_side / 2
-    for cx, cy in frame.obstacle_centers:
-        ax.add_patch(Rectangle((cx - h, cy - h), scene.obstacle_side, scene.obstacle_side,
-                               facecolor="0.35", edgecolor=edge, linewidth=0.8))
+    for poly in frame.obstacles:
+        ax.add_patch(Polygon(poly, closed=True, facecolor="0.35", edgecolor=edge, linewidth=0.8,
+                             gid="moving-obstacle"))
     for mx, my in scene.safe_locations:
         ax.add_patch(Circle((mx, my), scene.evac_radius, fill=False, edgecolor="tab:green",
                             linestyle="--", linewidth=1.2))
