@@ -49,7 +49,14 @@ def test_plan_view_is_in_metres(l_view):
     assert view.safe_locations == [(15.0, 5.0)] and view.evac_radius == pytest.approx(3.0)
     d = view.drawn
     np.testing.assert_allclose(d["human_pos"], 20.0 * arrays["human_pos"].astype(float))
-    assert d["human_pos"].max() > 1 and d["obstacle_side"] == pytest.approx(20 * 0.05)
+    assert d["human_pos"].max() > 1
+    square = 20 * 0.05 / 2 * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])  # side 1 m
+    L = L_SCENARIO.n_obstacles
+    assert len(d["obstacles"]) == len(d["t"]) and all(len(o) == L for o in d["obstacles"])
+    for j in range(len(d["t"])):
+        for l in range(L):
+            np.testing.assert_allclose(d["obstacles"][j][l], d["obs_center"][j, l] + square,
+                                       rtol=1e-12)
     off = ~plan.mask
     assert off.any() and np.isnan(d["rho"][:, off]).all() and np.isfinite(d["rho"][:, ~off]).all()
     assert np.isnan(d["rho_star"][off]).all()
@@ -65,7 +72,11 @@ def test_snapshot_figure_draws_the_plan(l_view):
         y0, y1 = ax.get_ylim()
         assert x0 < 0 < 20 < x1 and x1 - x0 < 21 and y0 < 0 < 20 < y1 and y1 - y0 < 21
         assert ax.get_aspect() == 1.0
-        polys = [p for p in ax.patches if isinstance(p, Polygon)]
+        moving = [p for p in ax.patches if p.get_gid() == figures.MOVING_OBSTACLE_GID]
+        polys = [p for p in ax.patches if isinstance(p, Polygon) and p not in moving]
+        if ax is agents:  # the moving squares at that instant
+            assert len(moving) == L_SCENARIO.n_obstacles
+            np.testing.assert_allclose(moving[0].get_xy()[:4], view.drawn["obstacles"][0][0])
         walls = [p for p in polys if not p.get_fill()]
         assert len(walls) == 1 and walls[0].get_linewidth() >= 2
         np.testing.assert_allclose(walls[0].get_xy()[:6], view.plan.rings[0])
@@ -79,11 +90,16 @@ def test_snapshot_figure_draws_the_plan(l_view):
 
 def test_unit_square_snapshot_keeps_its_look():
     """A snapshot without plan arrays (or of the unit square) is drawn as before: limits 0..1,
-    ticks 0, 0.5, 1, no wall outline, the grid over (0, 1, 0, 1)."""
+    ticks 0, 0.5, 1, no wall outline, the grid over (0, 1, 0, 1). One stored before the obstacles'
+    shapes (with ``obstacle_side``, model units) draws the same squares."""
     s = Scenario(humans=20, robots=2, T=0.2, setup="static")
     res = simulate(s, runs=1, snapshot_times=[0, 0.2])
     arrays = representative_snapshot(res, 0)
+    assert arrays["plan_obstacle_shapes"].shape == (s.n_obstacles, 4, 2)
+    assert arrays["plan_obstacle_sizes"].tolist() == [4] * s.n_obstacles
     old = {k: v for k, v in arrays.items() if not k.startswith("plan_")}
+    old["obstacle_side"] = np.asarray(s.obstacle.side)
+    squares = []
     for a in (arrays, old):
         plan = analysis.plan_view(a)
         assert not plan.is_plan and plan.extent == (0.0, 1.0, 0.0, 1.0) and plan.mask.all()
@@ -94,9 +110,13 @@ def test_unit_square_snapshot_keeps_its_look():
         fig = figures.snapshot_figure(view)
         ax = fig.axes[0]
         assert ax.get_xlim() == (0.0, 1.0) and list(ax.get_xticks()) == [0, 0.5, 1]
-        assert not [p for p in ax.patches if isinstance(p, Polygon)]
+        moving = [p for p in ax.patches if p.get_gid() == figures.MOVING_OBSTACLE_GID]
+        assert not [p for p in ax.patches if isinstance(p, Polygon) and p not in moving]
+        assert len(moving) == s.n_obstacles
+        squares.append(np.array([p.get_xy() for p in moving]))
         assert tuple(fig.axes[3].images[0].get_extent()) == (0.0, 1.0, 0.0, 1.0)
         assert fig.get_size_inches()[1] == pytest.approx(8.6)
+    np.testing.assert_allclose(squares[0], squares[1], rtol=1e-12)
 
 
 def test_animation_frames_and_panels_on_the_plan():

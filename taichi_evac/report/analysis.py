@@ -375,8 +375,22 @@ class SnapshotView:
     scales: dict = field(default_factory=dict)  # its colour and arrow scales
 
 
+def obstacle_shapes(arrays: dict, L: int, unit: float) -> list:
+    """The L moving obstacles' shapes [(K_l, 2)] of a stored snapshot, plan units, about their
+    reference points: ``plan_obstacle_shapes`` (see
+    :func:`taichi_evac.study.results.plan_arrays`); a snapshot stored before them holds squares of
+    ``obstacle_side`` (model units) about their centres."""
+    if "plan_obstacle_shapes" in arrays:
+        padded = np.asarray(arrays["plan_obstacle_shapes"], float)
+        sizes = np.asarray(arrays["plan_obstacle_sizes"], int)
+        return [padded[l, :sizes[l]] for l in range(L)]
+    h = 0.5 * float(arrays["obstacle_side"]) * unit
+    return [np.array([[-h, -h], [h, -h], [h, h], [-h, h]])] * L
+
+
 def snapshot_drawing(arrays: dict, plan: PlanView) -> tuple:
-    """(drawn, scales) of a stored snapshot: positions, velocities and the squares in plan units,
+    """(drawn, scales) of a stored snapshot: positions, velocities and the moving obstacles'
+    polygons (``obstacles``: per instant, per obstacle, (K_l, 2)) in plan units,
     ρ, ρ* and u NaN off the walkable cells; the arrow scales (plan units of arrow per unit of the
     quantity: the largest arrow of a figure is 6% of a model unit, F's 5%) and ρ's colour scale."""
     u_len = plan.unit
@@ -392,13 +406,15 @@ def snapshot_drawing(arrays: dict, plan: PlanView) -> tuple:
     rho_star[off] = np.nan
     nav = np.asarray(arrays["nav_force"], float)
     L = int(arrays["n_obstacles"])
+    centers = plan.to_plan(np.asarray(arrays["obs_center"], float)[:, :L])  # (S, L, 2)
+    shapes = obstacle_shapes(arrays, L, u_len)
     drawn = {
         "t": t, "human_pos": plan.to_plan(arrays["human_pos"]), "human_vel": vel,
         "robot_pos": plan.to_plan(arrays["robot_pos"]),
         "robot_theta": np.asarray(arrays["robot_theta"], float),
         "nav_force": nav, "u": u, "rho": rho, "rho_star": rho_star,
-        "obs_center": plan.to_plan(np.asarray(arrays["obs_center"], float)[:, :L]),
-        "n_obstacles": L, "obstacle_side": float(arrays["obstacle_side"]) * u_len,
+        "obs_center": centers, "n_obstacles": L,
+        "obstacles": [[centers[j, l] + shapes[l] for l in range(L)] for j in range(S)],
     }
     speed = np.hypot(vel[..., 0], vel[..., 1])
     vmax_speed = float(speed.max()) if speed.size and speed.max() > 0 else 1.0

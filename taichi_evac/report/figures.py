@@ -20,7 +20,7 @@ from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Patch, Rectangle
+from matplotlib.patches import Circle, Patch, Polygon
 
 GROUP_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
                 "#7f7f7f", "#bcbd22", "#17becf")
@@ -31,6 +31,7 @@ FIELD_COLOR = "#edae49"
 SAFE_COLOR = "#2a9d55"
 VELOCITY_COLOR = "#1f3b73"
 OBSTACLE_COLOR = "#444444"
+MOVING_OBSTACLE_GID = "moving-obstacle"  # the gid of each moving obstacle's patch
 RATE_CMAP = "viridis"
 DENSITY_CMAP = "magma"
 
@@ -292,14 +293,15 @@ def controllers_figure(panels: Sequence, level: float = 0.95, per_row: int = 32)
 
 # -- snapshots -----------------------------------------------------------------------------------
 def plot_agents(ax: Axes, human_pos: np.ndarray, human_vel: np.ndarray, robot_pos: np.ndarray,
-                robot_theta: np.ndarray, nav_force: np.ndarray, obs_center: np.ndarray,
-                n_obstacles: int, obstacle_side: float, safe_locations: Sequence, evac_radius: float,
-                velocity_scale: float = 1.0, force_scale: float = 1.0, title: Optional[str] = None,
+                robot_theta: np.ndarray, nav_force: np.ndarray, obstacles: Sequence,
+                safe_locations: Sequence, evac_radius: float, velocity_scale: float = 1.0,
+                force_scale: float = 1.0, title: Optional[str] = None,
                 plan=None, robot_arrow: float = 0.06) -> Axes:
-    """Humans with velocity arrows, robots with their arrows and navigation force field, obstacles
-    and the safe area(s), and the plan's walls and holes (``plan``: a ``PlanView``; None: the unit
-    square). ``*_scale``: data units of arrow length per unit of the quantity; ``robot_arrow``: the
-    robots' arrow length, data units. Every length is in the plan's units."""
+    """Humans with velocity arrows, robots with their arrows and navigation force field, the moving
+    obstacles (``obstacles``: their polygons, each (K, 2)), the safe area(s), and the plan's walls
+    and holes (``plan``: a ``PlanView``; None: the unit square). ``*_scale``: data units of arrow
+    length per unit of the quantity; ``robot_arrow``: the robots' arrow length, data units. Every
+    length is in the plan's units."""
     for mu in safe_locations:
         ax.add_patch(Circle(mu, evac_radius, facecolor=SAFE_COLOR, alpha=0.12, edgecolor=SAFE_COLOR,
                             linestyle="--", linewidth=1.0, zorder=0))
@@ -314,10 +316,9 @@ def plot_agents(ax: Axes, human_pos: np.ndarray, human_vel: np.ndarray, robot_po
         ax.quiver(X[show], Y[show], nav_force[..., 0][show], nav_force[..., 1][show], color=FIELD_COLOR,
                   angles="xy", scale_units="xy", scale=1.0 / force_scale, width=0.004, alpha=0.85,
                   zorder=1)
-    for l in range(int(n_obstacles)):
-        cx, cy = obs_center[l]
-        ax.add_patch(Rectangle((cx - obstacle_side / 2, cy - obstacle_side / 2), obstacle_side,
-                               obstacle_side, facecolor=OBSTACLE_COLOR, edgecolor="black", zorder=2))
+    for poly in obstacles:
+        ax.add_patch(Polygon(poly, closed=True, facecolor=OBSTACLE_COLOR, edgecolor="black",
+                             zorder=2, gid=MOVING_OBSTACLE_GID))
     ax.quiver(human_pos[:, 0], human_pos[:, 1], human_vel[:, 0], human_vel[:, 1], color=HUMAN_COLOR,
               angles="xy", scale_units="xy", scale=1.0 / velocity_scale, width=0.003, alpha=0.7, zorder=3)
     ax.scatter(human_pos[:, 0], human_pos[:, 1], s=5, color=HUMAN_COLOR, zorder=4, linewidths=0)
@@ -380,9 +381,9 @@ def snapshot_figure(view) -> Figure:
     im = None
     for j in range(S):
         plot_agents(axes[0][j], a["human_pos"][j], a["human_vel"][j], a["robot_pos"][j],
-                    a["robot_theta"][j], a["nav_force"][j], a["obs_center"][j],
-                    int(a["n_obstacles"]), float(a["obstacle_side"]), view.safe_locations,
-                    view.evac_radius, velocity_scale=sc["velocity"], force_scale=sc["force"],
+                    a["robot_theta"][j], a["nav_force"][j], a["obstacles"][j],
+                    view.safe_locations, view.evac_radius, velocity_scale=sc["velocity"],
+                    force_scale=sc["force"],
                     title=f"t = {t[j]:g}", plan=plan, robot_arrow=sc["robot_arrow"])
         im = plot_density(axes[1][j], a["rho"][j], vmax=sc["rho_max"], title=f"ρ, t = {t[j]:g}",
                           plan=plan)

@@ -141,7 +141,6 @@ def representative_snapshot(res: Any, position: int) -> dict:
     out["l2_error"] = np.asarray(res.l2_error)[position]
     out["times"] = np.asarray(res.times)
     out["n_obstacles"] = np.asarray(int(res.n_obstacles))
-    out["obstacle_side"] = np.asarray(float(res.obstacle_side))
     out.update(plan_arrays(res.scenario))
     return out
 
@@ -156,11 +155,22 @@ def plan_arrays(scenario: Scenario) -> dict:
       plan_ring_sizes (R,)     the number of points of each ring
       plan_safe (S, 2)         the safe locations, plan units
       plan_mask (G, G)         1 on walkable grid cells, else 0
+      plan_obstacle_shapes (L, P, 2)   the L moving obstacles' polygons (the plan's, then the
+                               setup's squares), plan units, about each one's reference point (the
+                               snapshot's ``obs_center``): obstacle l at a snapshot is
+                               ``to_plan(obs_center[l]) + plan_obstacle_shapes[l, :K_l]``;
+                               counter-clockwise, padded with NaN to P = max K_l
+      plan_obstacle_sizes (L,) K_l, the number of vertices of each
     """
     from .. import geometry
 
     lay = geometry.layout(scenario)
     rings = [lay.to_plan(r) for r in lay.rings]
+    shapes = [np.asarray(v, np.float64) * lay.unit for v in geometry.obstacle_shapes(scenario)]
+    sizes = [len(v) for v in shapes]
+    padded = np.full((len(shapes), max(sizes, default=0), 2), np.nan)
+    for l, v in enumerate(shapes):
+        padded[l, :len(v)] = v
     return {
         "plan_is_plan": np.asarray(bool(scenario.geometry.is_plan)),
         "plan_origin": np.asarray(lay.origin, dtype=np.float64),
@@ -169,6 +179,8 @@ def plan_arrays(scenario: Scenario) -> dict:
         "plan_ring_sizes": np.asarray([len(r) for r in rings], dtype=np.int64),
         "plan_safe": lay.to_plan(lay.safe),
         "plan_mask": np.asarray(lay.mask, dtype=np.uint8),
+        "plan_obstacle_shapes": padded,
+        "plan_obstacle_sizes": np.asarray(sizes, dtype=np.int64),
     }
 
 
