@@ -6,8 +6,10 @@
 * :class:`ModelArrays` (constant over a run: the plan's tables, the target density, the moving obstacles'
   layout, the parameter rows), :class:`StateArrays` (what the step advances: positions,
   velocities, arrows, ŵ) and :class:`ControlArrays` (what a controller writes: arrow rates, the
-  robots' force command and coverage weight). Their fields are the arrays; ``SHAPES`` gives each
-  one's shape in the batch's dimensions (:class:`Dims`).
+  robots' force command and coverage weight), :class:`OutputArrays` (what the step writes for
+  the host: accelerations, ρ and u, the obstacles at t and t + dt, diagnostics and counters) and
+  :class:`ScratchArrays` (the kernels' own scratch). Their fields are the arrays; ``SHAPES``
+  gives each one's shape in the batch's dimensions (:class:`Dims`).
 
 Shapes use B runs, N humans (Np padded, kernels/fields.py), n robots, L moving obstacle slots of P edges, G grid
 cells a side, M RBF neurons, E plan edges, S safe locations.
@@ -169,6 +171,7 @@ class ModelArrays(_Arrays):
     safe: object  # safe locations
     rho_star_flat: object  # each run's ρ*, flat
     grad_rho_star: object  # each run's ∇ρ*
+    gradU_tab: object  # ∇U at the grid's cell offsets [S-17] (the direct ∇U∗ρ)
     obs_center0: object  # the moving obstacles' path centres (state.py)
     obs_motion: object  # their motion laws and sizes (MOTION)
     obs_edges: object  # their edges about their reference points
@@ -181,6 +184,7 @@ class ModelArrays(_Arrays):
 
     SHAPES = {"walls": "E, 8", "cell_mask": "G*G", "route": "G, G, 4", "safe": "S, 2",
               "rho_star_flat": "B*G*G", "grad_rho_star": "B, G, G, 2",
+              "gradU_tab": "2*G-1, 2*G-1, 2",
               "obs_center0": "B, L, 2", "obs_motion": "B, L, 8", "obs_edges": "B, L, P, 8",
               **{r.name: f"B, {len(r)}" for r in BATCH_ROWS}}
 
@@ -209,3 +213,51 @@ class ControlArrays(_Arrays):
     robot_cover: object  # the weight c_i of the coverage repulsion (1: the paper's)
 
     SHAPES = {"robot_eta": "B, n", "robot_cmd": "B, n, 2", "robot_cover": "B, n"}
+
+
+@dataclass
+class OutputArrays(_Arrays):
+    """What the step writes for the host and the controllers to read (simulation.Simulator)."""
+
+    human_acc: object  # the humans' accelerations at t
+    robot_acc: object  # the robots' accelerations at t
+    rho: object  # ρ on the grid (eq:KDE)
+    u: object  # u on the grid
+    obs_center: object  # the moving obstacles' reference points at t
+    obs_next: object  # ... and at t + dt
+    l2: object  # ‖ρ̃‖ at each iteration (SPEC §10)
+    eta_max_raw: object  # the largest |η| before the clip [S-21], so far
+    speed_peak: object  # the largest human speed, so far
+    ke_sum: object  # Σ over moves of the humans' mean ½|v|²
+    human_events: object  # moves stopped at a moving obstacle, per human
+    robot_events: object
+    human_violations: object  # points found outside the walkable area or in an obstacle
+    robot_violations: object
+
+    SHAPES = {"human_acc": "B, N, 2", "robot_acc": "B, n, 2", "rho": "B, G, G",
+              "u": "B, G, G, 2", "obs_center": "B, L, 2", "obs_next": "B, L, 2",
+              "l2": "B, K+1", "eta_max_raw": "B", "speed_peak": "B", "ke_sum": "B",
+              "human_events": "B, N", "robot_events": "B, n", "human_violations": "B, N",
+              "robot_violations": "B, n"}
+    INT = ("human_events", "robot_events", "human_violations", "robot_violations")
+
+
+@dataclass
+class ScratchArrays(_Arrays):
+    """The kernels' own scratch: structure-of-arrays copies and KDE weight rows, flat rows of
+    N_pad per run (kernels/fields.py, soa_row), and the robots' arrows."""
+
+    human_x: object
+    human_y: object
+    human_vx: object
+    human_vy: object
+    pair_x: object  # Σ_k -∇U, x-component
+    pair_y: object
+    kde_wx: object  # the KDE's separable weight rows
+    kde_wy: object
+    robot_e: object  # [cos θ, sin θ]
+
+    SHAPES = {"human_x": "B*Np", "human_y": "B*Np", "human_vx": "B*Np", "human_vy": "B*Np",
+              "pair_x": "B*Np", "pair_y": "B*Np", "kde_wx": "B*G*Np", "kde_wy": "B*G*Np",
+              "robot_e": "B, n, 2"}
+

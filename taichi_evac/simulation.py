@@ -25,35 +25,24 @@ from .kernels import humans as khumans
 from .kernels import integrate as kintegrate
 from .kernels import obstacles as kobstacles
 from .kernels import robots as krobots
-from .model import BATCH_ROWS, ControlArrays, Dims, ModelArrays, StateArrays
+from .model import (BATCH_ROWS, ControlArrays, Dims, ModelArrays, OutputArrays, ScratchArrays,
+                    StateArrays)
 from .params import Scenario, batch_key
 from .state import State, edge_slots, initial_state
 
 
 class Workspace:
     """Every array a batch needs, allocated once, in typed parts (:mod:`taichi_evac.model`):
-    ``model`` (the plan's tables, each run's ρ*, squares and parameter rows), ``state`` (what the
-    step advances), ``control`` (what the controller writes); the rest is the kernels' outputs
-    and scratch. Every array is also reachable by its name (``ws.human_pos`` is
+    ``model`` (the plan's tables, each run's ρ*, moving obstacles and parameter rows), ``state``
+    (what the step advances), ``control`` (what the controller writes), ``outputs`` (what the
+    step writes for the host) and ``scratch`` (the kernels' own). Every array is also reachable by its name (``ws.human_pos`` is
     ``ws.state.human_pos``, the same object), which is how the launchers pass them to the
     kernels; :meth:`alloc` and :meth:`put` keep the two the same. On the CPU
     these are NumPy arrays that the kernels read and write in place (no copies); on a GPU they
     are ``ti.ndarray`` s."""
 
-    #: the kernels' outputs and scratch: name -> shape (model.Dims' names), int32 when marked
-    SCRATCH = {
-        "human_acc": "B, N, 2", "robot_acc": "B, n, 2",
-        # structure-of-arrays copies and KDE weight rows (kernels/humans.py, fields.py): flat
-        # rows of N_pad per run (fields.soa_row)
-        "human_x": "B*Np", "human_y": "B*Np", "human_vx": "B*Np", "human_vy": "B*Np",
-        "pair_x": "B*Np", "pair_y": "B*Np", "kde_wx": "B*G*Np", "kde_wy": "B*G*Np",
-        "robot_e": "B, n, 2", "speed_peak": "B", "ke_sum": "B",
-        "obs_center": "B, L, 2", "obs_next": "B, L, 2",  # moving obstacles at t and t + dt
-        "eta_max_raw": "B", "rho": "B, G, G", "u": "B, G, G, 2", "l2": "B, K+1",
-        "human_events": "B, N", "robot_events": "B, n",
-        "human_violations": "B, N", "robot_violations": "B, n",
-    }
-    SCRATCH_INT = ("human_events", "robot_events", "human_violations", "robot_violations")
+    PARTS = {"model": ModelArrays, "state": StateArrays, "control": ControlArrays,
+             "outputs": OutputArrays, "scratch": ScratchArrays}
 
     def __init__(self, scenario: Scenario, batch: int,
                  run_scenarios: Optional[Sequence[Scenario]] = None):
@@ -69,16 +58,13 @@ class Workspace:
                                 P=edge_slots(scenario), G=scenario.grid,
                                 M=scenario.gains.rbf_lattice ** 2, E=len(lay.walls),
                                 S=len(lay.safe), K=scenario.steps)
-        self.model = ModelArrays(**dict.fromkeys(ModelArrays.names()))
-        self.state = StateArrays(**dict.fromkeys(StateArrays.names()))
-        self.control = ControlArrays(**dict.fromkeys(ControlArrays.names()))
-        for part in (StateArrays, ControlArrays):
-            for name, spec in part.SHAPES.items():
-                self.alloc(name, dims.shape(spec))
+        for part, cls in self.PARTS.items():
+            setattr(self, part, cls(**dict.fromkeys(cls.names())))
+        for cls in (StateArrays, ControlArrays, OutputArrays, ScratchArrays):
+            for name, spec in cls.SHAPES.items():
+                self.alloc(name, dims.shape(spec), int_=name in cls.INT)
         for name in ("obs_center0", "obs_motion", "obs_edges"):
             self.alloc(name, dims.shape(ModelArrays.SHAPES[name]))
-        for name, spec in self.SCRATCH.items():
-            self.alloc(name, dims.shape(spec), int_=name in self.SCRATCH_INT)
         # ρ* (B, G, G) and ∇ρ* (B, G, G, 2), one table per run (estimator.target_sigma is per run);
         # the kernels read ρ* flat (the KDE kernel's ‖ρ - ρ*‖); the host keeps rho_star_np for
         # results and reports
@@ -97,7 +83,7 @@ class Workspace:
             self.put(rows.name, rows.table(run_scenarios))
 
     def _part(self, name: str):
-        for part in ("model", "state", "control"):
+        for part in self.PARTS:
             obj = self.__dict__.get(part)
             if obj is not None and name in obj.__dataclass_fields__:
                 return obj

@@ -4,20 +4,30 @@ import numpy as np
 
 from taichi_evac import ControllerGains, Scenario, Simulator
 from taichi_evac.model import (BATCH_ROWS, GAINS, HERD, HUMAN, ControlArrays, ModelArrays,
-                               StateArrays)
+                               OutputArrays, ScratchArrays, StateArrays)
 
 
 def test_parts_have_their_shapes():
     s = Scenario(humans=70, robots=5, setup="dynamic", grid=20, T=1.0, controller="herd")
     sim = Simulator(s, runs=3, seed=0)
     ws = sim.ws
-    for part, cls in ((ws.model, ModelArrays), (ws.state, StateArrays),
-                      (ws.control, ControlArrays)):
+    parts = ((ws.model, ModelArrays), (ws.state, StateArrays), (ws.control, ControlArrays),
+             (ws.outputs, OutputArrays), (ws.scratch, ScratchArrays))
+    for part, cls in parts:
+        assert set(cls.SHAPES) == set(cls.names()), cls.__name__
         for name, spec in cls.SHAPES.items():
             arr = getattr(part, name)
             assert tuple(arr.shape) == ws.dims.shape(spec), name
+            assert arr.dtype == (np.int32 if name in cls.INT else ws.dtype), name
             assert getattr(ws, name) is arr  # the launchers' access by name
     assert ws.dims.shape("B*Np") == (3 * 96,)
+    # every array of the workspace lives in one typed part (the host keeps its ρ* too; a
+    # controller adds its own arrays when it is set up)
+    from taichi_evac.simulation import Workspace
+
+    bare = Workspace(s, 2)
+    arrays = {k for k, v in vars(bare).items() if isinstance(v, np.ndarray)}
+    assert {k for k in arrays if bare._part(k) is None} == {"rho_star_np"}
 
 
 def test_rows_name_their_columns():
