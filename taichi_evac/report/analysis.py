@@ -498,7 +498,7 @@ def _plan_chance(sc: dict) -> float:
 
 def violations(study: Study) -> dict:
     """The runs' wall/obstacle violations (agent, step pairs the simulator found outside the
-    walkable area or in a square; expected 0): the total, the runs and cells with any, and how many
+    walkable area or in a moving obstacle; expected 0): the total, the runs and cells with any, and how many
     runs did not record the count (results from before the count existed)."""
     runs = study.runs
     col = (pd.to_numeric(runs["violations"], errors="coerce") if "violations" in runs.columns

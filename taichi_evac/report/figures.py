@@ -401,9 +401,9 @@ def snapshot_figure(view) -> Figure:
         Patch(facecolor=SAFE_COLOR, alpha=0.3, edgecolor=SAFE_COLOR, linestyle="--", label="safe area"),
     ]
     if plan.is_plan:
-        handles[3] = Patch(facecolor=OBSTACLE_COLOR, label="squares (setup)")
+        handles[3] = Patch(facecolor=OBSTACLE_COLOR, label="moving obstacles")
         handles += [Line2D([], [], color=WALL_COLOR, linewidth=2.2, label="walls"),
-                    Patch(facecolor=HOLE_COLOR, edgecolor=WALL_COLOR, label="plan obstacles")]
+                    Patch(facecolor=HOLE_COLOR, edgecolor=WALL_COLOR, label="static obstacles")]
     legend.legend(handles=handles, loc="center", fontsize=8, frameon=False)
     fig.colorbar(im, ax=axes[1][S - 1], shrink=0.8, label="ρ").ax.tick_params(labelsize=7)
     im_star = plot_density(axes[1][S], a["rho_star"], title="target ρ*", plan=plan)
