@@ -95,9 +95,10 @@ OBSTACLE = Rows("obs_par", {
     "substeps": lambda s: s.obstacle.contact_substeps,
 })
 #: the columns of a moving obstacle's row (state.obs_motion): its reference point is at
-#: c(t) = c0 + u sin(ω t + φ) + w cos(ω t + φ); ``radius`` bounds the distance of its vertices
-#: from that point, ``edges`` is how many rows of its edge table are used (a whole number)
-MOTION = namedtuple("obs_motion_columns", "ux uy wx wy omega phase radius edges")(*range(8))
+#: c(t) = c0 + u sin(ω t + φ) + w cos(ω t + φ); ``edges`` is how many rows of its edge table are
+#: used (a whole number); (x0, y0)-(x1, y1) is a box about that point that holds the polygon
+MOTION = namedtuple("obs_motion_columns",
+                    "ux uy wx wy omega phase edges x0 y0 x1 y1")(*range(11))
 #: the paper's direction controller (eq:ud ... eq:direction controller, [S-20], [S-21])
 GAINS = Rows("ctrl_gains", {
     name: (lambda s, name=name: getattr(s.gains, name))
@@ -185,7 +186,7 @@ class ModelArrays(_Arrays):
     SHAPES = {"walls": "E, 8", "cell_mask": "G*G", "route": "G, G, 4", "safe": "S, 2",
               "rho_star_flat": "B*G*G", "grad_rho_star": "B, G, G, 2",
               "gradU_tab": "2*G-1, 2*G-1, 2",
-              "obs_center0": "B, L, 2", "obs_motion": "B, L, 8", "obs_edges": "B, L, P, 8",
+              "obs_center0": "B, L, 2", "obs_motion": "B, L, 11", "obs_edges": "B, L, P, 8",
               **{r.name: f"B, {len(r)}" for r in BATCH_ROWS}}
 
 

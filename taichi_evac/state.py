@@ -8,9 +8,9 @@ Shapes (B runs, N humans, n robots, L obstacle slots, G grid cells a side, M RBF
     robot_vel    (B, n, 2)   velocities ṙ_i
     robot_theta  (B, n)      arrow directions θ_i in [0, 2π)
     obs_center0  (B, L, 2)   moving obstacles: the centre of each one's path
-    obs_motion   (B, L, 8)   its motion law and size (model.MOTION): the obstacle's reference
+    obs_motion   (B, L, 11)  its motion law and box (model.MOTION): the obstacle's reference
                              point is at c(t) = c0 + u sin(ωt + φ) + w cos(ωt + φ)
-    obs_edges    (B, L, P, 8) its edges about that point (x0, y0, x1, y1, 0, nx, ny, c), n the
+    obs_edges    (B, L, P, 8) its edges about that point (x0, y0, x1, y1, 1/|e|², nx, ny, c), n the
                              outward unit normal and n·x = c the edge's line, as for the walls
     w_hat        (B, 2, M)   adaptive weights ŵ, x-component then y-component (eq:ANN)
 
@@ -128,14 +128,16 @@ def sample_obstacles(rng: np.random.Generator, op: ObstacleParams, max_tries: in
 
 
 def edge_table(shape: np.ndarray) -> np.ndarray:
-    """(K, 8) the edges of a polygon (K, 2), counter-clockwise: x0, y0, x1, y1, 0, nx, ny, c with
-    n the outward unit normal (the walkable side) and n·x = c the edge's line."""
+    """(K, 8) the edges of a polygon (K, 2), counter-clockwise: x0, y0, x1, y1, 1/|e|², nx, ny, c
+    with e the edge's vector, n the outward unit normal (the walkable side) and n·x = c the edge's
+    line."""
     a = np.asarray(shape, float)
     b = np.roll(a, -1, axis=0)
     e = b - a
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
+    e2 = np.sum(e * e, axis=1)
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.sqrt(e2)[:, None]
     c = np.sum(n * a, axis=1)
-    return np.concatenate([a, b, np.zeros((len(a), 1)), n, c[:, None]], axis=1)
+    return np.concatenate([a, b, (1.0 / e2)[:, None], n, c[:, None]], axis=1)
 
 
 def edge_slots(s: Scenario) -> int:
@@ -144,7 +146,7 @@ def edge_slots(s: Scenario) -> int:
 
 
 def obstacle_tables(s: Scenario, centers: np.ndarray, dirs: np.ndarray, P: int) -> dict:
-    """A run's obs_center0 (L, 2), obs_motion (L, 8) and obs_edges (L, P, 8): the plan's moving
+    """A run's obs_center0 (L, 2), obs_motion (L, 11) and obs_edges (L, P, 8): the plan's moving
     obstacles, then the squares of centres `centers` and axes `dirs` (zeros when static)."""
     lay = layout(s)
     shapes = obstacle_shapes(s)
@@ -161,8 +163,10 @@ def obstacle_tables(s: Scenario, centers: np.ndarray, dirs: np.ndarray, P: int) 
             c0[l] = centers[l - m]
             motion[l, MOTION.ux:MOTION.uy + 1] = s.obstacle.amplitude * dirs[l - m]
             motion[l, MOTION.omega] = s.obstacle.omega
-        # the reject test's disc, a little larger than the polygon (rounding in float32)
-        motion[l, MOTION.radius] = np.linalg.norm(shape, axis=1).max() * (1 + 1e-5)
+        # the reject tests' box, a little larger than the polygon (rounding in float32)
+        lo, hi = shape.min(axis=0), shape.max(axis=0)
+        pad = 1e-5 * max(float(np.max(hi - lo)), 1e-12)
+        motion[l, MOTION.x0:MOTION.y1 + 1] = [*(lo - pad), *(hi + pad)]
         motion[l, MOTION.edges] = len(shape)
         edges[l, :len(shape)] = edge_table(shape)
     return dict(obs_center0=c0, obs_motion=motion, obs_edges=edges)

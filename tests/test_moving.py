@@ -59,7 +59,7 @@ def test_swept_areas_are_the_analytic_ones():
 
 
 def test_shapes_and_tables():
-    """The plan's obstacles first, then the setup's squares; each one's edge count and a disc
+    """The plan's obstacles first, then the setup's squares; each one's edge count and a box
     that holds it."""
     s = _plan(setup="dynamic", obstacle=ObstacleParams(count=3, side=0.03, robot_box=0.2))
     shapes = obstacle_shapes(s)
@@ -71,7 +71,10 @@ def test_shapes_and_tables():
     assert ws.obs_edges.shape == (2, 7, 6, 8)
     np.testing.assert_array_equal(ws.obs_motion[0, :, MOTION.edges], [3, 6, 6, 4, 4, 4, 4])
     for l, v in enumerate(shapes):
-        assert np.linalg.norm(v, axis=1).max() < ws.obs_motion[0, l, MOTION.radius]
+        lo = ws.obs_motion[0, l, [MOTION.x0, MOTION.y0]]
+        hi = ws.obs_motion[0, l, [MOTION.x1, MOTION.y1]]
+        assert (v > lo).all() and (v < hi).all()
+        np.testing.assert_allclose([lo, hi], [v.min(axis=0), v.max(axis=0)], atol=1e-5)
 
 
 def _around(ws, n, rng, count, spread):

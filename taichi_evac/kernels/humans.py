@@ -147,7 +147,7 @@ def _make_accel_kernel(one_exp: bool):
         robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
         robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
         obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2) the moving obstacles' path centres
-        obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8) their motion laws (model.MOTION)
+        obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 11) their motion laws (model.MOTION)
         obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8) their edges (kernels/obstacles.py)
         n_obs: int,  # moving obstacles whose G2 acts here (0 under contact = "stable")
         t: float,

@@ -16,8 +16,8 @@ import taichi as ti
 
 from .. import runtime as rt
 from .launch import kernel
-from ..model import HUMAN, MOTION, OBSTACLE
-from .obstacles import (edge_count, g2_from, inside_any_obstacle, nearest_on_obstacle,
+from ..model import HUMAN, OBSTACLE
+from .obstacles import (box_gap2, edge_count, g2_from, inside_any_obstacle, nearest_on_obstacle,
                         obstacle_at, obstacle_speed, stop_at_obstacles)
 from .robots import robot_accel_at
 from .walls import inside_walkable, stop_at_walls
@@ -88,7 +88,7 @@ def move_humans_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
     n_obs: int,
-    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8) model.MOTION: radius, edges read here
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 11) model.MOTION: box, edges read here
     obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8) their edges (kernels/obstacles.py)
     walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges (kernels/walls.py)
     dt: float,
@@ -117,7 +117,7 @@ def move_robots_kernel(
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t + dt
     n_obs: int,
-    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8) model.MOTION
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 11) model.MOTION
     obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8)
     robot_par: ti.types.ndarray(ndim=2),  # (B, 5) model.ROBOT
     robot_cmd: ti.types.ndarray(ndim=3),  # (B, n, 2) a controller's force command (0: none)
@@ -157,7 +157,7 @@ def integrate_humans_stable_kernel(
     vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
     acc: ti.types.ndarray(ndim=3),  # (B, N, 2) every force at t but G2
     obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2) the obstacles' path centres
-    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8) model.MOTION: their motion laws
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 11) model.MOTION: their motion laws
     obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8) their edges
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at t
     obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at t + dt
@@ -190,8 +190,7 @@ def integrate_humans_stable_kernel(
         for l in range(n_obs):
             q = p - vec2(obs_center[b, l, 0], obs_center[b, l, 1])
             r = g2_range + reach + dt * obstacle_speed(obs_motion, b, l)
-            R = obs_motion[b, l, MOTION.radius] + r
-            if q.dot(q) <= R * R:
+            if box_gap2(q, obs_motion, b, l) <= r * r:
                 s = nearest_on_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l))
                 if (q - s).norm() <= r:
                     m = substeps
@@ -200,8 +199,7 @@ def integrate_humans_stable_kernel(
             g = vec2(0.0, 0.0)
             for l in range(n_obs):
                 q = p - obstacle_at(obs_center0, obs_motion, t + k * h, b, l)
-                reach_l = obs_motion[b, l, MOTION.radius] + g2_range
-                if q.dot(q) <= reach_l * reach_l:
+                if box_gap2(q, obs_motion, b, l) <= g2_range * g2_range:
                     s = nearest_on_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l))
                     g += g2_from(q, s, g2_strength, g2_range, g2_floor)  # [S-7]
             v = v + h * (a0 + g)  # [S-13] per sub-step

@@ -3,18 +3,18 @@
 moves out of them (docs/model.md, "Moving obstacles").
 
 Obstacle l of run b is the polygon whose edges, about its reference point, are
-obs_edges[b, l, :K] (x0, y0, x1, y1, 0, nx, ny, c; n the outward unit normal, n·x = c the edge's
-line, K = obs_motion[b, l, MOTION.edges]); the point is at c(t) = c0 + u sin(ω t + φ) +
-w cos(ω t + φ). Every query works in the obstacle's frame (q = x - c(t)), where the polygon
-stands still; a disc of radius obs_motion[b, l, MOTION.radius] about the point holds it, so most
-queries end with one comparison.
+obs_edges[b, l, :K] (x0, y0, x1, y1, 1/|e|², nx, ny, c; e the edge's vector, n the outward unit
+normal, n·x = c the edge's line, K = obs_motion[b, l, MOTION.edges]); the point is at
+c(t) = c0 + u sin(ω t + φ) + w cos(ω t + φ). Every query works in the obstacle's frame
+(q = x - c(t)), where the polygon stands still; a box about the point holds it (the MOTION.x0 ...
+y1 columns: for a square, the square itself), so most queries end with a few comparisons.
 """
 import taichi as ti
 
 from .. import runtime as rt
 from ..model import MOTION
 from .launch import kernel
-from .walls import EDGE_SLACK, NO_HIT, nearest_on_segment, wall_eps
+from .walls import EDGE_SLACK, NO_HIT, wall_eps
 
 
 vec2 = ti.math.vec2
@@ -50,6 +50,21 @@ def edge_count(obs_motion: ti.template(), b, l):
 
 
 @ti.func
+def box(obs_motion: ti.template(), b, l):
+    """The corners (lo, hi) of the box that holds obstacle l, in its frame."""
+    return (vec2(obs_motion[b, l, MOTION.x0], obs_motion[b, l, MOTION.y0]),
+            vec2(obs_motion[b, l, MOTION.x1], obs_motion[b, l, MOTION.y1]))
+
+
+@ti.func
+def box_gap2(q, obs_motion: ti.template(), b, l):
+    """The squared distance from q (the obstacle's frame) to obstacle l's box."""
+    lo, hi = box(obs_motion, b, l)
+    g = q - ti.math.clamp(q, lo, hi)
+    return g.dot(g)
+
+
+@ti.func
 def ray_crosses(q, a, b):
     """Whether the ray from q to +x crosses the edge [a, b] (the crossing-number rule, without a
     division)."""
@@ -73,7 +88,8 @@ def nearest_on_obstacle(q, obs_edges: ti.template(), b, l, K):
     inside = False
     for e in range(K):
         a, c = obstacle_edge(obs_edges, b, l, e)
-        s = nearest_on_segment(q, a, c)
+        t = ti.math.clamp((q - a).dot(c - a) * obs_edges[b, l, e, 4], 0.0, 1.0)
+        s = a + t * (c - a)
         if (q - s).dot(q - s) < d2:
             d2 = (q - s).dot(q - s)
             best = s
@@ -112,12 +128,11 @@ def g2_from(p, s, strength, rng, floor):
 def g2_moving(x, centers: ti.template(), obs_motion: ti.template(), obs_edges: ti.template(),
               n_obs, strength, rng, floor, b):
     """[S-7] Σ_l G2 of the moving obstacles at x, the obstacles' reference points at `centers`
-    (B, L, 2). An obstacle whose disc lies beyond G2's range is skipped."""
+    (B, L, 2). An obstacle whose box lies beyond G2's range is skipped."""
     f = vec2(0.0, 0.0)
     for l in range(n_obs):
         q = x - vec2(centers[b, l, 0], centers[b, l, 1])
-        reach = obs_motion[b, l, MOTION.radius] + rng
-        if q.dot(q) <= reach * reach:
+        if box_gap2(q, obs_motion, b, l) <= rng * rng:
             f += g2_from(q, nearest_on_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l)),
                          strength, rng, floor)
     return f
@@ -155,19 +170,19 @@ def stop_at_obstacles(p0, p, v, obs_now: ti.template(), obs: ti.template(), n_ob
     """The move p0 -> p checked against the moving obstacles, each in its own frame (its reference
     point at t, obs_now, and at t + dt, obs: the move q0 = p0 - c(t) -> q1 = p - c(t + dt)). A move
     that would enter one stops WALL_EPS in front of the line of the edge it would enter by,
-    carried with the obstacle, its velocity into that edge reflected [S-8]. A move whose box
-    misses an obstacle's disc is rejected without a division (most moves are far from every
-    obstacle). Returns (p, v, 1 if stopped else 0)."""
+    carried with the obstacle, its velocity into that edge reflected [S-8]. A move that stays on
+    one side of a slab of an obstacle's box is rejected without a division (most moves are far
+    from every obstacle). Returns (p, v, 1 if stopped else 0)."""
     s_min = NO_HIT
     hit_l = -1
     hit_e = -1
     for l in range(n_obs):
         q0 = p0 - vec2(obs_now[b, l, 0], obs_now[b, l, 1])
         q1 = p - vec2(obs[b, l, 0], obs[b, l, 1])
-        R = obs_motion[b, l, MOTION.radius]
+        lo, hi = box(obs_motion, b, l)
         far = False
         for k in ti.static(range(2)):
-            if (q0[k] >= R and q1[k] >= R) or (q0[k] <= -R and q1[k] <= -R):
+            if (q0[k] >= hi[k] and q1[k] >= hi[k]) or (q0[k] <= lo[k] and q1[k] <= lo[k]):
                 far = True
         if not far:
             s, e = obstacle_crossing(q0, q1 - q0, obs_edges, b, l, edge_count(obs_motion, b, l))
@@ -201,8 +216,8 @@ def inside_any_obstacle(p, centers: ti.template(), n_obs, obs_motion: ti.templat
     bad = False
     for l in range(n_obs):
         q = p - vec2(centers[b, l, 0], centers[b, l, 1])
-        R = obs_motion[b, l, MOTION.radius]
-        if q.dot(q) < R * R:
+        lo, hi = box(obs_motion, b, l)
+        if q[0] > lo[0] and q[0] < hi[0] and q[1] > lo[1] and q[1] < hi[1]:
             if inside_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l)):
                 bad = True
     return bad
@@ -211,7 +226,7 @@ def inside_any_obstacle(p, centers: ti.template(), n_obs, obs_motion: ti.templat
 @kernel
 def obstacle_centers_kernel(
     obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2)
-    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8) model.MOTION
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 11) model.MOTION
     t: float,
     # outputs
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) at t
@@ -228,7 +243,7 @@ def obstacle_queries_kernel(
     points: ti.types.ndarray(ndim=3),  # (B, P, 2)
     centers: ti.types.ndarray(ndim=3),  # (B, L, 2) the obstacles' reference points
     n_obs: int,
-    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8)
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 11)
     obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8)
     # outputs
     near: ti.types.ndarray(ndim=4),  # (B, P, L, 2) the nearest point of each obstacle

@@ -103,7 +103,7 @@ def robot_accel_kernel(
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
     n_obs: int,
-    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 8) model.MOTION
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 11) model.MOTION
     obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8) the obstacles' edges
     walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges
     robot_par: ti.types.ndarray(ndim=2),  # (B, 5) each run's k_r, k_o, ν, m, floor (model.ROBOT)
