@@ -202,6 +202,12 @@ def test_sweep_base_moving_obstacles(tmp_path):
                for c in sw.cells)
     assert BOX in json.dumps(sw.hashed()) and "box.wkt" not in json.dumps(sw.hashed())
     json.dumps(sw.resolved())  # JSON-friendly
+    # the results table holds them as JSON text, one flat column
+    from taichi_evac.study.store import scenario_columns
+
+    col = scenario_columns(sw.cells[0].scenario)["geometry.moving"]
+    assert json.loads(col) == [{"polygon": BOX, "motion": "oscillate", "direction": [1.0, 0.0],
+                                "amplitude": 1.0, "omega": 0.2, "phase": 0.0}]
     # not an axis
     p.write_text(head.split("[[base")[0] + '[axes.geometry]\nmoving = [[], []]\n')
     with pytest.raises(ConfigError, match=r"^axes\.geometry\.moving: .*\[base\.geometry\]"):

@@ -65,12 +65,15 @@ _ALIAS_OF = {v: k for k, v in FLAT_ALIASES.items()}  # ("human", "friction") -> 
 
 def scenario_columns(s: Scenario) -> dict:
     """Every scenario value as a flat column: top-level keys, ``friction``, ``velocity`` and the
-    nested tables as ``table.field``; ``safe_locations`` as JSON text."""
+    nested tables as ``table.field``; ``safe_locations`` and ``geometry.moving`` (a list of
+    tables) as JSON text."""
     d = scenario_to_dict(s)
     out: dict = {}
     for key, value in d.items():
         if isinstance(value, dict):
             for sub, v in value.items():
+                if (key, sub) == ("geometry", "moving"):
+                    v = json.dumps(v)
                 out[_ALIAS_OF.get((key, sub), f"{key}.{sub}")] = v
         elif key == "safe_locations":
             out[key] = json.dumps(value)
