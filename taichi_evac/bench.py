@@ -438,11 +438,11 @@ def measure(cfg: dict) -> List[dict]:
             if "robot_controller" in ks:
                 rec("robot_controller", "taichi", N, B, _time(lambda: kr.robot_accel(s, ws),
                                                               cfg["repeats"], sync))
-                none = np.zeros((0, 2), dt)
                 if np_ok:
                     numpy_line("robot_controller", lambda b: ref.robot_accel(
-                        host["robot_pos"][b], host["robot_vel"][b], none, s.robot,
-                        s.obstacle.side))
+                        host["robot_pos"][b], host["robot_vel"][b],
+                        ref.obstacles_at({k: host[k][b] for k in ("obs_center0", "obs_motion",
+                                                                  "obs_edges")}, 0.0, s), s.robot))
             for ctrl in cfg.get("controllers", ("paper",)) if "step" in ks else ():
                 cs = dataclasses.replace(s, controller=ctrl)
                 csim = sim if ctrl == "paper" else Simulator(cs, runs=B, seed=0, threads=threads)

@@ -145,7 +145,7 @@ def cmd_run(args) -> int:
         print(f"final L2 error:  mean {l2.mean():.4f}, min {l2.min():.4f}, max {l2.max():.4f}")
         print(f"peak human speed: median {float(np.median(res.peak_speed)):.3f}; mean kinetic "
               f"energy {res.kinetic_energy.mean():.4f}")
-        print(f"wall/obstacle violations: {int(res.violations.sum())} (squares met: "
+        print(f"wall/obstacle violations: {int(res.violations.sum())} (moves stopped at a moving obstacle: "
               f"{int(res.safeguard_events.sum())})")
         if res.nonfinite.any():
             print(f"warning: {int(res.nonfinite.sum())} run(s) saw NaN/inf")

@@ -157,7 +157,7 @@ class Scenario:
     grid: int = 30
     precision: str = "f64"
     arch: str = "cpu"
-    contact: str = "paper"  # "paper": the explicit step [S-13]; "stable": G2 sub-stepped near squares
+    contact: str = "paper"  # "paper": the explicit step [S-13]; "stable": G2 sub-stepped near obstacles
     human: HumanParams = field(default_factory=HumanParams)
     obstacle: ObstacleParams = field(default_factory=ObstacleParams)
     robot: RobotParams = field(default_factory=RobotParams)

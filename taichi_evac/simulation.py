@@ -135,9 +135,9 @@ class SimResult:
     evacuation_rate: np.ndarray  # (B,) fraction within evac_radius of a safe location at T
     l2_error: np.ndarray  # (B, K+1) ‖ρ̃‖_{L²} at t = 0, dt, ..., K dt
     times: np.ndarray  # (K+1,)
-    safeguard_events: np.ndarray  # (B,) int, moves of humans and robots stopped at a square
+    safeguard_events: np.ndarray  # (B,) int, moves of humans and robots stopped at an obstacle
     violations: np.ndarray  # (B,) int, (agent, step) pairs found outside the walkable area or in a
-    # square by the move's own check (expected: 0)
+    # moving obstacle by the move's own check (expected: 0)
     eta_max_raw: np.ndarray  # (B,) max |η| before the clip (0 for controllers without η)
     nonfinite: np.ndarray  # (B,) bool: NaN/inf seen in the state or the error curve
     peak_speed: np.ndarray  # (B,) largest human speed over the run
@@ -149,10 +149,6 @@ class SimResult:
     @property
     def n_obstacles(self) -> int:
         return self.scenario.n_obstacles
-
-    @property
-    def obstacle_side(self) -> float:
-        return self.scenario.obstacle.side
 
     @property
     def l2_error_final(self) -> np.ndarray:
@@ -276,7 +272,7 @@ class Simulator:
             t = self.t
             self._estimate()  # 1. ρ, u, ‖ρ̃‖ at t
             self.controller.update(self, self.iteration == 0)  # 2. arrows
-            # 3. the squares at t and t + dt, the humans' forces at t
+            # 3. the moving obstacles at t and t + dt, the humans' forces at t
             khumans.human_accel(s, ws, t, self.controller.navigation)
             kintegrate.integrate(s, ws, t)  # the robots' forces at t, then 4. move
             self.iteration += 1

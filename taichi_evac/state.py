@@ -83,9 +83,9 @@ def sample_obstacles(rng: np.random.Generator, op: ObstacleParams, max_tries: in
                      lay: Layout | None = None, corner=(0.0, 0.0)):
     """[S-5] Centres uniform over the plan's bounding box, squares apart by `gap`, clear of the
     robots' start box [corner, corner + robot_box]², inside the walkable area for the whole run
-    (the unit square without a plan) and clear of the plan's moving obstacles' paths by `gap`. The layout is drawn for the moving case (swept boxes), so
-    one seed gives the same squares for "static" and "dynamic"; static runs ignore the motion
-    axis."""
+    (the unit square without a plan) and `gap` away from the plan's moving obstacles' paths.
+    The layout is drawn for the moving case (swept boxes), so one seed gives the same squares
+    for "static" and "dynamic"; static runs ignore the motion axis."""
     import shapely
 
     extent = np.ones(2) if lay is None else np.asarray(lay.polygon.bounds[2:], float)
