@@ -77,6 +77,13 @@ def test_snapshot_figure_draws_the_plan(l_view):
         if ax is agents:  # the moving squares at that instant
             assert len(moving) == L_SCENARIO.n_obstacles
             np.testing.assert_allclose(moving[0].get_xy()[:4], view.drawn["obstacles"][0][0])
+            # the safe area drawn is the disc's part inside the walls (the holes are drawn
+            # over it)
+            safe = [p for p in ax.patches if p.get_gid() == figures.SAFE_AREA_GID]
+            assert len(safe) == 1 and safe[0].get_clip_path() is not None
+            inside = figures._walkable_path(view.plan)
+            assert inside.contains_point((5, 5)) and inside.contains_point((15, 5))
+            assert not inside.contains_point((15, 15))  # the L's missing quarter
         walls = [p for p in polys if not p.get_fill()]
         assert len(walls) == 1 and walls[0].get_linewidth() >= 2
         np.testing.assert_allclose(walls[0].get_xy()[:6], view.plan.rings[0])

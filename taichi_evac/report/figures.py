@@ -31,6 +31,7 @@ FIELD_COLOR = "#edae49"
 SAFE_COLOR = "#2a9d55"
 VELOCITY_COLOR = "#1f3b73"
 OBSTACLE_COLOR = "#444444"
+SAFE_AREA_GID = "safe-area"
 MOVING_OBSTACLE_GID = "moving-obstacle"  # the gid of each moving obstacle's patch
 RATE_CMAP = "viridis"
 DENSITY_CMAP = "magma"
@@ -80,6 +81,17 @@ def plot_plan(ax: Axes, plan, walls: str = WALL_COLOR, holes: str = HOLE_COLOR,
     ax.set_aspect("equal")
     ax.tick_params(labelsize=7, length=2)
     return ax
+
+
+def _walkable_path(plan):
+    """The plan's exterior ring as a matplotlib Path (its holes are filled patches drawn over
+    what lies beneath), or None without a plan."""
+    if plan is None or not plan.is_plan:
+        return None
+    from matplotlib.path import Path
+
+    ring = np.asarray(plan.rings[0], float)
+    return Path(np.vstack([ring, ring[:1]]), closed=True)
 
 
 def _domain(ax: Axes, plan) -> None:
@@ -302,9 +314,13 @@ def plot_agents(ax: Axes, human_pos: np.ndarray, human_vel: np.ndarray, robot_po
     and holes (``plan``: a ``PlanView``; None: the unit square). ``*_scale``: data units of arrow
     length per unit of the quantity; ``robot_arrow``: the robots' arrow length, data units. Every
     length is in the plan's units."""
+    walkable = _walkable_path(plan)
     for mu in safe_locations:
-        ax.add_patch(Circle(mu, evac_radius, facecolor=SAFE_COLOR, alpha=0.12, edgecolor=SAFE_COLOR,
-                            linestyle="--", linewidth=1.0, zorder=0))
+        disc = ax.add_patch(Circle(mu, evac_radius, facecolor=SAFE_COLOR, alpha=0.12,
+                                   edgecolor=SAFE_COLOR, linestyle="--", linewidth=1.0, zorder=0,
+                                   gid=SAFE_AREA_GID))
+        if walkable is not None:  # the safe area is the disc's part inside the walls
+            disc.set_clip_path(walkable, ax.transData)
     if plan is not None:
         X, Y = plan.cells
     else:
@@ -402,8 +418,11 @@ def snapshot_figure(view) -> Figure:
     ]
     if plan.is_plan:
         handles[3] = Patch(facecolor=OBSTACLE_COLOR, label="moving obstacles")
-        handles += [Line2D([], [], color=WALL_COLOR, linewidth=2.2, label="walls"),
-                    Patch(facecolor=HOLE_COLOR, edgecolor=WALL_COLOR, label="static obstacles")]
+        handles += [Line2D([], [], color=WALL_COLOR, linewidth=2.2, label="walls")]
+        if len(plan.rings) > 1:
+            handles += [Patch(facecolor=HOLE_COLOR, edgecolor=WALL_COLOR, label="static obstacles")]
+    if not any(len(o) for o in a["obstacles"]):
+        del handles[3]  # none in this run
     legend.legend(handles=handles, loc="center", fontsize=8, frameon=False)
     fig.colorbar(im, ax=axes[1][S - 1], shrink=0.8, label="ρ").ax.tick_params(labelsize=7)
     im_star = plot_density(axes[1][S], a["rho_star"], title="target ρ*", plan=plan)
