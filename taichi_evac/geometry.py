@@ -119,6 +119,8 @@ class Layout:
       g2_first               G2 acts from edges [g2_first, E) (the holes; 0 with wall_force)
       safe (S, 2), safe_weights (S,)   safe locations (model units) and ρ*'s weights (sum 1)
       mask (G, G)            1 on walkable cells (centre in the walkable area), else 0
+      mask_rows (2, G) int32 the grid rows i grouped by their mask row mask[i]: the rows, then
+                             each one's group (the KDE's mass pass computes a sum once a group)
       routes                 whether shortest walkable paths differ from straight lines
       distance (S, G, G)     geodesic distance from each cell centre to each safe location
       route (G, G, 4)        per cell: the next waypoint (x, y) of the shortest path to the
@@ -200,6 +202,11 @@ class Layout:
         X, Y = np.meshgrid(c, c, indexing="ij")
         self.cells = np.stack([X, Y], -1)  # (G, G, 2) centres, [i, k] = (x_i, y_k)
         self.mask = shapely.intersects_xy(self.polygon, X, Y).astype(np.float64)
+        # the grid's rows grouped by their mask row: row indices, then each one's group
+        groups = {}
+        group = np.array([groups.setdefault(r.tobytes(), len(groups)) for r in self.mask])
+        order = np.argsort(group, kind="stable")
+        self.mask_rows = np.ascontiguousarray(np.stack([order, group[order]]), np.int32)
         if not self.mask.any():
             raise PlanError(f"grid: no cell centre of the {G} x {G} grid lies in the walkable "
                             "area; raise grid")

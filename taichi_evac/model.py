@@ -168,6 +168,7 @@ class ModelArrays(_Arrays):
 
     walls: object  # the plan's edges (x0, y0, x1, y1, ring, nx, ny, c): geometry.Layout.walls
     cell_mask: object  # 1 on walkable cells, flat
+    mask_rows: object  # the grid's rows grouped by their mask row (geometry.Layout.mask_rows)
     route: object  # per cell: the route's next waypoint, the path beyond it, its safe location
     safe: object  # safe locations
     rho_star_flat: object  # each run's ρ*, flat
@@ -183,11 +184,13 @@ class ModelArrays(_Arrays):
     kde_par: object
     obs_par: object
 
-    SHAPES = {"walls": "E, 8", "cell_mask": "G*G", "route": "G, G, 4", "safe": "S, 2",
+    SHAPES = {"walls": "E, 8", "cell_mask": "G*G", "mask_rows": "2, G", "route": "G, G, 4",
+              "safe": "S, 2",
               "rho_star_flat": "B*G*G", "grad_rho_star": "B, G, G, 2",
               "gradU_tab": "2*G-1, 2*G-1, 2",
               "obs_center0": "B, L, 2", "obs_motion": "B, L, 11", "obs_edges": "B, L, P, 8",
               **{r.name: f"B, {len(r)}" for r in BATCH_ROWS}}
+    INT = ("mask_rows",)
 
 
 @dataclass

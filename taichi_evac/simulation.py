@@ -77,6 +77,7 @@ class Workspace:
         self.put("walls", lay.walls)
         self.g2_first = lay.g2_first
         self.put("cell_mask", lay.mask.reshape(-1))
+        self.put("mask_rows", lay.mask_rows)
         self.put("route", lay.route)
         self.route_on = int(lay.routes)
         for rows in BATCH_ROWS:  # the per-run parameter rows, named columns (model.Rows)

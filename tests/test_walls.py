@@ -247,3 +247,16 @@ def test_a_move_that_rounds_onto_a_wall_is_stopped():
     p = ws.human_pos[0].astype(float)
     assert (p < 1).all() and (p > 0).all()
     assert layout(s).contains(p).all()
+
+
+def test_mask_rows_group_the_grid_rows():
+    """The KDE's mass pass sums once per distinct mask row: mask_rows lists every grid row once,
+    grouped, and rows of one group have the same mask row."""
+    lay = layout(_plan())
+    order, group = lay.mask_rows
+    G = lay.grid
+    assert sorted(order.tolist()) == list(range(G)) and (np.diff(group) >= 0).all()
+    for g in np.unique(group):
+        rows = lay.mask[order[group == g]]
+        assert (rows == rows[0]).all()
+    assert len(np.unique(group)) == len({r.tobytes() for r in lay.mask}) < G

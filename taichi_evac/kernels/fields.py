@@ -161,23 +161,33 @@ def kde_padded(N: int) -> int:
 
 
 @ti.func
-def walkable_mass(cell_mask: ti.template(), wx: ti.template(), wy: ti.template(), b, G, Np, h):
+def walkable_mass(cell_mask: ti.template(), mask_rows: ti.template(), wx: ti.template(),
+                  wy: ti.template(), b, G, Np, h):
     """Scale run b's weight rows so that each human's kernel has mass 1 on the walkable cells:
-    M_j = Σ_{walkable (i, k)} wx[i, j] wy[k, j] Δx² / (2π h²), and wx[·, j] /= M_j. The mass that
-    would fall on walls and obstacles is given back to the human's walkable cells (so that
-    Σ ρ Δx² = 1 over them); far from walls M_j = 1 up to the grid's quadrature error. A chunk of
-    humans at a time, in local vectors (vectorised like the weights)."""
+    M_j = Σ_i wx[i, j] t_i[j], t_i[j] = Σ_{walkable (i, k)} wy[k, j] (times Δx² / (2π h²)), and
+    wx[·, j] /= M_j. The mass that would fall on walls and obstacles is given back to the human's
+    walkable cells (so that Σ ρ Δx² = 1 over them); far from walls M_j = 1 up to the grid's
+    quadrature error. t_i depends on row i of the mask alone, and a plan's mask has few distinct
+    rows: the rows come grouped by mask row (mask_rows (2, G): row indices, then each one's group,
+    geometry.Layout.mask_rows) and t is computed once a group. A chunk of humans at a time, in
+    local vectors (vectorised like the weights)."""
     C = ti.static(KDE_CHUNK)
     scale = (1.0 / G) * (1.0 / G) / (2.0 * math.pi * h * h)
     for c in range(Np // C):
         z = ti.Vector.zero(float, C)
-        for i in range(G):
-            t = ti.Vector.zero(float, C)
-            for k in range(G):
-                m = cell_mask[i * G + k]
-                rk = (b * G + k) * Np + c * C
-                for jj in range(C):
-                    t[jj] += m * wy[rk + jj]
+        t = ti.Vector.zero(float, C)
+        for p in range(G):
+            i = mask_rows[0, p]
+            new = p == 0
+            if p > 0:
+                new = mask_rows[1, p] != mask_rows[1, p - 1]
+            if new:
+                t = ti.Vector.zero(float, C)
+                for k in range(G):
+                    m = cell_mask[i * G + k]
+                    rk = (b * G + k) * Np + c * C
+                    for jj in range(C):
+                        t[jj] += m * wy[rk + jj]
             ri = (b * G + i) * Np + c * C
             for jj in range(C):
                 z[jj] += wx[ri + jj] * t[jj]
@@ -198,6 +208,7 @@ def _make_kde_kernel(masked: bool):
         kde_par: ti.types.ndarray(ndim=2),  # (B, 2) each run's bandwidth h and ε (model.KDE)
         rho_star: ti.types.ndarray(ndim=1),  # (B·G·G,) each run's ρ*, flat
         cell_mask: ti.types.ndarray(ndim=1),  # (G·G,) 1 on walkable cells (read when masked)
+        mask_rows: ti.types.ndarray(ndim=2),  # (2, G) int32 the rows grouped by mask row (masked)
         it: int,  # iteration whose ‖ρ - ρ*‖ goes to l2[:, it]; -1: none
         # outputs
         human_x: ti.types.ndarray(ndim=1),  # (B·N_pad,) scratch: positions and velocities as
@@ -245,7 +256,7 @@ def _make_kde_kernel(masked: bool):
                     for jj in ti.static(range(C)):
                         wy[rb + c * C + jj] = cy[jj]
             if ti.static(masked):
-                walkable_mass(cell_mask, wx, wy, b, G, Np, h)
+                walkable_mass(cell_mask, mask_rows, wx, wy, b, G, Np, h)
             # the sums, a tile of KDE_TILE[0] × KDE_TILE[1] cells at a time: each weight row loaded
             # serves several cells (register reuse, as in a matrix product); the sum over humans is a
             # contiguous, store-free loop that vectorises; the padding adds exact zeros. The momentum
@@ -380,6 +391,7 @@ def estimate(scenario, ws, it: int = -1) -> None:
     also ‖ρ - ρ*‖_{L²} into ws.l2[:, it]. On a plan, ρ and u live on the walkable cells and each
     human's kernel keeps its mass there (walkable_mass)."""
     _kde_kernels[bool(scenario.geometry.is_plan)](
-               ws.human_pos, ws.human_vel, ws.kde_par, ws.rho_star_flat, ws.cell_mask, int(it),
+               ws.human_pos, ws.human_vel, ws.kde_par, ws.rho_star_flat, ws.cell_mask,
+               ws.mask_rows, int(it),
                ws.human_x, ws.human_y, ws.human_vx, ws.human_vy, ws.kde_wx, ws.kde_wy,
                ws.rho, ws.u, ws.l2)
