@@ -17,7 +17,7 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from ..model import HUMAN, OBSTACLE
-from .obstacles import (box_gap2, edge_count, g2_from, inside_any_obstacle, nearest_on_obstacle,
+from .obstacles import (box_gap2, g2_from, inside_any_obstacle, nearest_on_obstacle,
                         obstacle_at, obstacle_speed, stop_at_obstacles)
 from .robots import robot_accel_at
 from .walls import inside_walkable, stop_at_walls
@@ -191,7 +191,7 @@ def integrate_humans_stable_kernel(
             q = p - vec2(obs_center[b, l, 0], obs_center[b, l, 1])
             r = g2_range + reach + dt * obstacle_speed(obs_motion, b, l)
             if box_gap2(q, obs_motion, b, l) <= r * r:
-                s = nearest_on_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l))
+                s = nearest_on_obstacle(q, obs_motion, obs_edges, b, l)
                 if (q - s).norm() <= r:
                     m = substeps
         h = dt / m
@@ -200,7 +200,7 @@ def integrate_humans_stable_kernel(
             for l in range(n_obs):
                 q = p - obstacle_at(obs_center0, obs_motion, t + k * h, b, l)
                 if box_gap2(q, obs_motion, b, l) <= g2_range * g2_range:
-                    s = nearest_on_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l))
+                    s = nearest_on_obstacle(q, obs_motion, obs_edges, b, l)
                     g += g2_from(q, s, g2_strength, g2_range, g2_floor)  # [S-7]
             v = v + h * (a0 + g)  # [S-13] per sub-step
             p = p + h * v

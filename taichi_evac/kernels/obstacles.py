@@ -80,21 +80,25 @@ def ray_crosses(q, a, b):
 
 
 @ti.func
-def nearest_on_obstacle(q, obs_edges: ti.template(), b, l, K):
+def nearest_on_obstacle(q, obs_motion: ti.template(), obs_edges: ti.template(), b, l):
     """[S-6] The point of the solid polygon l nearest to q (its frame): q itself inside, else
-    the nearest point of its edges."""
+    the nearest point of its edges. Only a point inside the box can be inside the polygon, so
+    only then are the edges' crossings counted."""
+    lo, hi = box(obs_motion, b, l)
+    in_box = q[0] > lo[0] and q[0] < hi[0] and q[1] > lo[1] and q[1] < hi[1]
     best = q
     d2 = 1e30
     inside = False
-    for e in range(K):
+    for e in range(edge_count(obs_motion, b, l)):
         a, c = obstacle_edge(obs_edges, b, l, e)
         t = ti.math.clamp((q - a).dot(c - a) * obs_edges[b, l, e, 4], 0.0, 1.0)
         s = a + t * (c - a)
         if (q - s).dot(q - s) < d2:
             d2 = (q - s).dot(q - s)
             best = s
-        if ray_crosses(q, a, c):
-            inside = not inside
+        if in_box:
+            if ray_crosses(q, a, c):
+                inside = not inside
     if inside:
         best = q
     return best
@@ -133,7 +137,7 @@ def g2_moving(x, centers: ti.template(), obs_motion: ti.template(), obs_edges: t
     for l in range(n_obs):
         q = x - vec2(centers[b, l, 0], centers[b, l, 1])
         if box_gap2(q, obs_motion, b, l) <= rng * rng:
-            f += g2_from(q, nearest_on_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l)),
+            f += g2_from(q, nearest_on_obstacle(q, obs_motion, obs_edges, b, l),
                          strength, rng, floor)
     return f
 
@@ -255,7 +259,7 @@ def obstacle_queries_kernel(
         p = vec2(points[b, j, 0], points[b, j, 1])
         for l in range(n_obs):
             c = vec2(centers[b, l, 0], centers[b, l, 1])
-            s = c + nearest_on_obstacle(p - c, obs_edges, b, l, edge_count(obs_motion, b, l))
+            s = c + nearest_on_obstacle(p - c, obs_motion, obs_edges, b, l)
             near[b, j, l, 0] = s[0]
             near[b, j, l, 1] = s[1]
         inside[b, j] = ti.select(inside_any_obstacle(p, centers, n_obs, obs_motion, obs_edges, b),

@@ -4,7 +4,7 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from ..model import NAV, ROBOT
-from .obstacles import edge_count, nearest_on_obstacle
+from .obstacles import nearest_on_obstacle
 from .walls import edge, nearest_on_segment
 
 
@@ -81,7 +81,7 @@ def robot_accel_at(robot_pos: ti.template(), robot_vel: ti.template(), obs_cente
             f += coverage_repulsion(r - vec2(robot_pos[b, k, 0], robot_pos[b, k, 1]), k_r, floor)
     for l in range(n_obs):  # every moving obstacle, seen at its nearest point [S-12]
         q = r - vec2(obs_center[b, l, 0], obs_center[b, l, 1])
-        s = nearest_on_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l))
+        s = nearest_on_obstacle(q, obs_motion, obs_edges, b, l)
         f += coverage_repulsion(q - s, k_o, floor)
     # every edge of the walkable area (the unit square's four walls), seen at its nearest point
     # [S-12]
