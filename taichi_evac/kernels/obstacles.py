@@ -14,7 +14,7 @@ import taichi as ti
 from .. import runtime as rt
 from ..model import MOTION
 from .launch import kernel
-from .walls import EDGE_SLACK, NO_HIT, wall_eps
+from .walls import NO_HIT, meets_line, wall_eps, within_edge
 
 
 vec2 = ti.math.vec2
@@ -153,18 +153,12 @@ def obstacle_crossing(q0, d, obs_edges: ti.template(), b, l, K):
     hit = -1
     for e in range(K):
         n = vec2(obs_edges[b, l, e, 5], obs_edges[b, l, e, 6])
-        c = obs_edges[b, l, e, 7]
-        d1 = n.dot(q) - c
-        if d1 < h:
-            d0 = n.dot(q0) - c
-            if d0 >= 0.0 and d0 > d1:
-                s = ti.min(d0 / (d0 - d1), 1.0)
-                a, a1 = obstacle_edge(obs_edges, b, l, e)
-                t = a1 - a
-                u = (q0 + s * d - a).dot(t) / t.dot(t)
-                if u >= -EDGE_SLACK and u <= 1.0 + EDGE_SLACK and s < s_min:
-                    s_min = s
-                    hit = e
+        s = meets_line(q0, d, q, n, obs_edges[b, l, e, 7], h)
+        if s < s_min:
+            a, a1 = obstacle_edge(obs_edges, b, l, e)
+            if within_edge(q0 + s * d, a, a1):
+                s_min = s
+                hit = e
     return s_min, hit
 
 

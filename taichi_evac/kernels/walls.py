@@ -65,6 +65,29 @@ def nearest_wall_point(p, walls: ti.template(), e0, e1):
 
 
 @ti.func
+def meets_line(p0, d, p, n, c, h):
+    """Where the move p0 -> p = p0 + d meets the line n·x = c coming from its side n·x >= c, or
+    ends within h of it: s in [0, 1], or NO_HIT. Two dot products, and a division only for a
+    move that ends across the line, on it or that close (rounding could land it there)."""
+    s = NO_HIT
+    d1 = n.dot(p) - c
+    if d1 < h:
+        d0 = n.dot(p0) - c
+        if d0 >= 0.0 and d0 > d1:
+            s = ti.min(d0 / (d0 - d1), 1.0)  # where it meets the line (or its end)
+    return s
+
+
+@ti.func
+def within_edge(x, a, b):
+    """Whether x, a point of the line through a and b, lies on the segment [a, b] (EDGE_SLACK
+    longer at both ends)."""
+    t = b - a
+    u = (x - a).dot(t) / t.dot(t)
+    return u >= -EDGE_SLACK and u <= 1.0 + EDGE_SLACK
+
+
+@ti.func
 def first_crossing(p0, d, walls: ti.template(), E):
     """The first edge that the move p0 -> p0 + d crosses from its walkable side, or ends within
     WALL_EPS/2 of: (s, e), e = -1 when none. A move that ends that close is stopped too, so that
@@ -79,19 +102,12 @@ def first_crossing(p0, d, walls: ti.template(), E):
     s_min = NO_HIT
     hit = -1
     for e in range(E):
-        n = vec2(walls[e, 5], walls[e, 6])
-        c = walls[e, 7]
-        d1 = n.dot(p) - c
-        if d1 < h:  # ends across the line, on it, or within h of it (rounding could land it there)
-            d0 = n.dot(p0) - c
-            if d0 >= 0.0 and d0 > d1:
-                s = ti.min(d0 / (d0 - d1), 1.0)  # where it meets the line (or its end)
-                a, b = edge(walls, e)
-                t = b - a
-                u = (p0 + s * d - a).dot(t) / t.dot(t)
-                if u >= -EDGE_SLACK and u <= 1.0 + EDGE_SLACK and s < s_min:
-                    s_min = s
-                    hit = e
+        s = meets_line(p0, d, p, vec2(walls[e, 5], walls[e, 6]), walls[e, 7], h)
+        if s < s_min:
+            a, b = edge(walls, e)
+            if within_edge(p0 + s * d, a, b):
+                s_min = s
+                hit = e
     return s_min, hit
 
 
