@@ -339,9 +339,7 @@ class Layout:
 
     def moving_at(self, k: int, t: float) -> np.ndarray:
         """Moving obstacle k's vertices at time t (K, 2), model units."""
-        u, w, om, ph = np.split(self.moving_motion[k], [2, 4, 5])
-        th = float(om[0]) * t + float(ph[0])
-        return self.moving_center0[k] + u * math.sin(th) + w * math.cos(th) + self.moving_shapes[k]
+        return path_point(self.moving_center0[k], self.moving_motion[k], t) + self.moving_shapes[k]
 
     def inside_moving(self, p: np.ndarray, k: int, t: float) -> np.ndarray:
         """Mask of points p (P, 2) inside moving obstacle k at time t (its boundary excluded)."""
@@ -454,6 +452,16 @@ class Layout:
         p = np.asarray(p, float).reshape(-1, 2)
         i = np.clip(np.floor(p * G).astype(int), 0, G - 1)
         return self.route[i[:, 0], i[:, 1]]
+
+
+def path_point(center0, motion, t: float) -> np.ndarray:
+    """c(t) = center0 + u sin(ω t + φ) + w cos(ω t + φ): where the reference points of moving
+    obstacles (center0 (..., 2)) are at time t, their motion rows (..., >= 6) starting with
+    ux, uy, wx, wy, ω, φ (Layout.moving_motion; state's obs_motion, model.MOTION). float64."""
+    m = np.asarray(motion, float)
+    th = m[..., 4] * t + m[..., 5]
+    return (np.asarray(center0, float) + np.sin(th)[..., None] * m[..., 0:2]
+            + np.cos(th)[..., None] * m[..., 2:4])
 
 
 def _shoelace(v: np.ndarray) -> float:

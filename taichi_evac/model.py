@@ -97,6 +97,7 @@ OBSTACLE = Rows("obs_par", {
 #: the columns of a moving obstacle's row (state.obs_motion): its reference point is at
 #: c(t) = c0 + u sin(ω t + φ) + w cos(ω t + φ); ``edges`` is how many rows of its edge table are
 #: used (a whole number); (x0, y0)-(x1, y1) is a box about that point that holds the polygon
+#: (the first six are geometry.Layout.moving_motion's, in its order: geometry.path_point reads both)
 MOTION = namedtuple("obs_motion_columns",
                     "ux uy wx wy omega phase edges x0 y0 x1 y1")(*range(11))
 #: the paper's direction controller (eq:ud ... eq:direction controller, [S-20], [S-21])

@@ -31,7 +31,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .geometry import Layout, PlanError, layout, obstacle_shapes, robot_start
+from .geometry import Layout, PlanError, layout, obstacle_shapes, path_point, robot_start
 from .model import MOTION
 from .params import ObstacleParams, Scenario
 
@@ -172,14 +172,6 @@ def obstacle_tables(s: Scenario, centers: np.ndarray, dirs: np.ndarray, P: int) 
     return dict(obs_center0=c0, obs_motion=motion, obs_edges=edges)
 
 
-def obstacles_at(obs_center0: np.ndarray, obs_motion: np.ndarray, t: float) -> np.ndarray:
-    """(..., L, 2) the obstacles' reference points at time t (float64)."""
-    m = np.asarray(obs_motion, float)
-    th = m[..., MOTION.omega] * t + m[..., MOTION.phase]
-    return (np.asarray(obs_center0, float) + np.sin(th)[..., None] * m[..., 0:2]
-            + np.cos(th)[..., None] * m[..., 2:4])
-
-
 def inside_obstacles(p: np.ndarray, centers: np.ndarray, shapes: Sequence[np.ndarray]) -> np.ndarray:
     """Mask of points p (P, 2) strictly inside any obstacle of the given shapes at `centers`."""
     import shapely
@@ -209,7 +201,7 @@ def initial_run(s: Scenario, seed: int, run: int, P: int | None = None) -> dict:
         centers, dirs = np.zeros((0, 2)), np.zeros((0, 2))
     obs = obstacle_tables(s, centers, dirs, edge_slots(s) if P is None else P)
     shapes = obstacle_shapes(s)
-    start = obstacles_at(obs["obs_center0"], obs["obs_motion"], 0.0)[:len(shapes)]
+    start = path_point(obs["obs_center0"], obs["obs_motion"], 0.0)[:len(shapes)]
     rng = np.random.default_rng(s_hum)
     plan = s.geometry.is_plan
     extent = np.asarray(lay.polygon.bounds[2:], float)
