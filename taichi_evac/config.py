@@ -132,6 +132,14 @@ def _read_plan(key: str, value: Any, root: Path | None) -> str:
     return wkt
 
 
+def _non_negative(key: str, value: Any, rule: str = "must be >= 0") -> float:
+    """A number >= 0, or a one-line error naming the key: "<key>: <rule>, got <value>"."""
+    v = _number(key, value)
+    if v < 0:
+        raise ConfigError(f"{key}: {rule}, got {value!r}")
+    return v
+
+
 def _moving(value: Any, root: Path | None) -> tuple:
     """The ``[[geometry.moving]]`` tables as MovingObstacles. The checks that need the plan (the
     polygon's shape, where its motion takes it) are :class:`taichi_evac.geometry.Layout`'s."""
@@ -164,11 +172,8 @@ def _moving(value: Any, root: Path | None) -> tuple:
                 raise ConfigError(f"{key}.direction: expected a non-zero [x, y], got {list(v)!r}")
             kw["direction"] = e
         if "amplitude" in m:
-            v = _number(f"{key}.amplitude", m["amplitude"])
-            if v < 0:
-                raise ConfigError(f"{key}.amplitude: must be >= 0 (plan units), got "
-                                  f"{m['amplitude']!r}")
-            kw["amplitude"] = v
+            kw["amplitude"] = _non_negative(f"{key}.amplitude", m["amplitude"],
+                                            "must be >= 0 (plan units)")
         for sub in ("omega", "phase"):  # any sign: omega < 0 runs the motion backwards
             if sub in m:
                 kw[sub] = _number(f"{key}.{sub}", m[sub])
@@ -206,11 +211,8 @@ def _geometry(value: Any, base: Geometry, root: Path | None = None) -> Geometry:
             raise ConfigError(f"{name}.obstacles: expected a list of WKT POLYGON strings, got {v!r}")
         kw["obstacles"] = tuple(_wkt_text(f"{name}.obstacles[{k}]", w) for k, w in enumerate(v))
     if "length_unit" in value:
-        v = _number(f"{name}.length_unit", value["length_unit"])
-        if v < 0:
-            raise ConfigError(f"{name}.length_unit: must be > 0 (or 0: the plan's larger extent), "
-                              f"got {value['length_unit']!r}")
-        kw["length_unit"] = v
+        kw["length_unit"] = _non_negative(f"{name}.length_unit", value["length_unit"],
+                                          "must be > 0 (or 0: the plan's larger extent)")
     if "safe_weights" in value:
         v = value["safe_weights"]
         if not isinstance(v, (list, tuple)):
@@ -231,10 +233,7 @@ def _geometry(value: Any, base: Geometry, root: Path | None = None) -> Geometry:
             raise ConfigError(f"{name}.wall_force: expected true or false, got {v!r}")
         kw["wall_force"] = v
     if "clearance" in value:
-        v = _number(f"{name}.clearance", value["clearance"])
-        if v < 0:
-            raise ConfigError(f"{name}.clearance: must be >= 0, got {value['clearance']!r}")
-        kw["clearance"] = v
+        kw["clearance"] = _non_negative(f"{name}.clearance", value["clearance"])
     if "moving" in value:  # replaces base's moving obstacles, all of them
         kw["moving"] = _moving(value["moving"], root)
     return replace(base, **kw)
