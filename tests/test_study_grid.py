@@ -117,7 +117,7 @@ def test_snapshot_times():
 
 def test_shipped_configs():
     quick = load_sweep(ROOT / "configs" / "quick.toml")
-    assert len(quick.cells) == 36 and quick.n_runs == 288 and quick.source_text.startswith("#")
+    assert len(quick.cells) == 64 and quick.n_runs == 512 and quick.source_text.startswith("#")
     paper = load_sweep(ROOT / "configs" / "paper.toml")
     assert len(paper.cells) == 105 and paper.seeds == 128 and paper.n_runs == 13_440
     assert sum(c.scenario.steps for c in paper.cells) * paper.seeds == 10_752_000
