@@ -1,6 +1,7 @@
 """Command line: ``taichi-evac run | sweep | report | tune | bench``.
 
-Bad arguments exit with status 2 and one line on stderr, never a traceback.
+Bad arguments exit with status 2 and one line on stderr, never a traceback; no arguments at all
+print the help (status 0). The study commands live in :mod:`.commands`.
 """
 from __future__ import annotations
 
@@ -11,7 +12,13 @@ import time
 from dataclasses import fields
 from typing import Optional, Sequence
 
+from ._version import __version__
 from .params import HerdParams
+
+#: The help's description (plain text: the module docstring is reST for the docs).
+DESCRIPTION = ("Batched Taichi simulator of multi-robot-guided crowd evacuation: simulate one "
+               "scenario (run), a grid of scenarios over seeds (sweep), write a study's HTML "
+               "report (report), search controller parameters (tune), time the kernels (bench).")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -155,22 +162,32 @@ def cmd_run(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="taichi-evac", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    from .commands import add_commands
+
+    p = _Parser(prog="taichi-evac", description=DESCRIPTION)
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(title="commands", dest="command", required=True,
+                           parser_class=_Parser, metavar="COMMAND")
     _add_run(sub)
-    for mod, fn in (("taichi_evac.study.cli", "add_commands"), ("taichi_evac.bench", "add_commands")):
-        try:
-            module = __import__(mod, fromlist=[fn])
-        except ImportError:
-            continue
-        getattr(module, fn)(sub)
+    add_commands(sub)
+    try:
+        from .bench import add_commands as add_bench
+    except ImportError:
+        pass
+    else:
+        add_bench(sub)
     return p
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     from .config import ConfigError
 
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    if not argv:  # a first try: what the commands are, not an error
+        parser.print_help()
+        return 0
+    args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except (ConfigError, ValueError, TypeError, OSError, RuntimeError) as e:

@@ -1,13 +1,16 @@
 """``taichi-evac sweep CONFIG --out DIR``, ``taichi-evac report DIR`` and ``taichi-evac tune CONFIG
---out DIR``.
+--out DIR``: the study commands.
 
-:func:`add_commands` registers them on the main CLI's subparsers (:mod:`taichi_evac.cli`); each
-handler returns the exit status. ``python -m taichi_evac.study.cli`` runs them on their own.
+They compose the layers: :mod:`.study` runs sweeps and searches and knows nothing of
+:mod:`.report`; these handlers hand the report writer to the runners as their ``render``
+callback. :func:`add_commands` registers them on the main CLI's subparsers
+(:mod:`taichi_evac.cli`); each handler returns the exit status.
 """
 from __future__ import annotations
 
+import functools
 import sys
-from typing import Optional, Sequence
+from pathlib import Path
 
 
 def add_commands(subparsers) -> None:
@@ -37,7 +40,7 @@ def add_commands(subparsers) -> None:
 
     r = subparsers.add_parser("report", help="write DIR/report.html from a sweep's (or a search's) results",
                               description="Write DIR/report.html (one self-contained file) from the "
-                                          "results of `taichi-evac sweep` or `taichi-evac tune` in DIR.")
+                                          "results of taichi-evac sweep or taichi-evac tune in DIR.")
     r.add_argument("dir", metavar="DIR", help="result directory of a sweep")
     r.add_argument("--animate", action="store_true",
                    help="embed an animation of each representative run (larger file)")
@@ -58,16 +61,17 @@ def add_commands(subparsers) -> None:
 
 
 def cmd_sweep(args) -> int:
-    from .runner import run_sweep
+    from .study.grid import sweep_with_geometry
+    from .study.runner import run_sweep
 
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers: must be >= 0, got {args.workers}")
     executor, options = _executor_of(args)
-    config = args.config if args.geometry is None else _with_geometry(args.config, args.geometry)
+    config = args.config if args.geometry is None else sweep_with_geometry(args.config, args.geometry)
+    render = None if args.no_report else functools.partial(_render_report, animate=args.animate)
     try:
         out = run_sweep(config, args.out, workers=args.workers, progress=not args.no_progress,
-                        report=not args.no_report, executor=executor, executor_options=options,
-                        animate=args.animate)
+                        render=render, executor=executor, executor_options=options)
     except KeyboardInterrupt:
         sys.stderr.write(f"taichi-evac sweep: interrupted; every finished chunk is saved in {args.out}: "
                          "run the same command again to resume\n")
@@ -86,33 +90,15 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def _with_geometry(config: str, geometry: str):
-    """The sweep of file ``config`` with the walkable area of its ``[base.geometry]`` read from
-    the WKT file ``geometry`` (relative to the working directory). The sweep's text, stored
-    beside its results, starts with a comment that says so."""
-    from pathlib import Path
+def _render_report(root, animate: bool = False):
+    from .report.render import render_report
 
-    from ..config import ConfigError, load_toml
-    from .grid import parse_sweep
-
-    d = load_toml(config)
-    base = d.get("base", {})
-    if not isinstance(base, dict):
-        raise ConfigError(f"base: expected a table of scenario values, got {base!r}")
-    g = base.get("geometry", {})
-    if not isinstance(g, dict):
-        raise ConfigError(f"[base] geometry: expected a table, got {g!r}")
-    g = {k: v for k, v in g.items() if k not in ("walkable", "file")}
-    g["file"] = str(Path(geometry).expanduser().resolve())
-    d["base"] = {**base, "geometry": g}
-    text = Path(config).read_text(encoding="utf-8")
-    note = f"# taichi-evac sweep --geometry {geometry}: [base.geometry] walkable read from {g['file']}\n"
-    return parse_sweep(d, source_text=note + text)
+    return render_report(root, animate=animate)
 
 
 def cmd_tune(args) -> int:
-    from ..report.tune import render_tune_report
-    from .tune import format_outcome, run_tune
+    from .report.tune import render_tune_report
+    from .study.tune import format_outcome, run_tune
 
     try:
         out = run_tune(args.config, args.out, progress=not args.no_progress,
@@ -137,40 +123,27 @@ def _executor_of(args) -> tuple:
         raise ValueError("--workers: a Dask cluster needs >= 1 worker, got 0")
     import importlib.util
 
-    from .backends import DASK_INSTALL
+    from .study.backends import DASK_INSTALL
 
     if importlib.util.find_spec("distributed") is None:
         raise RuntimeError(f"--executor dask needs Dask distributed: {DASK_INSTALL}")
     if scheduler is None:
         return "dask", {}
-    from .dask_executor import check_scheduler_address
+    from .study.dask_executor import check_scheduler_address
 
     return "dask", {"scheduler": check_scheduler_address(scheduler, what="--scheduler")}
 
 
 def cmd_report(args) -> int:
-    from .store import StoreError
-    from pathlib import Path
-
-    from ..report.render import render_report
+    from .report.render import render_report
+    from .study.store import StoreError
 
     if not Path(args.dir).is_dir():
         raise StoreError(f"{args.dir}: no such directory")
     if (Path(args.dir) / "tune.json").is_file():  # a search's directory: its own report
-        from ..report.tune import render_tune_report
+        from .report.tune import render_tune_report
 
         print(render_tune_report(args.dir))
         return 0
     print(render_report(args.dir, animate=args.animate))
     return 0
-
-
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """These commands without the rest of the CLI (the same error handling as ``taichi-evac``)."""
-    from ..cli import main as cli_main
-
-    return cli_main(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

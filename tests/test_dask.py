@@ -59,14 +59,14 @@ def cache_dir(tmp_path_factory) -> str:
 def local_table(tmp_path_factory) -> tuple:
     """The sweep on the local executor (2 spawned processes): the reference."""
     out = tmp_path_factory.mktemp("local") / "out"
-    outcome = run_sweep(SWEEP, out, workers=2, executor="local", progress=False, report=False)
+    outcome = run_sweep(SWEEP, out, workers=2, executor="local", progress=False)
     assert outcome.complete and not outcome.failed_chunks
     return _results(out)
 
 
 def test_local_dask_cluster_gives_the_local_executors_table(tmp_path, local_table, cache_dir):
     out = tmp_path / "dask"
-    outcome = run_sweep(SWEEP, out, workers=2, executor="dask", progress=False, report=False,
+    outcome = run_sweep(SWEEP, out, workers=2, executor="dask", progress=False,
                         executor_options={"cache_dir": cache_dir})
     assert outcome.complete and not outcome.failed_chunks and outcome.runs_computed == TOTAL
     _assert_same(out, local_table)
@@ -80,7 +80,7 @@ def test_local_dask_cluster_gives_the_local_executors_table(tmp_path, local_tabl
     assert len([p for p in Path(cache_dir).iterdir() if p.is_dir()]) >= 2
 
     # the same call again computes nothing (resume is the store's, unchanged)
-    again = run_sweep(SWEEP, out, workers=2, executor="dask", progress=False, report=False)
+    again = run_sweep(SWEEP, out, workers=2, executor="dask", progress=False)
     assert again.runs_before == TOTAL and again.runs_computed == 0
 
 
@@ -139,7 +139,7 @@ def test_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path, local_ta
 
         killer = threading.Thread(target=kill_the_worker_of_the_held_chunk, daemon=True)
         killer.start()
-        outcome = run_sweep(SWEEP, out, executor=ex, progress=False, report=False)
+        outcome = run_sweep(SWEEP, out, executor=ex, progress=False)
         killer.join(timeout=10)
     finally:
         cluster.close()
@@ -220,7 +220,7 @@ def test_cli_options_fail_in_one_line(tmp_path, capsys, monkeypatch):
 
 
 def test_importing_the_package_never_imports_dask():
-    code = ("import sys, taichi_evac, taichi_evac.study, taichi_evac.cli, taichi_evac.study.cli; "
+    code = ("import sys, taichi_evac, taichi_evac.study, taichi_evac.cli, taichi_evac.commands; "
             "taichi_evac.cli.build_parser(); "
             "bad = [m for m in ('dask', 'distributed') if m in sys.modules]; "
             "assert not bad, bad")

@@ -2,11 +2,12 @@
 
     model (runtime, params, geometry, model, tables, state, the NumPy reference)  <  kernels
     <  controllers
-    <  simulation  <  study, io, report, config, bench  <  the command lines and the package root
+    <  simulation  <  study, io, config, bench  <  report  <  the command lines and the package root
 
 A module imports only from its own layer or below, and no modules import each other in a circle,
 lazily (inside a function) or not. Imports under ``if __name__ == "__main__":`` are entry points
-and are left out.
+and are left out. The report reads a study's results; the study never imports the report (the
+command lines hand the report writer to the runners).
 """
 import ast
 from pathlib import Path
@@ -21,8 +22,9 @@ LAYERS = [
     ("kernels", ["kernels"]),
     ("controllers", ["controllers"]),
     ("simulation", ["simulation"]),
-    ("interfaces", ["study", "io", "report", "config", "bench"]),
-    ("entry points", ["cli", "study.cli", "io.cli", "__init__"]),
+    ("interfaces", ["study", "io", "config", "bench"]),
+    ("report", ["report"]),
+    ("entry points", ["cli", "commands", "io.cli", "__init__"]),
 ]
 
 
@@ -120,3 +122,11 @@ def test_the_graph_is_read():
     assert "kernels.fields" in graph["kernels.humans"]
     assert "params" in graph["simulation"] and "controllers" in graph["simulation"]
     assert "controllers.base" in graph["controllers.paper"]
+
+
+def test_the_study_never_imports_the_report():
+    mods, graph = _graph()
+    bad = sorted(f"{m} imports {t}" for m, targets in graph.items() if m.split(".")[0] == "study"
+                 for t in targets if t.split(".")[0] == "report")
+    assert not bad, "the study layer imports the report:\n" + "\n".join(bad)
+    assert any(t.startswith("study") for t in graph["report.render"]), "the report reads the study"

@@ -72,7 +72,7 @@ def test_sweep_over_gains_shares_batches(tmp_path):
     tasks = plan_chunks(parse_sweep(cfg), set(), 8, None)
     assert any(isinstance(t, BatchTask) for t in tasks) and sum(t.runs for t in tasks) == 18
     assert all(t.runs <= 8 for t in tasks)
-    out = run_sweep(cfg, tmp_path / "g", workers=0, progress=False, report=False)
+    out = run_sweep(cfg, tmp_path / "g", workers=0, progress=False)
     assert out.complete
     runs = pd.read_parquet(tmp_path / "g" / "runs.parquet")
     assert len(runs) == 18

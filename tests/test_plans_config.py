@@ -300,7 +300,7 @@ def test_sweep_base_geometry_and_geometry_axes(tmp_path):
 
 
 def test_sweep_geometry_option_replaces_the_walkable_area(tmp_path):
-    from taichi_evac.study.cli import _with_geometry
+    from taichi_evac.study.grid import sweep_with_geometry as _with_geometry
 
     big = tmp_path / "big.wkt"
     big.write_text("POLYGON ((0 0, 30 0, 30 30, 0 30, 0 0))")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from taichi_evac.report.render import render_report
 from taichi_evac.study.runner import run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,7 +28,7 @@ def tiny_report(tmp_path_factory):
         "base": {"controller": "paper", "T": 2.0},
         "axes": {"humans": [20, 30], "robots": [2, 3], "setup": ["none", "static"]},
     }
-    outcome = run_sweep(config, out, workers=0, progress=False)
+    outcome = run_sweep(config, out, workers=0, progress=False, render=render_report)
     assert outcome.complete and outcome.report_path == out / "report.html"
     return out / "report.html"
 

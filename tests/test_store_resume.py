@@ -195,7 +195,7 @@ def test_sigkill_mid_sweep_then_resume_matches_uninterrupted(tmp_path):
 
     # an uninterrupted sweep (in this process) gives the same table
     ref = tmp_path / "uninterrupted"
-    outcome = run_sweep(config, ref, workers=0, progress=False, report=False)
+    outcome = run_sweep(config, ref, workers=0, progress=False)
     assert outcome.runs_computed == total and outcome.complete
     a = pd.read_parquet(out / "runs.parquet")
     b = pd.read_parquet(ref / "runs.parquet")
@@ -293,7 +293,7 @@ def test_violations_column_per_run_kept_through_resume(tmp_path):
 
 
 def test_real_runs_record_zero_violations(tmp_path):
-    outcome = run_sweep(tiny(seeds=2), tmp_path, workers=0, progress=False, report=False)
+    outcome = run_sweep(tiny(seeds=2), tmp_path, workers=0, progress=False)
     runs = pd.read_parquet(tmp_path / "runs.parquet")
     assert runs["violations"].tolist() == [0, 0, 0, 0] and outcome.violations == 0
     assert Store.read(tmp_path).sessions()[-1]["violations"] == 0

@@ -348,6 +348,25 @@ def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
     )
 
 
+def sweep_with_geometry(config: str | Path, geometry: str | Path) -> Sweep:
+    """The sweep of file ``config`` with the walkable area of its ``[base.geometry]`` read from
+    the WKT file ``geometry`` (relative to the working directory): ``taichi-evac sweep
+    --geometry``. The sweep's text, stored beside its results, starts with a comment that says so."""
+    d = load_toml(config)
+    base = d.get("base", {})
+    if not isinstance(base, dict):
+        raise ConfigError(f"base: expected a table of scenario values, got {base!r}")
+    g = base.get("geometry", {})
+    if not isinstance(g, dict):
+        raise ConfigError(f"[base] geometry: expected a table, got {g!r}")
+    g = {k: v for k, v in g.items() if k not in ("walkable", "file")}
+    g["file"] = str(Path(geometry).expanduser().resolve())
+    d["base"] = {**base, "geometry": g}
+    text = Path(config).read_text(encoding="utf-8")
+    note = f"# taichi-evac sweep --geometry {geometry}: [base.geometry] walkable read from {g['file']}\n"
+    return parse_sweep(d, source_text=note + text)
+
+
 def load_sweep(config: str | Path | Mapping[str, Any] | Sweep) -> Sweep:
     """A sweep from a TOML path, a dict, or an already parsed :class:`Sweep`."""
     if isinstance(config, Sweep):
@@ -359,5 +378,6 @@ def load_sweep(config: str | Path | Mapping[str, Any] | Sweep) -> Sweep:
     return parse_sweep(d, source_text=p.read_text(encoding="utf-8"))
 
 
-__all__ = ["Cell", "Sweep", "ConfigError", "parse_sweep", "load_sweep", "canonical_json", "short_hash",
+__all__ = ["Cell", "Sweep", "ConfigError", "parse_sweep", "load_sweep", "sweep_with_geometry",
+           "canonical_json", "short_hash",
            "SWEEP_KEYS", "STORE_FORMAT"]

@@ -1,4 +1,4 @@
-"""Run a sweep: plan chunks, run them on an executor, store each as it finishes, then report.
+"""Run a sweep: plan chunks, run them on an executor, store each as it finishes.
 
 >>> from taichi_evac.study import run_sweep
 >>> outcome = run_sweep("configs/quick.toml", "out/quick")      # doctest: +SKIP
@@ -19,7 +19,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Any, Callable, Mapping, Optional
 
 from .backends import make_executor
 from .executors import Executor, cpu_cores, threads_for
@@ -125,27 +125,27 @@ def _one_line(e: BaseException) -> str:
 
 def run_sweep(config: str | Path | Mapping[str, Any] | Sweep, out_dir: str | Path,
               workers: Optional[int] = None, progress: bool = True,
-              executor: Executor | str | None = None, report: bool = True,
-              executor_options: Optional[dict] = None, animate: bool = False) -> SweepOutcome:
-    """Run (or resume) a sweep into ``out_dir`` and write its report.
+              executor: Executor | str | None = None,
+              executor_options: Optional[dict] = None,
+              render: Optional[Callable[[Path], Path]] = None) -> SweepOutcome:
+    """Run (or resume) a sweep into ``out_dir``; then ``render(out_dir)`` when given.
 
     ``workers``: worker processes (default: one per core; 0 runs the chunks in this process).
     ``executor``: an :class:`Executor`, or a registered name ("local", "inline", "dask", ...).
-    ``animate``: embed an animation of each representative run in the report.
+    ``render``: writes the directory's report and returns its path (``taichi-evac sweep`` passes
+    :func:`taichi_evac.report.render.render_report`; the study layer never imports the report).
     Raises :class:`~taichi_evac.config.ConfigError` (one line) for a bad config or directory.
     """
     sweep = load_sweep(config)
     t0 = time.time()
     store = Store.open(out_dir, sweep)
     try:
-        return _run(sweep, store, workers, progress, executor, report, executor_options or {}, t0,
-                    animate)
+        return _run(sweep, store, workers, progress, executor, render, executor_options or {}, t0)
     finally:
         store.close()
 
 
-def _run(sweep: Sweep, store: Store, workers, progress, executor, report, executor_options, t0,
-         animate=False):
+def _run(sweep: Sweep, store: Store, workers, progress, executor, render, executor_options, t0):
     done = store.done()
     runs_before = sum(1 for c, s in sweep.runs() if (c.cell_id, s) in done)
     cores = cpu_cores()
@@ -205,10 +205,8 @@ def _run(sweep: Sweep, store: Store, workers, progress, executor, report, execut
             store.record_session(record)
         if not outcome.interrupted:
             store.consolidate()
-    if report:
-        from ..report.render import render_report
-
-        outcome.report_path = render_report(store.root, animate=animate)
+    if render is not None:
+        outcome.report_path = render(store.root)
     return outcome
 
 
