@@ -6,7 +6,9 @@ import time
 
 import numpy as np
 
-from taichi_evac.report import analysis
+from taichi_evac.report.claims import paper_claims
+from taichi_evac.report.study_data import load_study
+from taichi_evac.report.tables import cell_summary
 from taichi_evac.report.render import build_context, render_html, render_report
 from taichi_evac.study.grid import parse_sweep
 from taichi_evac.study.results import ChunkResult, curve_steps
@@ -39,12 +41,12 @@ def make_study(tmp_path, rate_of, axes=None, base=None, fraction=1.0):
             store.write_chunk(fake(t, rate_of), cells[t.cell_id], "s")
         store.record_session({"id": "s", "started": time.time() - 5, "finished": time.time(),
                               "runs_computed": sweep.n_runs, "runs_before": 0, "status": "finished"})
-    return analysis.load_study(tmp_path)
+    return load_study(tmp_path)
 
 
 def verdicts(study):
-    summary = analysis.cell_summary(study)
-    return [(c.claim.split(" ")[0:5], c.verdict) for c in analysis.paper_claims(study, summary)], summary
+    summary = cell_summary(study)
+    return [(c.claim.split(" ")[0:5], c.verdict) for c in paper_claims(study, summary)], summary
 
 
 def test_claims_that_hold(tmp_path):
@@ -56,7 +58,7 @@ def test_claims_that_hold(tmp_path):
         return 0.2 + 0.001 * s.humans + 0.05 * s.robots - (0.05 if s.setup != "none" else 0)
 
     study = make_study(tmp_path, rate)
-    claims = analysis.paper_claims(study, analysis.cell_summary(study))
+    claims = paper_claims(study, cell_summary(study))
     assert [c.verdict for c in claims] == ["holds"] * 5, [(c.claim, c.measured) for c in claims]
     assert "250: " in claims[0].measured and "rises in 6/6 slices" in claims[0].measured
 
@@ -66,7 +68,7 @@ def test_claims_that_do_not_hold(tmp_path):
         return 0.1 + (0.1 if s.setup == "static" else 0.0)
 
     study = make_study(tmp_path, rate)
-    claims = analysis.paper_claims(study, analysis.cell_summary(study))
+    claims = paper_claims(study, cell_summary(study))
     assert [c.verdict for c in claims] == ["does not hold"] * 5, [(c.claim, c.measured) for c in claims]
     assert "largest gap 0.100" in claims[4].measured
 
@@ -75,7 +77,7 @@ def test_claims_not_covered_and_per_group(tmp_path):
     study = make_study(tmp_path, lambda s: 0.55 + 0.4 * (s.controller == "paper"),
                        axes={"controller": ["paper", "none"], "friction": [0.0, 0.5]},
                        base={"T": 1.0, "humans": 250, "robots": 16})
-    claims = analysis.paper_claims(study, analysis.cell_summary(study))
+    claims = paper_claims(study, cell_summary(study))
     assert [c.verdict for c in claims[:3]] == ["not covered"] * 3
     assert "one humans value (250)" in claims[0].measured
     # the 90 % claim is measured in each group (controller × friction)
@@ -90,7 +92,7 @@ def test_claims_not_covered_and_per_group(tmp_path):
 
 def test_partial_study_report(tmp_path):
     study = make_study(tmp_path, lambda s: 0.3, fraction=0.5)
-    summary = analysis.cell_summary(study)
+    summary = cell_summary(study)
     assert (summary["runs"] == 0).sum() == 9 and (summary["runs"] == 4).sum() == 9
     html = render_html(build_context(study))
     assert "Incomplete study: 36 of 72 runs" in html

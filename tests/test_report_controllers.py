@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 from scipy.stats import rankdata
 
-from taichi_evac.report import analysis
+from taichi_evac.report.claims import paper_claims
+from taichi_evac.report.compare import controller_comparison, controller_order, controllers_vary
+from taichi_evac.report.overview import headline
+from taichi_evac.report.stats import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, bootstrap_median_ci, rank_desc
+from taichi_evac.report.study_data import load_study
+from taichi_evac.report.tables import cell_summary
 from taichi_evac.report.render import build_context, render_html
 from taichi_evac.study.grid import parse_sweep
 from taichi_evac.study.results import ChunkResult, curve_steps
@@ -45,7 +50,7 @@ def make_study(root, rate_of, axes, base=None, seeds=4):
             store.write_chunk(fake(t, rate_of), cells[t.cell_id], "s")
         store.record_session({"id": "s", "started": time.time() - 5, "finished": time.time(),
                               "runs_computed": sweep.n_runs, "runs_before": 0, "status": "finished"})
-    return analysis.load_study(root)
+    return load_study(root)
 
 
 def paper_rate(s) -> float:
@@ -78,7 +83,7 @@ def study(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def comparison(study):
-    return analysis.controller_comparison(study, analysis.cell_summary(study))
+    return controller_comparison(study, cell_summary(study))
 
 
 # -- the bootstrap interval ----------------------------------------------------------------------
@@ -87,7 +92,7 @@ def test_bootstrap_interval_contains_the_median_and_is_deterministic():
     samples = [rng.normal(0.5, 0.1, n) for n in (1, 2, 3, 7, 8, 31, 32, 32)]
     samples.append(np.array([0.2, np.nan, 0.4, np.inf, 0.3]))  # non-finite values are dropped
     samples.append(np.array([]))
-    med, lo, hi = analysis.bootstrap_median_ci(samples)
+    med, lo, hi = bootstrap_median_ci(samples)
     finite = [x[np.isfinite(x)] for x in samples[:-1]]
     np.testing.assert_array_equal(med[:-1], [np.median(x) for x in finite])
     assert np.all(lo[:-1] <= med[:-1]) and np.all(med[:-1] <= hi[:-1])
@@ -96,10 +101,10 @@ def test_bootstrap_interval_contains_the_median_and_is_deterministic():
     assert lo[0] == hi[0] == samples[0][0]  # one run: nothing to resample
     assert hi[6] - lo[6] > 0.01
     # deterministic, and a sample's interval does not depend on the other samples
-    again = analysis.bootstrap_median_ci(samples)
+    again = bootstrap_median_ci(samples)
     for a, b in zip((med, lo, hi), again):
         np.testing.assert_array_equal(a, b)
-    alone = analysis.bootstrap_median_ci([samples[6]])
+    alone = bootstrap_median_ci([samples[6]])
     assert (alone[1][0], alone[2][0]) == (lo[6], hi[6])
 
 
@@ -108,10 +113,10 @@ def test_bootstrap_matches_the_plain_resampling():
     rng = np.random.default_rng(3)
     for n in (5, 6, 32):
         x = np.sort(rng.uniform(0, 1, n))  # the draws index the sorted sample
-        draws = np.random.default_rng([analysis.BOOTSTRAP_SEED, n]).integers(
-            0, n, size=(analysis.BOOTSTRAP_RESAMPLES, n))
+        draws = np.random.default_rng([BOOTSTRAP_SEED, n]).integers(
+            0, n, size=(BOOTSTRAP_RESAMPLES, n))
         want = np.quantile(np.median(x[draws], axis=1), [0.025, 0.975])
-        _, lo, hi = analysis.bootstrap_median_ci([x])
+        _, lo, hi = bootstrap_median_ci([x])
         np.testing.assert_allclose([lo[0], hi[0]], want, rtol=0, atol=1e-12)
 
 
@@ -120,7 +125,7 @@ def test_bootstrap_width_and_speed():
     rng = np.random.default_rng(0)
     samples = list(rng.normal(0.0, 1.0, (400, 32)))
     t0 = time.perf_counter()
-    med, lo, hi = analysis.bootstrap_median_ci(samples)
+    med, lo, hi = bootstrap_median_ci(samples)
     assert time.perf_counter() - t0 < 5.0
     # the median of 32 standard normals: standard error ≈ 1.2533/√32 ≈ 0.22, a 95% interval ≈ 0.87 wide
     width = np.mean(hi - lo)
@@ -128,20 +133,20 @@ def test_bootstrap_width_and_speed():
     # and it covers the true median 0 about 95% of the time
     assert 0.88 < np.mean((lo <= 0) & (0 <= hi)) <= 1.0
     # another seed: other intervals, but close ones
-    _, lo1, hi1 = analysis.bootstrap_median_ci(samples, seed=1)
+    _, lo1, hi1 = bootstrap_median_ci(samples, seed=1)
     assert np.any(lo1 != lo) and np.any(hi1 != hi)
     assert np.mean(np.abs(lo1 - lo)) < 0.05 and np.mean(np.abs(hi1 - hi)) < 0.05
 
 
 # -- rankings ------------------------------------------------------------------------------------
 def test_rank_desc_ties_share_the_best_rank():
-    r = analysis.rank_desc([0.5, 0.9, 0.5, 0.1, np.nan, 0.9 + 1e-12])
+    r = rank_desc([0.5, 0.9, 0.5, 0.1, np.nan, 0.9 + 1e-12])
     np.testing.assert_array_equal(r[[0, 1, 2, 3, 5]], [3, 1, 3, 5, 1])
     assert np.isnan(r[4])
 
 
 def test_controller_order():
-    assert analysis.controller_order(["zeta", "paper", "none", "alpha", "paper-herd", "paper"]) == [
+    assert controller_order(["zeta", "paper", "none", "alpha", "paper-herd", "paper"]) == [
         "none", "paper", "paper-herd", "alpha", "zeta"]
 
 
@@ -176,8 +181,8 @@ def test_ranking_per_setup_and_headline(study, comparison):
     assert o.loc[("static", "paper"), "mean_rank"] == pytest.approx((2 + 2 + 2 + 3) / 4)
     assert list(cmp.overall[cmp.overall["setup"] == "none"]["controller"]) == [
         "paper", "paper-nonadaptive", "naive", "none"]
-    summary = analysis.cell_summary(study)
-    head = analysis.headline(study, summary, analysis.paper_claims(study, summary))
+    summary = cell_summary(study)
+    head = headline(study, summary, paper_claims(study, summary))
     assert [(b["setup"], b["best"]) for b in head["controllers"]] == [
         ("none", ["paper"]), ("static", ["paper-nonadaptive"])]
     assert head["controllers"][0]["slices"] == 4
@@ -188,7 +193,7 @@ def test_best_names_every_tied_controller(tmp_path):
     study = make_study(tmp_path, lambda s: 0.4 if s.controller == "none" else 0.8,
                        axes={"controller": ["paper", "naive", "none"], "robots": [4, 8]},
                        base={"T": 1.0, "humans": 50})
-    cmp = analysis.controller_comparison(study, claims=False)
+    cmp = controller_comparison(study, claims=False)
     assert cmp.best == {"none": ["naive", "paper"]}  # setup "none" (the base's), controllers in display order
     assert set(cmp.table.loc[cmp.table["controller"] != "none", "rank"]) == {1}
     assert cmp.slice_keys == ["robots"] and [r["slice"] for r in cmp.slice_rows()] == ["robots=4", "robots=8"]
@@ -201,7 +206,7 @@ def test_incomplete_slices_are_left_out_of_the_overall_ranking(study):
     cell = study.cells[(study.cells["controller"] == "paper") & (study.cells["humans"] == 50)
                        & (study.cells["robots"] == 4) & (study.cells["setup"] == "none")]["cell_id"].iloc[0]
     partial = replace(study, runs=study.runs[study.runs["cell_id"] != cell].reset_index(drop=True))
-    cmp = analysis.controller_comparison(partial, claims=False)
+    cmp = controller_comparison(partial, claims=False)
     t = cmp.table.set_index(["slice", "controller"])
     assert np.isnan(t.loc[("humans=50, robots=4, setup=none", "paper"), "rank"])
     assert t.loc[("humans=50, robots=4, setup=none", "paper-nonadaptive"), "rank"] == 1
@@ -217,7 +222,7 @@ def test_axis_missing_from_some_cells_is_its_own_slice(study):
     cells = study.cells.copy()
     cells["contact"] = np.where(cells["humans"] == 200, "stable", None)
     config = dict(study.config, axes={**study.config["axes"], "contact": ["stable"]})
-    cmp = analysis.controller_comparison(replace(study, cells=cells, config=config), claims=False)
+    cmp = controller_comparison(replace(study, cells=cells, config=config), claims=False)
     labels = [r["slice"] for r in cmp.slice_rows()]
     assert len(labels) == 8
     assert "humans=50, robots=4, setup=none" in labels
@@ -241,7 +246,7 @@ def test_claims_per_controller_in_groups_and_not_testable(tmp_path):
                                             "naive": 0.5, "none": 0.95}[s.controller],
                        axes={"controller": ["paper", "naive", "none"], "friction": [0.0, 0.5]},
                        base={"T": 1.0, "humans": 250, "robots": 16})
-    cmp = analysis.controller_comparison(study)
+    cmp = controller_comparison(study)
     m = {row["claim"]: row["by"] for row in cmp.claim_matrix()}
     high = m["For N ≥ 200 and n ≥ 10, over 90% are evacuated"]
     assert (high["paper"].verdict, high["paper"].held, high["paper"].tested) == ("partly", 1, 2)
@@ -272,9 +277,9 @@ def test_section_in_the_report(study):
 ])
 def test_no_section_without_a_varying_controller(tmp_path, axes, base):
     study = make_study(tmp_path, lambda s: 0.5, axes=axes, base=base)
-    assert not analysis.controllers_vary(study) and analysis.controller_comparison(study) is None
-    summary = analysis.cell_summary(study)
-    assert analysis.headline(study, summary, analysis.paper_claims(study, summary))["controllers"] is None
+    assert not controllers_vary(study) and controller_comparison(study) is None
+    summary = cell_summary(study)
+    assert headline(study, summary, paper_claims(study, summary))["controllers"] is None
     ctx = build_context(study)
     assert ctx["controllers"] is None and "controllers" not in ctx["figs"]
     html = render_html(ctx)

@@ -13,7 +13,8 @@ from test_trajectory_moving import SQUARE, TRIANGLE, scenario, triangle_at
 from taichi_evac import Scenario, simulate
 from taichi_evac.geometry import layout
 from taichi_evac.params import ObstacleParams
-from taichi_evac.report import analysis, figures
+from taichi_evac.report import figures
+from taichi_evac.report.views import SnapshotView, plan_view, snapshot_drawing
 from taichi_evac.study.results import plan_arrays, representative_snapshot
 
 
@@ -26,10 +27,10 @@ def stored(arrays: dict) -> dict:
         return {k: z[k] for k in z.files}
 
 
-def view_of(arrays: dict, s) -> analysis.SnapshotView:
-    plan = analysis.plan_view(arrays)
-    drawn, scales = analysis.snapshot_drawing(arrays, plan)
-    return analysis.SnapshotView("c000", "moving", s.setup, arrays, s.evac_radius * plan.unit,
+def view_of(arrays: dict, s) -> SnapshotView:
+    plan = plan_view(arrays)
+    drawn, scales = snapshot_drawing(arrays, plan)
+    return SnapshotView("c000", "moving", s.setup, arrays, s.evac_radius * plan.unit,
                                  [tuple(p) for p in arrays["plan_safe"]], None, plan=plan,
                                  drawn=drawn, scales=scales)
 

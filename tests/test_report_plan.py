@@ -12,7 +12,11 @@ from matplotlib.patches import Polygon
 from taichi_evac import Scenario, simulate
 from taichi_evac.geometry import Geometry, layout
 from taichi_evac.io import animate as an
-from taichi_evac.report import analysis, figures
+from taichi_evac.report import figures
+from taichi_evac.report.overview import chance_level, violations
+from taichi_evac.report.study_data import load_study
+from taichi_evac.report.tables import cell_summary
+from taichi_evac.report.views import SnapshotView, plan_view, snapshot_drawing
 from taichi_evac.report.render import build_context, render_html
 from taichi_evac.study.grid import parse_sweep
 from taichi_evac.study.results import ChunkResult, curve_steps, representative_snapshot
@@ -30,9 +34,9 @@ L_SCENARIO = Scenario(geometry=Geometry(walkable=L_ROOM, obstacles=(PILLAR,)),
 def l_view():
     res = simulate(L_SCENARIO, runs=2, seed=0, snapshot_times=[0, 2, 4])
     arrays = representative_snapshot(res, 0)
-    plan = analysis.plan_view(arrays)
-    drawn, scales = analysis.snapshot_drawing(arrays, plan)
-    view = analysis.SnapshotView("c000", "setup=static", "static", arrays, 0.15 * plan.unit,
+    plan = plan_view(arrays)
+    drawn, scales = snapshot_drawing(arrays, plan)
+    view = SnapshotView("c000", "setup=static", "static", arrays, 0.15 * plan.unit,
                                  [tuple(p) for p in arrays["plan_safe"]], None, plan=plan,
                                  drawn=drawn, scales=scales)
     return res, arrays, view
@@ -108,11 +112,11 @@ def test_unit_square_snapshot_keeps_its_look():
     old["obstacle_side"] = np.asarray(s.obstacle.side)
     squares = []
     for a in (arrays, old):
-        plan = analysis.plan_view(a)
+        plan = plan_view(a)
         assert not plan.is_plan and plan.extent == (0.0, 1.0, 0.0, 1.0) and plan.mask.all()
-        drawn, scales = analysis.snapshot_drawing(a, plan)
+        drawn, scales = snapshot_drawing(a, plan)
         np.testing.assert_array_equal(drawn["human_pos"], a["human_pos"])
-        view = analysis.SnapshotView("c", "l", "static", a, 0.15, [(13 / 16, 0.5)], None,
+        view = SnapshotView("c", "l", "static", a, 0.15, [(13 / 16, 0.5)], None,
                                      plan=plan, drawn=drawn, scales=scales)
         fig = figures.snapshot_figure(view)
         ax = fig.axes[0]
@@ -165,12 +169,12 @@ def _study(tmp_path, counts):
                 violations=np.asarray(counts[t.cell_id])), cells[t.cell_id], "s")
         store.record_session({"id": "s", "started": time.time() - 1, "finished": time.time(),
                               "runs_computed": 4, "runs_before": 0, "status": "finished"})
-    return analysis.load_study(tmp_path)
+    return load_study(tmp_path)
 
 
 def test_report_says_zero_violations(tmp_path):
     study = _study(tmp_path, {"c000": [0, 0], "c001": [0, 0]})
-    v = analysis.violations(study)
+    v = violations(study)
     assert v["total"] == 0 and v["runs_counted"] == 4 and v["cells_with"] == []
     html = render_html(build_context(study))
     assert "0 wall/obstacle violations over all runs" in html
@@ -179,10 +183,10 @@ def test_report_says_zero_violations(tmp_path):
 
 def test_report_flags_violations(tmp_path):
     study = _study(tmp_path, {"c000": [0, 0], "c001": [5, 2]})
-    v = analysis.violations(study)
+    v = violations(study)
     assert v["total"] == 7 and v["runs_with"] == 2
     assert v["cells_with"] == [{"cell_id": "c001", "label": "setup=static", "violations": 7}]
-    summary = analysis.cell_summary(study)
+    summary = cell_summary(study)
     assert summary["violations"].tolist() == [0, 7]
     html = render_html(build_context(study))
     assert 'id="violations-banner" role="alert"' in html
@@ -200,6 +204,6 @@ def test_chance_level_on_the_plan():
     sc = scenario_to_dict(L_SCENARIO)
     study = SimpleNamespace(config={"hashed": {"cells": [{"scenario": sc}]}})
     r = 0.15 * 20.0  # evac_radius in metres; the disc at (15, 5) lies inside the L
-    assert analysis.chance_level(study) == pytest.approx(np.pi * r ** 2 / (300.0 - 4.0), rel=5e-4)
+    assert chance_level(study) == pytest.approx(np.pi * r ** 2 / (300.0 - 4.0), rel=5e-4)
     square = SimpleNamespace(config={"hashed": {"cells": [{"scenario": scenario_to_dict(Scenario())}]}})
-    assert analysis.chance_level(square) == pytest.approx(np.pi * 0.15 ** 2, rel=1e-3)
+    assert chance_level(square) == pytest.approx(np.pi * 0.15 ** 2, rel=1e-3)

@@ -3,7 +3,7 @@ nothing; ``*_figure(...)`` lay several out on one Figure. The report embeds the 
 
 Grid arrays are indexed ``[i, k]`` with cell centre ((i+½)/G, (k+½)/G), the first index x: they are
 drawn as ``imshow(a.T, origin="lower", extent=(0, 1, 0, 1))``. On a plan (a ``PlanView``, see
-:mod:`.analysis`) everything is drawn in the plan's units: the grid covers the model's unit square,
+:mod:`.views`) everything is drawn in the plan's units: the grid covers the model's unit square,
 ``extent = plan.extent`` (origin + unit·[0,1]²), cells off the walkable area hold NaN (transparent),
 the walls are a thick dark outline, the holes grey, and the axes' limits are the plan's bounds.
 

@@ -1,6 +1,8 @@
 """``DIR/report.html``: one self-contained file from one jinja2 template.
 
-The numbers come from :mod:`.analysis`, the pictures from :mod:`.figures` (embedded as base64 PNG);
+The numbers come from the modules by job (:mod:`.study_data`, :mod:`.tables`, :mod:`.views`,
+:mod:`.claims`, :mod:`.compare`, :mod:`.overview`, :mod:`.provenance`), the pictures from
+:mod:`.figures` (embedded as base64 PNG);
 the template ``templates/report.html.j2`` is rendered once with autoescape on. No HTML is built in
 Python.
 """
@@ -13,7 +15,12 @@ from typing import Any
 
 import jinja2
 
-from . import analysis, figures
+from . import figures, overview, tables
+from .claims import paper_claims
+from .compare import controller_comparison
+from .provenance import PAPER_MS_PER_ITERATION, provenance, timings
+from .study_data import Study, column_of, fmt_value, groups_of, load_study, primary_values
+from .views import l2_bands, snapshot_views
 from ..study.store import atomic_write_bytes
 
 TEMPLATE = "report.html.j2"
@@ -65,7 +72,7 @@ def _duration(seconds: Any) -> str:
     return f"{h} h {m:02d} min"
 
 
-def representative_animations(study: analysis.Study, views: list, every: int = 8,
+def representative_animations(study: Study, views: list, every: int = 8,
                               dpi: int = 55) -> dict:
     """cell_id -> base64 GIF of the representative run of each snapshot view (optional,
     off by default: it re-simulates each run alone, identical to the run in its batch, and draws
@@ -86,41 +93,41 @@ def representative_animations(study: analysis.Study, views: list, every: int = 8
     return out
 
 
-def build_context(study: analysis.Study, animate: bool = False) -> dict:
+def build_context(study: Study, animate: bool = False) -> dict:
     """Every value the template shows (figures as base64 PNG text)."""
-    summary = analysis.cell_summary(study)
-    claims = analysis.paper_claims(study, summary)
-    pv = analysis.primary_values(study)
-    groups = analysis.groups_of(study)
+    summary = tables.cell_summary(study)
+    claims = paper_claims(study, summary)
+    pv = primary_values(study)
+    groups = groups_of(study)
     group_labels = [g for g, _ in groups]
     figs: dict = {}
     notes: dict = {}
     have_runs = len(study.runs) > 0
-    comparison = analysis.controller_comparison(study, summary)  # None unless the controller varies
-    headline = analysis.headline(study, summary, claims, comparison)
+    comparison = controller_comparison(study, summary)  # None unless the controller varies
+    headline = overview.headline(study, summary, claims, comparison)
 
     if have_runs:
         figs["boxplot"] = figures.to_png_base64(
-            figures.boxplot_figure(analysis.box_grid(study), chance=headline["chance"]))
-        maps = analysis.heatmaps(study, summary)
+            figures.boxplot_figure(tables.box_grid(study), chance=headline["chance"]))
+        maps = tables.heatmaps(study, summary)
         if len(pv["humans"]) * len(pv["robots"]) > 1:
             figs["heatmap"] = figures.to_png_base64(
                 figures.heatmap_figure(maps, group_labels, pv["setup"]))
         else:
             notes["heatmap"] = (f"The sweep has a single (humans, robots) pair "
                                 f"(N={pv['humans'][0]}, n={pv['robots'][0]}): no heatmap to draw.")
-        cmp = analysis.group_comparison(study)
+        cmp = tables.group_comparison(study)
         if cmp is not None:
             figs["comparison"] = figures.to_png_base64(figures.comparison_figure(cmp))
         if comparison is not None:
             figs["controllers"] = figures.to_png_base64(
                 figures.controllers_figure(comparison.panels, level=comparison.level))
-        bands = analysis.l2_bands(study)
+        bands = l2_bands(study)
         if any(bands.values()):
             figs["l2"] = figures.to_png_base64(
                 figures.l2_figure(bands, pv["humans"], pv["setup"], pv["robots"], group_labels))
     snapshots = []
-    views = analysis.snapshot_views(study)
+    views = snapshot_views(study)
     gifs = representative_animations(study, views) if animate else {}
     for view in views:
         snapshots.append({"cell_id": view.cell_id, "label": view.label, "setup": view.setup,
@@ -128,23 +135,23 @@ def build_context(study: analysis.Study, animate: bool = False) -> dict:
                           "times": [float(t) for t in view.arrays["t"]],
                           "png": figures.to_png_base64(figures.snapshot_figure(view), dpi=90),
                           "gif": gifs.get(view.cell_id)})
-    timing = analysis.timings(study, summary)
+    timing = timings(study, summary)
     if have_runs and len(timing["cost"]["ms"]):
         # the paper's 40 ms is for N=250, n=16: drawn only where the sweep has that case
-        ref = analysis.PAPER_MS_PER_ITERATION if timing["ms_at_paper_case"] is not None else None
+        ref = PAPER_MS_PER_ITERATION if timing["ms_at_paper_case"] is not None else None
         figs["cost"] = figures.to_png_base64(figures.cost_figure(timing["cost"], ref))
-    axis_cols = [analysis.column_of(k) for k in study.axis_keys]
+    axis_cols = [column_of(k) for k in study.axis_keys]
     rows = summary.to_dict("records")
     return {
         "title": f"{study.config.get('name')} — taichi-evac study",
         "name": study.config.get("name"),
         "description": study.config.get("description", ""),
         "headline": headline,
-        "axes": [{"key": k, "values": [analysis._fmt(v) for v in vals]}
+        "axes": [{"key": k, "values": [fmt_value(v) for v in vals]}
                  for k, vals in study.config.get("axes", {}).items()],
         "axis_cols": axis_cols,
         "group_labels": group_labels,
-        "primary": {k: [analysis._fmt(v) for v in vals] for k, vals in pv.items()},
+        "primary": {k: [fmt_value(v) for v in vals] for k, vals in pv.items()},
         "summary": rows,
         "claims": [c.__dict__ for c in claims],
         "controllers": _controllers_context(comparison),
@@ -152,7 +159,7 @@ def build_context(study: analysis.Study, animate: bool = False) -> dict:
         "notes": notes,
         "snapshots": snapshots,
         "timing": timing,
-        "prov": analysis.provenance(study),
+        "prov": provenance(study),
         "generated": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
 
@@ -184,7 +191,7 @@ def render_report(root: str | Path, animate: bool = False) -> Path:
     import matplotlib
 
     matplotlib.use("Agg", force=False)  # no display: figures are only ever saved
-    study = analysis.load_study(root)
+    study = load_study(root)
     html = render_html(build_context(study, animate=animate))
     out = Path(root) / "report.html"
     atomic_write_bytes(out, html.encode("utf-8"))

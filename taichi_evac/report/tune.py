@@ -22,6 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from .figures import to_png_base64
+from .provenance import when
 
 TEMPLATE = "tune.html.j2"
 BEST_COLOR = "#d1495b"
@@ -207,7 +208,7 @@ def build_context(search: dict) -> dict:
                                                "taichi_evac", "git_commit", "git_dirty",
                                                "generations_computed")}
                         | {"loadavg": [round(x, 2) for x in s.get("loadavg") or []]}
-                        | {"started": _when(s.get("started")), "finished": _when(s.get("finished"))})
+                        | {"started": when(s.get("started")), "finished": when(s.get("finished"))})
     return {
         "title": f"{cfg.name} — taichi-evac tune",
         "name": cfg.name, "description": cfg.description,
@@ -235,12 +236,6 @@ def build_context(search: dict) -> dict:
         "root": str(Path(search["root"]).resolve()),
         "generated": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-
-
-def _when(t) -> str:
-    if t is None:
-        return "—"
-    return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(t)))
 
 
 def render_html(context: dict) -> str:

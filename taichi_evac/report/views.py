@@ -1,0 +1,191 @@
+"""What the figures of runs draw: the plan, the representative runs' snapshots (plan units) and
+the bands of the L² error over time."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+from .study_data import Study, groups_of, primary_values, rows_where, with_primary
+
+@dataclass
+class Band:
+    label: str
+    robots: Any
+    group: str
+    t: np.ndarray
+    median: np.ndarray
+    q1: np.ndarray
+    q3: np.ndarray
+    runs: int
+
+
+def l2_bands(study: Study) -> dict:
+    """(humans, setup) -> [Band per (robots, group)]: median and IQR of ‖ρ − ρ*‖ over the seeds."""
+    pv = primary_values(study)
+    curves = study.curves
+    out: dict = {(h, s): [] for h in pv["humans"] for s in pv["setup"]}
+    if not len(curves):
+        return out
+    cell_rows = with_primary(study, study.cells.rename(columns={}))
+    groups = groups_of(study)
+    for _, cell in cell_rows.iterrows():
+        c = curves[curves["cell_id"] == cell["cell_id"]]
+        if not len(c):
+            continue
+        wide = c.pivot_table(index="seed_index", columns="t", values="l2_error")
+        arr = wide.to_numpy(float)
+        q1, med, q3 = np.nanquantile(arr, [0.25, 0.5, 0.75], axis=0)
+        g = next(label for label, where in groups if all(cell[k] == v for k, v in where.items()))
+        out[(cell["humans"], cell["setup"])].append(Band(
+            label=f"n={cell['robots']}" + ("" if len(groups) == 1 else f", {g}"),
+            robots=cell["robots"], group=g, t=wide.columns.to_numpy(float),
+            median=med, q1=q1, q3=q3, runs=arr.shape[0]))
+    return out
+
+
+@dataclass
+class PlanView:
+    """A scenario's plan as drawn, plan units (the unit square, model units, without a plan)."""
+
+    is_plan: bool
+    rings: list  # [(K, 2)] the walkable area's rings: the exterior first, then the holes
+    bounds: tuple  # (xmin, ymin, xmax, ymax) of the walkable area: the axes' limits
+    extent: tuple  # (left, right, bottom, top) of the model's unit square (the grid): origin + unit·[0,1]²
+    unit: float  # plan length of one model unit
+    origin: np.ndarray  # (2,) the plan point of the model's (0, 0)
+    mask: np.ndarray  # (G, G) bool, the walkable cells
+    cells: tuple  # (X, Y), each (G, G): the cells' centres, [i, k] with the first index x
+
+    def to_plan(self, p) -> np.ndarray:
+        return self.origin + self.unit * np.asarray(p, float)
+
+
+def plan_view(arrays: dict) -> PlanView:
+    """The :class:`PlanView` of a stored snapshot (``plan_*`` arrays, see
+    :func:`taichi_evac.study.results.plan_arrays`; a snapshot without them is on the unit square)."""
+    G = int(np.asarray(arrays["rho"]).shape[-1])
+    if "plan_rings" in arrays:
+        xy = np.asarray(arrays["plan_rings"], float)
+        cuts = np.cumsum(np.asarray(arrays["plan_ring_sizes"], int))[:-1]
+        rings = np.split(xy, cuts)
+        unit = float(arrays["plan_unit"])
+        origin = np.asarray(arrays["plan_origin"], float)
+        mask = np.asarray(arrays["plan_mask"]) > 0
+        is_plan = bool(arrays["plan_is_plan"])
+    else:
+        rings = [np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])]
+        unit, origin, mask, is_plan = 1.0, np.zeros(2), np.ones((G, G), bool), False
+    lo, hi = rings[0].min(axis=0), rings[0].max(axis=0)
+    c = (np.arange(G) + 0.5) / G
+    X, Y = np.meshgrid(origin[0] + unit * c, origin[1] + unit * c, indexing="ij")
+    return PlanView(is_plan=is_plan, rings=rings, bounds=(lo[0], lo[1], hi[0], hi[1]),
+                    extent=(origin[0], origin[0] + unit, origin[1], origin[1] + unit),
+                    unit=unit, origin=origin, mask=mask, cells=(X, Y))
+
+
+@dataclass
+class SnapshotView:
+    cell_id: str
+    label: str
+    setup: str
+    arrays: dict  # the stored snapshot, model units
+    evac_radius: float  # plan units
+    safe_locations: list  # plan units
+    rate: Optional[float]  # the representative run's final evacuation rate
+    plan: Optional[PlanView] = None
+    drawn: dict = field(default_factory=dict)  # what the figure draws, plan units (snapshot_drawing)
+    scales: dict = field(default_factory=dict)  # its colour and arrow scales
+
+
+def obstacle_shapes(arrays: dict, L: int, unit: float) -> list:
+    """The L moving obstacles' shapes [(K_l, 2)] of a stored snapshot, plan units, about their
+    reference points: ``plan_obstacle_shapes`` (see
+    :func:`taichi_evac.study.results.plan_arrays`); a snapshot stored before them holds squares of
+    ``obstacle_side`` (model units) about their centres."""
+    if "plan_obstacle_shapes" in arrays:
+        padded = np.asarray(arrays["plan_obstacle_shapes"], float)
+        sizes = np.asarray(arrays["plan_obstacle_sizes"], int)
+        return [padded[l, :sizes[l]] for l in range(L)]
+    h = 0.5 * float(arrays["obstacle_side"]) * unit
+    return [np.array([[-h, -h], [h, -h], [h, h], [-h, h]])] * L
+
+
+def snapshot_drawing(arrays: dict, plan: PlanView) -> tuple:
+    """(drawn, scales) of a stored snapshot: positions, velocities and the moving obstacles'
+    polygons (``obstacles``: per instant, per obstacle, (K_l, 2)) in plan units,
+    ρ, ρ* and u NaN off the walkable cells; the arrow scales (plan units of arrow per unit of the
+    quantity: the largest arrow of a figure is 6% of a model unit, F's 5%) and ρ's colour scale."""
+    u_len = plan.unit
+    t = np.asarray(arrays["t"], float)
+    S = len(t)
+    off = ~plan.mask
+    vel = np.asarray(arrays["human_vel"], float) * u_len
+    u = np.asarray(arrays["u"], float) * u_len
+    u[:, off] = np.nan
+    rho = np.asarray(arrays["rho"], float).copy()
+    rho[:, off] = np.nan
+    rho_star = np.asarray(arrays["rho_star"], float).copy()
+    rho_star[off] = np.nan
+    nav = np.asarray(arrays["nav_force"], float)
+    L = int(arrays["n_obstacles"])
+    centers = plan.to_plan(np.asarray(arrays["obs_center"], float)[:, :L])  # (S, L, 2)
+    shapes = obstacle_shapes(arrays, L, u_len)
+    drawn = {
+        "t": t, "human_pos": plan.to_plan(arrays["human_pos"]), "human_vel": vel,
+        "robot_pos": plan.to_plan(arrays["robot_pos"]),
+        "robot_theta": np.asarray(arrays["robot_theta"], float),
+        "nav_force": nav, "u": u, "rho": rho, "rho_star": rho_star,
+        "obs_center": centers, "n_obstacles": L,
+        "obstacles": [[centers[j, l] + shapes[l] for l in range(L)] for j in range(S)],
+    }
+    speed = np.hypot(vel[..., 0], vel[..., 1])
+    vmax_speed = float(speed.max()) if speed.size and speed.max() > 0 else 1.0
+    force = np.hypot(nav[..., 0], nav[..., 1])
+    fmax = float(force.max()) if force.size and force.max() > 0 else 1.0
+    umax = np.nan_to_num(np.hypot(u[..., 0], u[..., 1])).reshape(S, -1).max(axis=1)  # (S,)
+    scales = {
+        "velocity": 0.06 * u_len / vmax_speed, "force": 0.05 * u_len / fmax,
+        "u": [0.06 * u_len / (m or 1.0) for m in umax], "umax": umax / u_len,
+        "robot_arrow": 0.06 * u_len,
+        "rho_max": float(np.nanmax(rho)) if np.isfinite(rho).any() and np.nanmax(rho) > 0 else 1.0,
+    }
+    return drawn, scales
+
+
+def snapshot_views(study: Study, limit: int = 4) -> list:
+    """The representative runs to draw: per group (the paper's controller first) and setup, the cell
+    with most humans and robots; at most ``limit``."""
+    if not study.snapshots:
+        return []
+    s = with_primary(study, study.cells)
+    groups = groups_of(study)
+    order = sorted(range(len(groups)),
+                   key=lambda i: 0 if groups[i][1].get("controller", "paper") == "paper" else 1)
+    views = []
+    for where, setup in [(groups[i][1], st) for i in order for st in primary_values(study)["setup"]]:
+        if len(views) >= limit:
+            break
+        sub = rows_where(s, {"setup": setup, **where})
+        sub = sub[sub["cell_id"].isin(list(study.snapshots))]
+        if not len(sub):
+            continue
+        row = sub.sort_values(["humans", "robots"]).iloc[-1]
+        arrays = study.snapshots[row["cell_id"]]
+        sc = arrays["meta"].get("scenario", {})
+        r = study.runs
+        rate = None
+        if len(r):
+            m = r[(r["cell_id"] == row["cell_id"]) & (r["seed_index"] == 0)]
+            rate = float(m["evacuation_rate"].iloc[0]) if len(m) else None
+        plan = plan_view(arrays)
+        if "plan_safe" in arrays:
+            safe = [tuple(p) for p in np.asarray(arrays["plan_safe"], float)]
+        else:
+            safe = [tuple(p) for p in sc.get("safe_locations", [[13 / 16, 0.5]])]
+        drawn, scales = snapshot_drawing(arrays, plan)
+        views.append(SnapshotView(row["cell_id"], row["label"], setup, arrays,
+                                  float(sc.get("evac_radius", 0.15)) * plan.unit, safe, rate,
+                                  plan=plan, drawn=drawn, scales=scales))
+    return views
