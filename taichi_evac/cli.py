@@ -108,6 +108,11 @@ def _herd_option(name: str) -> str:
 
 
 def cmd_run(args) -> int:
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from .budget import run_batches
     from .config import scenario_to_dict
     from .simulation import Simulator
 
@@ -117,14 +122,36 @@ def cmd_run(args) -> int:
     hook = getattr(args, "io_hook", None)
     if hook is not None:
         hook.validate(args, s)
+    # batches that fit in memory (budget.run_batches); run k draws from (seed, k) alone, so each
+    # run's numbers are those of one batch of every run. The summary keeps per-run values only.
+    batches = run_batches(s, args.runs)
+    keys = ("evacuation_rate", "safeguard_events", "violations", "eta_max_raw", "nonfinite",
+            "peak_speed", "kinetic_energy")
+    parts = {k: [] for k in keys + ("l2_final",)}
+    traced = getattr(args, "trajectory_run", None) or 0  # the run the io hook records
+    if len(batches) > 1:
+        sys.stderr.write(f"taichi-evac run: {args.runs} runs in {len(batches)} batches of "
+                         f"at most {max(map(len, batches))} (memory and TAICHI_EVAC_RUN_BATCH bound a batch)\n")
     t0 = time.perf_counter()
-    sim = Simulator(s, runs=args.runs, seed=args.seed, threads=args.threads)
-    if hook is not None:
-        res = hook.run(args, sim)
-    else:
-        res = sim.run()
+    for idx in batches:
+        sim = Simulator(s, seed=args.seed, run_indices=idx, threads=args.threads)
+        if hook is not None and idx.start <= traced < idx.stop:
+            sub = argparse.Namespace(**vars(args))
+            if getattr(args, "trajectory_run", None) is not None:
+                sub.trajectory_run = traced - idx.start
+            one = hook.run(sub, sim)
+        else:
+            one = sim.run()
+        for k in keys:
+            parts[k].append(getattr(one, k))
+        parts["l2_final"].append(one.l2_error[:, -1])
+        del sim, one
+        if len(batches) > 1:
+            sys.stderr.write(f"taichi-evac run: runs {idx.start}..{idx.stop - 1} of {args.runs} "
+                             f"done ({time.perf_counter() - t0:.1f} s)\n")
+    res = SimpleNamespace(**{k: np.concatenate(v) for k, v in parts.items()})
     seconds = time.perf_counter() - t0
-    rate, l2 = res.evacuation_rate, res.l2_error[:, -1]
+    rate, l2 = res.evacuation_rate, res.l2_final
     if args.json:
         out = {
             "evacuation_rate": [float(x) for x in rate],
@@ -142,8 +169,6 @@ def cmd_run(args) -> int:
         }
         sys.stdout.write(json.dumps(out) + "\n")
     else:
-        import numpy as np
-
         se = rate.std(ddof=1) / len(rate) ** 0.5 if len(rate) > 1 else float("nan")
         print(f"{s.controller} controller, N={s.humans}, n={s.robots}, setup={s.setup}, "
               f"γ={s.friction}, contact={s.contact}, T={s.T}, {args.runs} run(s), seed {args.seed}")

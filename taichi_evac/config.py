@@ -310,11 +310,13 @@ def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None,
         raise ConfigError(f"T: must be at least dt ({out.dt}), got {out.T}")
     if out.estimator.velocity == "linear" and out.arch != "cpu":
         raise ConfigError("velocity: 'linear' (SciPy Delaunay) runs on arch='cpu' only; use 'kernel'")
+    from . import budget
     from .geometry import check
 
     try:
+        budget.check(out)  # one run fits in memory: before the plan's tables are built
         check(out)  # the plan, the safe locations in it, the humans fit, the robots start in it
-    except PlanError as e:
+    except (PlanError, budget.BudgetError) as e:
         raise ConfigError(str(e).splitlines()[0]) from None
     return out
 

@@ -23,10 +23,16 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from . import budget
+
 UNIT_SQUARE_WKT = "POLYGON ((0 0, 1 0, 1 1, 0 1, 0 0))"
 MOTIONS = ("static", "oscillate", "orbit")
 #: the chords that approximate a moving obstacle's path when its swept area is built
 PATH_SAMPLES = 96
+#: a plan of more than budget.PLAN_VERTICES vertices is simplified with this tolerance, in grid
+#: cells: its walls then move by at most a twentieth of a cell, which changes the walkable cells
+#: only where a cell centre lies that close to a wall
+SIMPLIFY_CELLS = 0.05
 #: humans "fit" in an area A when N hexagonally packed discs of this diameter (model units: 0.4 m
 #: when length_unit = 40 m) take no more than A
 HUMAN_DIAMETER = 0.01
@@ -162,6 +168,7 @@ class Layout:
         if not isinstance(walk, Polygon):
             raise PlanError("geometry.obstacles: they cut the walkable area into pieces "
                             f"({walk.geom_type}); every part must be connected")
+        walk = _simplified(walk, SIMPLIFY_CELLS * unit / int(grid), safe_locations)
         m = shapely.affinity.affine_transform(
             walk, [1 / unit, 0, 0, 1 / unit, -self.origin[0] / unit, -self.origin[1] / unit])
         self.polygon = orient(m, 1.0)  # exterior counter-clockwise, holes clockwise
@@ -197,6 +204,12 @@ class Layout:
                             f"positive sum (one per safe location), got {list(geometry.safe_weights)}")
         self.safe_weights = w / w.sum()
 
+        routes = bool(self.polygon.interiors) or not math.isclose(
+            self.polygon.area, self.polygon.convex_hull.area, rel_tol=1e-12, abs_tol=0.0)
+        try:  # the grid's tables and the visibility graph, before they are allocated
+            budget.check_plan(int(grid), _reflex_corners(self.rings), len(self.safe), routes)
+        except budget.BudgetError as e:
+            raise PlanError(str(e)) from None
         self.grid = G = int(grid)
         c = (np.arange(G) + 0.5) / G
         X, Y = np.meshgrid(c, c, indexing="ij")
@@ -210,8 +223,7 @@ class Layout:
         if not self.mask.any():
             raise PlanError(f"grid: no cell centre of the {G} x {G} grid lies in the walkable "
                             "area; raise grid")
-        self.routes = bool(self.polygon.interiors) or not math.isclose(
-            self.polygon.area, self.polygon.convex_hull.area, rel_tol=1e-12, abs_tol=0.0)
+        self.routes = routes
         self._route_tables()
         rs = geometry.robot_start
         self._robot_start = None if rs is None else (np.asarray(rs, float) - self.origin) / unit
@@ -452,6 +464,38 @@ class Layout:
         p = np.asarray(p, float).reshape(-1, 2)
         i = np.clip(np.floor(p * G).astype(int), 0, G - 1)
         return self.route[i[:, 0], i[:, 1]]
+
+
+def _simplified(walk, tolerance: float, safe_locations):
+    """The walkable area (plan units) simplified with `tolerance` (plan units) when it has more
+    than budget.PLAN_VERTICES vertices (shapely's simplify, topology preserved: a valid polygon,
+    its holes inside); else as it is. A one-line PlanError naming geometry.walkable when the
+    simplified area is not a valid polygon or leaves a safe location out."""
+    import shapely
+    from shapely.geometry import Polygon
+
+    count = int(shapely.get_num_coordinates(walk))
+    if count <= budget.PLAN_VERTICES:
+        return walk
+    why = (f"geometry.walkable: a plan of {count} vertices (more than {budget.PLAN_VERTICES}) "
+           f"is simplified at the grid's resolution (tolerance {tolerance:.3g} plan units)")
+    out = walk.simplify(tolerance, preserve_topology=True)
+    if not isinstance(out, Polygon) or out.is_empty or not out.is_valid:
+        raise PlanError(f"{why}, which left no valid polygon; give a simpler plan")
+    for k, p in enumerate(np.asarray(safe_locations, float).reshape(-1, 2)):
+        if walk.covers(shapely.Point(p)) and not out.covers(shapely.Point(p)):
+            raise PlanError(f"{why}, which leaves safe_locations[{k}] {tuple(map(float, p))} "
+                            "outside; move it further from the walls")
+    return out
+
+
+def _reflex_corners(rings) -> int:
+    """How many corners of the rings turn right (Layout._nodes' candidates)."""
+    n = 0
+    for ring in rings:
+        e_in, e_out = ring - np.roll(ring, 1, axis=0), np.roll(ring, -1, axis=0) - ring
+        n += int(np.sum(e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0] < 0))
+    return n
 
 
 def path_point(center0, motion, t: float) -> np.ndarray:

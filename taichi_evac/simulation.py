@@ -19,7 +19,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from . import controllers, geometry, runtime, tables
+from . import budget, controllers, geometry, runtime, tables
 from .kernels import fields as kfields
 from .kernels import humans as khumans
 from .kernels import integrate as kintegrate
@@ -175,6 +175,7 @@ class Simulator:
         idx = tuple(range(int(runs))) if run_indices is None else tuple(int(k) for k in run_indices)
         if len(idx) == 0 or (run_indices is None and int(runs) <= 0):
             raise ValueError(f"runs: must be a positive integer (>= 1), got {runs!r}")
+        budget.check(scenario, len(idx))  # the batch fits in memory: before anything is built
         per_run = tuple(run_scenarios) if run_scenarios is not None else (scenario,) * len(idx)
         if len(per_run) != len(idx):
             raise ValueError(f"run_scenarios: {len(per_run)} scenarios for {len(idx)} runs")

@@ -18,7 +18,7 @@ ROOT = Path(taichi_evac.__file__).parent
 
 LAYERS = [
     ("model", ["_version", "runtime", "params", "geometry", "model", "tables", "state",
-               "reference"]),
+               "reference", "budget"]),
     ("kernels", ["kernels"]),
     ("controllers", ["controllers"]),
     ("simulation", ["simulation"]),

@@ -24,6 +24,7 @@ from typing import Any, Callable, Mapping, Optional
 from .backends import make_executor
 from .executors import Executor, cpu_cores, threads_for
 from .grid import Sweep, load_sweep
+from .. import budget
 from ..params import batch_key
 from .results import BatchTask, ChunkTask
 from .store import Store
@@ -159,7 +160,10 @@ def _run(sweep: Sweep, store: Store, workers, progress, executor, render, execut
         if n_workers < 1:
             raise ValueError(f"workers: must be >= 0, got {workers}")
         threads = threads_for(n_workers, cores)
-    chunk = auto_chunk(sweep, n_workers)
+    # runs per batch, lowered until n_workers batches at once fit in memory (one-line error if
+    # not even one run fits)
+    chunk = budget.fit_chunk(auto_chunk(sweep, n_workers), [c.scenario for c in sweep.cells],
+                             n_workers)
     tasks = plan_chunks(sweep, done, chunk, threads)
 
     session = f"{time.strftime('%Y%m%dT%H%M%S', time.localtime(t0))}-{os.getpid()}"
