@@ -14,7 +14,7 @@ import taichi as ti
 from .. import runtime as rt
 from ..model import MOTION
 from .launch import kernel
-from .walls import NO_HIT, meets_line, wall_eps, within_edge
+from .walls import NO_HIT, meets_line, stop_point, wall_eps, within_edge
 
 
 vec2 = ti.math.vec2
@@ -168,9 +168,11 @@ def stop_at_obstacles(p0, p, v, obs_now: ti.template(), obs: ti.template(), n_ob
     """The move p0 -> p checked against the moving obstacles, each in its own frame (its reference
     point at t, obs_now, and at t + dt, obs: the move q0 = p0 - c(t) -> q1 = p - c(t + dt)). A move
     that would enter one stops WALL_EPS in front of the line of the edge it would enter by,
-    carried with the obstacle, its velocity into that edge reflected [S-8]. A move that stays on
-    one side of a slab of an obstacle's box is rejected without a division (most moves are far
-    from every obstacle). Returns (p, v, 1 if stopped else 0)."""
+    carried with the obstacle, its velocity into that edge reflected [S-8] (walls.stop_point). A
+    move that stays on one side of a slab of an obstacle's box, grown by the crossing test's band
+    WALL_EPS/2 (a move that ends in the band is stopped), is rejected without a division (most
+    moves are far from every obstacle). Returns (p, v, 1 if stopped else 0)."""
+    h = 0.5 * wall_eps()
     s_min = NO_HIT
     hit_l = -1
     hit_e = -1
@@ -180,7 +182,8 @@ def stop_at_obstacles(p0, p, v, obs_now: ti.template(), obs: ti.template(), n_ob
         lo, hi = box(obs_motion, b, l)
         far = False
         for k in ti.static(range(2)):
-            if (q0[k] >= hi[k] and q1[k] >= hi[k]) or (q0[k] <= lo[k] and q1[k] <= lo[k]):
+            if ((q0[k] >= hi[k] + h and q1[k] >= hi[k] + h)
+                    or (q0[k] <= lo[k] - h and q1[k] <= lo[k] - h)):
                 far = True
         if not far:
             s, e = obstacle_crossing(q0, q1 - q0, obs_edges, b, l, edge_count(obs_motion, b, l))
@@ -195,12 +198,8 @@ def stop_at_obstacles(p0, p, v, obs_now: ti.template(), obs: ti.template(), n_ob
         q0 = p0 - vec2(obs_now[b, hit_l, 0], obs_now[b, hit_l, 1])
         d = (p - c1) - q0
         n = vec2(obs_edges[b, hit_l, hit_e, 5], obs_edges[b, hit_l, hit_e, 6])
-        d0 = n.dot(q0) - obs_edges[b, hit_l, hit_e, 7]  # q0's distance from the line (>= 0)
-        dn = -d.dot(n)
-        stop = 0.0
-        if dn > 0.0 and d0 > wall_eps():
-            stop = ti.min(s_min, (d0 - wall_eps()) / dn)
-        p = c1 + (q0 + stop * d)
+        d0 = n.dot(q0) - obs_edges[b, hit_l, hit_e, 7]  # q0's distance from the line (> -h)
+        p = c1 + stop_point(q0, d, n, d0, s_min)
         vn = v.dot(n)
         if vn < 0.0:
             v = v - 2.0 * vn * n

@@ -11,6 +11,12 @@ zero-flux condition eq:BC at the particle scale, elastic like [S-8] and [S-9]). 
 inside the walkable area then never leaves it, whatever the forces and dt: the stopped point
 lies on the segment p0 p1 before its first crossing, and the segment from p0 to it is checked
 once more (if rounding put it across another edge, the point stays at p0).
+
+The gap survives rounding: a stopped point lies at least WALL_EPS/2 in front of the line, where
+WALL_EPS/2 is dozens of ulps of any model coordinate (model units lie in [0, 1]), so the next
+step's crossing test sees it on the right side; a start that is closer than that (a point carried
+by a moving obstacle is re-rounded every step) is put back to WALL_EPS along the normal, and a
+start up to WALL_EPS/2 behind the line that moves further in counts as a crossing at s = 0.
 """
 import taichi as ti
 
@@ -25,6 +31,9 @@ vec2 = ti.math.vec2
 # coordinates in float32, so the next crossing test sees the point on the right side; a move that
 # would end within half of it from a line is stopped too
 WALL_EPS = {False: 1e-5, True: 1e-9}
+# the band WALL_EPS/2 must hold this many ulps of a coordinate in [0, 1] (ulp(1) = 2^-23, 2^-52)
+EPS_ULPS = 32
+assert all(0.5 * WALL_EPS[f64] >= EPS_ULPS * 2.0 ** (-52 if f64 else -23) for f64 in WALL_EPS)
 # edges count as this much (relative) longer in the crossing test: a move through a corner,
 # within rounding of both edges' ends, is a crossing of both
 EDGE_SLACK = 1e-6
@@ -67,15 +76,34 @@ def nearest_wall_point(p, walls: ti.template(), e0, e1):
 @ti.func
 def meets_line(p0, d, p, n, c, h):
     """Where the move p0 -> p = p0 + d meets the line n·x = c coming from its side n·x >= c, or
-    ends within h of it: s in [0, 1], or NO_HIT. Two dot products, and a division only for a
-    move that ends across the line, on it or that close (rounding could land it there)."""
+    ends within h of it: s in [0, 1], or NO_HIT. A start on the line, or less than h behind it
+    (rounding can put a carried point there), that moves further in meets it at s = 0. Two dot
+    products, and a division only for a move that ends across the line, on it or that close."""
     s = NO_HIT
     d1 = n.dot(p) - c
     if d1 < h:
         d0 = n.dot(p0) - c
-        if d0 >= 0.0 and d0 > d1:
-            s = ti.min(d0 / (d0 - d1), 1.0)  # where it meets the line (or its end)
+        if d0 > -h and d0 > d1:
+            # where it meets the line (or its end); 0 for a start behind it
+            s = ti.min(ti.max(d0 / (d0 - d1), 0.0), 1.0)
     return s
+
+
+@ti.func
+def stop_point(q0, d, n, d0, s):
+    """Where a move q0 -> q0 + d that meets an edge's line n·x = c at s stops (d0 = n·q0 - c,
+    n the unit normal on the free side): WALL_EPS in front of the line along the move, or at q0
+    when it starts closer; a start within WALL_EPS/2 of the line, or behind it, is put back to
+    WALL_EPS along n, so no stopped point lies where one rounding could take it across."""
+    eps = wall_eps()
+    dn = -d.dot(n)  # > 0: the move goes toward the line
+    stop = 0.0
+    if dn > 0.0 and d0 > eps:
+        stop = ti.min(s, (d0 - eps) / dn)
+    q = q0 + stop * d
+    if d0 < 0.5 * eps:
+        q = q0 + (eps - d0) * n
+    return q
 
 
 @ti.func
@@ -120,12 +148,8 @@ def stop_at_walls(p0, p, v, walls: ti.template(), E):
     if e >= 0:
         hit = 1
         n = vec2(walls[e, 5], walls[e, 6])  # the walkable side's unit normal
-        d0 = n.dot(p0) - walls[e, 7]  # p0's distance from the edge's line (>= 0)
-        dn = -d.dot(n)  # > 0: the move goes toward the line
-        stop = 0.0
-        if dn > 0.0 and d0 > wall_eps():
-            stop = ti.min(s, (d0 - wall_eps()) / dn)
-        p = p0 + stop * d
+        d0 = n.dot(p0) - walls[e, 7]  # p0's distance from the edge's line (> -WALL_EPS/2)
+        p = stop_point(p0, d, n, d0, s)
         vn = v.dot(n)
         if vn < 0.0:
             v = v - 2.0 * vn * n  # reflected

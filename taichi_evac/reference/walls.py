@@ -12,6 +12,10 @@ import numpy as np
 
 WALL_EPS = {np.dtype(np.float32): 1e-5, np.dtype(np.float64): 1e-9}
 EDGE_SLACK = 1e-6
+# WALL_EPS/2 holds at least this many ulps of a coordinate in [0, 1]: a point stopped that far
+# from a line stays on its side when it is rounded (carried by an obstacle, say)
+EPS_ULPS = 32
+assert all(WALL_EPS[t] / 2 >= EPS_ULPS * np.finfo(t).eps for t in WALL_EPS)
 
 
 def _eps(dtype) -> float:
@@ -44,29 +48,46 @@ def crossings(p0: np.ndarray, d: np.ndarray, walls: np.ndarray) -> np.ndarray:
 
 
 def _stops(p0: np.ndarray, d: np.ndarray, walls: np.ndarray) -> np.ndarray:
-    """(P, E) where each move meets each edge (crossings), or, for a move that ends within
-    WALL_EPS/2 of an edge's line on its near side, with its foot on the edge, its end (s = 1);
-    inf elsewhere."""
+    """(P, E) where each move meets each edge going to its far side (crossings), or, for a move
+    that ends within WALL_EPS/2 of an edge's line on its near side, with its foot on the edge,
+    its end (s = 1), or, for a move that starts behind an edge's line by less than WALL_EPS/2,
+    with its foot on the edge, and goes further behind, its start (s = 0); inf elsewhere."""
     s = crossings(p0, d, walls)
     w = np.asarray(walls, p0.dtype)
     a, b = w[None, :, 0:2], w[None, :, 2:4]
     e = b - a
     L = np.sqrt(np.sum(e * e, -1))
     n = np.stack([-e[..., 1], e[..., 0]], -1) / L[..., None]  # left: the walkable side
+    # a crossing counts only toward the far side: a move off a line into the walkable side
+    # meets it at s = 0 but does not cross it
+    s = np.where(np.sum(d[:, None, :] * n, -1) < 0, s, np.inf)
     p = p0 + d
     d0 = np.sum((p0[:, None] - a) * n, -1)
     d1 = np.sum((p[:, None] - a) * n, -1)
     u = np.sum((p[:, None] - a) * e, -1) / (L * L)
-    near = (d1 >= 0) & (d1 < _eps(p0.dtype) / 2) & (d0 > d1) & (u >= -EDGE_SLACK) \
-        & (u <= 1 + EDGE_SLACK)
-    return np.where(np.isfinite(s), s, np.where(near, 1.0, np.inf))
+    h = _eps(p0.dtype) / 2
+    near = (d1 >= 0) & (d1 < h) & (d0 > d1) & (u >= -EDGE_SLACK) & (u <= 1 + EDGE_SLACK)
+    u0 = np.sum((p0[:, None] - a) * e, -1) / (L * L)
+    behind = (d0 < 0) & (d0 > -h) & (d1 < d0) & (u0 >= -EDGE_SLACK) & (u0 <= 1 + EDGE_SLACK)
+    return np.where(behind, 0.0, np.where(np.isfinite(s), s, np.where(near, 1.0, np.inf)))
+
+
+def _stop(q0, d, n, d0, s, eps):
+    """Where a move q0 -> q0 + d that meets an edge's line at s stops, q0 at distance d0 in front
+    of the line (unit normal n on the free side): eps in front of it along the move, or at q0 if
+    it starts closer; a start within eps/2 of the line, or behind it, goes back to eps along n."""
+    dn = -(d @ n)
+    stop = min(s, (d0 - eps) / dn) if (dn > 0 and d0 > eps) else 0.0
+    if d0 < eps / 2:
+        return q0 + q0.dtype.type(eps - d0) * n
+    return q0 + q0.dtype.type(stop) * d
 
 
 def stop_at_walls(p0, p, v, walls):
     """The moves p0 -> p kept inside: the first crossed edge (or one that the move would end
-    within WALL_EPS/2 of) stops a move WALL_EPS in front of its line and reflects the velocity's
-    component into it; a stopped point whose segment from p0 still meets an edge stays at p0.
-    Returns (p, v, stopped (P,) bool)."""
+    within WALL_EPS/2 of) stops a move WALL_EPS in front of its line (_stop) and reflects the
+    velocity's component into it; a stopped point whose segment from p0 still meets an edge
+    stays at p0. Returns (p, v, stopped (P,) bool)."""
     p0, p, v = (np.array(a, copy=True) for a in (p0, p, v))
     eps = _eps(p0.dtype)
     d = p - p0
@@ -78,13 +99,9 @@ def stop_at_walls(p0, p, v, walls):
         a, b = w[e[j], 0:2], w[e[j], 2:4]
         t = b - a
         n = np.array([-t[1], t[0]], p0.dtype)
-        n = n / np.sqrt(n @ n)
-        if (p0[j] - a) @ n < 0:
-            n = -n
-        d0 = (p0[j] - a) @ n
-        dn = -(d[j] @ n)
-        stop = min(s[j, e[j]], (d0 - eps) / dn) if (dn > 0 and d0 > eps) else 0.0
-        q = p0[j] + p0.dtype.type(stop) * d[j]
+        n = n / np.sqrt(n @ n)  # left: the walkable side
+        d0 = (p0[j] - a) @ n  # > -WALL_EPS/2: only moves toward the far side stop
+        q = _stop(p0[j], d[j], n, d0, s[j, e[j]], eps)
         vn = v[j] @ n
         if vn < 0:
             v[j] = v[j] - 2 * vn * n
@@ -124,9 +141,7 @@ def stop_at_obstacles(p0, p, v, now, nxt):
         d = (p[j] - c_next[l]) - q0
         n = e[5:7]
         d0 = q0 @ n - e[7]
-        dn = -(d @ n)
-        stop = min(S[j, l], (d0 - eps) / dn) if (dn > 0 and d0 > eps) else 0.0
-        p[j] = c_next[l] + (q0 + p0.dtype.type(stop) * d)
+        p[j] = c_next[l] + _stop(q0, d, n, d0, S[j, l], eps)
         vn = v[j] @ n
         if vn < 0:
             v[j] = v[j] - 2 * vn * n
