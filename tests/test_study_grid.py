@@ -67,6 +67,9 @@ def test_no_axes_is_one_cell_and_nested_axes_are_dotted():
     (sweep_dict(axes={"humans": [50, 50]}), "axes.humans", "twice"),
     (sweep_dict(axes={"gains": {"k_eta": [0.1], "k_zeta": [1]}}), "gains.k_zeta", "unknown key"),
     (sweep_dict(base={"robots": 4}, axes={"robots": [4, 8]}), "axes.robots", "[base]"),
+    # the base spells human.friction flat: the axis is the same key
+    (sweep_dict(base={"friction": 0.1}, axes={"human": {"friction": [0.0, 0.5]}}),
+     "axes.human.friction", "[base]"),
     (sweep_dict(base={"humanz": 4}), "humanz", "unknown key"),
     (sweep_dict(base={"T": -1.0}), "T", "> 0"),
     (sweep_dict(frobnicate=1), "frobnicate", "unknown key"),

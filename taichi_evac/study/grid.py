@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
 from ..config import NESTED_TABLES, ConfigError, load_toml, scenario_from_dict, scenario_to_dict
-from ..params import Scenario
+from ..params import FLAT_ALIASES, Scenario
 
 #: Top-level keys of a sweep file.
 SWEEP_KEYS = ("name", "description", "seeds", "seed", "chunk", "snapshots", "base", "axes",
@@ -55,10 +55,11 @@ DEFAULT_SNAPSHOT_COUNT = 5
 
 def canonical_json(obj: Any) -> str:
     """Deterministic JSON (sorted keys, no spaces): the text that is hashed."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=_json_default)
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=json_default)
 
 
-def _json_default(o: Any):
+def json_default(o: Any):
+    """``json.dumps``'s ``default`` for the study's files: tuples as lists, NumPy scalars as numbers."""
     if isinstance(o, tuple):
         return list(o)
     if hasattr(o, "item"):  # numpy scalars
@@ -87,17 +88,18 @@ class Cell:
 
     @property
     def label(self) -> str:
-        return ", ".join(f"{k}={_fmt(v)}" for k, v in self.values) or "base"
+        return ", ".join(f"{k}={fmt_value(v)}" for k, v in self.values) or "base"
 
     def value(self, key: str) -> Any:
         return dict(self.values)[key]
 
 
-def _fmt(v: Any) -> str:
+def fmt_value(v: Any) -> str:
+    """A value in a cell's label: floats shortest (``0.1``), lists as JSON."""
     if isinstance(v, float):
         return f"{v:g}"
     if isinstance(v, (list, tuple)):
-        return json.dumps(v, default=_json_default)
+        return json.dumps(v, default=json_default)
     return str(v)
 
 
@@ -171,29 +173,109 @@ class Sweep:
         }
 
 
-def _int_key(d: Mapping, key: str, default: Any, minimum: int) -> Any:
+def int_key(d: Mapping, key: str, default: Any, minimum: int, maximum: int | None = None,
+            required: bool = False) -> Any:
+    """The integer ``d[key]`` in [minimum, maximum]; ``default`` when missing (unless
+    ``required``). One-line errors name the key."""
     if key not in d:
+        if required:
+            raise ConfigError(f"{key}: required (an integer >= {minimum})")
         return default
     v = d[key]
     if isinstance(v, bool) or not isinstance(v, int):
         raise ConfigError(f"{key}: expected an integer, got {v!r}")
     if v < minimum:
         raise ConfigError(f"{key}: must be >= {minimum}, got {v!r}")
+    if maximum is not None and v > maximum:
+        raise ConfigError(f"{key}: must be <= {maximum}, got {v!r}")
     return v
+
+
+def flatten_table(table: Any, what: str, tables: Sequence[str] = NESTED_TABLES,
+                  expected: str = "a table") -> list:
+    """A table whose keys may be nested ``tables`` (``[axes.gains]``) or dotted strings ->
+    [(dotted key, value)] in file order."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{what}: expected {expected}, got {table!r}")
+    out = []
+    for key, value in table.items():
+        if key in tables and isinstance(value, Mapping):
+            out.extend((f"{key}.{sub}", v) for sub, v in value.items())
+        else:
+            out.append((key, value))
+    return out
+
+
+def parse_base(d: Mapping) -> tuple:
+    """``d["base"]``, the scenario values every cell shares: (a copy of it, its Scenario)."""
+    base = d.get("base", {})
+    if not isinstance(base, Mapping):
+        raise ConfigError(f"base: expected a table of scenario values, got {base!r}")
+    base = copy.deepcopy(dict(base))
+    try:
+        return base, scenario_from_dict(base)
+    except ConfigError as e:
+        raise ConfigError(f"[base] {e}") from None
+
+
+def key_value(d: Mapping, key: str) -> Any:
+    """The value of dotted ``key`` given in dict ``d`` (flat alias or nested table), or KeyError."""
+    for alias, (t, f) in FLAT_ALIASES.items():
+        if key == f"{t}.{f}" and alias in d:
+            return d[alias]
+    if "." in key:
+        t, f = key.split(".", 1)
+        if isinstance(d.get(t), Mapping) and f in d[t]:
+            return d[t][f]
+        raise KeyError(key)
+    return d[key]
+
+
+def merge_values(base: Mapping, assignments) -> dict:
+    """``base`` (a scenario dict as written) with each (dotted key, value) set; a value whose key the
+    base spells as a flat alias (``friction``) is written there (flat aliases win in
+    :func:`scenario_from_dict`)."""
+    d = copy.deepcopy(dict(base))
+    for key, value in assignments:
+        alias = next((a for a, (t, f) in FLAT_ALIASES.items() if key == f"{t}.{f}" and a in d), None)
+        if alias is not None:
+            d[alias] = value
+        elif "." in key:
+            t, f = key.split(".", 1)
+            sub = dict(d[t]) if isinstance(d.get(t), Mapping) else {}
+            sub[f] = value
+            d[t] = sub
+        else:
+            d[key] = value
+    return d
+
+
+def check_axis(base: Mapping, key: str, values: Sequence, where: str, resolve) -> None:
+    """The checks of one axis of cells (``where``: ``axes.humans``, ``cells.setup``): not also in
+    the base; every value a valid scenario with the base; no value twice (``resolve(scenario,
+    key, value)``: the value as the scenario resolved it)."""
+    try:
+        key_value(base, key)
+    except KeyError:
+        pass
+    else:
+        raise ConfigError(f"{where}: also set in [base]; give it in one place")
+    seen = []
+    for v in values:
+        try:
+            s = scenario_from_dict(merge_values(base, [(key, v)]))
+        except ConfigError as e:
+            raise ConfigError(f"{where} = {v!r}: {e}") from None
+        r = resolve(s, key, v)
+        if r in seen:
+            raise ConfigError(f"{where}: value {v!r} appears twice")
+        seen.append(r)
 
 
 def _flatten_axes(axes: Any) -> list:
     """``[axes]`` -> [(key, values)], nested tables (``gains.k_eta``, ``geometry.wall_force``)
     flattened to dotted keys."""
-    if not isinstance(axes, Mapping):
-        raise ConfigError(f"axes: expected a table of lists, got {axes!r}")
-    out = []
-    for key, values in axes.items():
-        if key in NESTED_TABLES and isinstance(values, Mapping):
-            for sub, sub_values in values.items():
-                out.append((f"{key}.{sub}", sub_values))
-        else:
-            out.append((key, values))
+    out = flatten_table(axes, "axes", expected="a table of lists")
     for key, values in out:
         if key == "geometry.moving":
             raise ConfigError("axes.geometry.moving: the moving obstacles are not an axis; give "
@@ -203,20 +285,6 @@ def _flatten_axes(axes: Any) -> list:
         if len(values) == 0:
             raise ConfigError(f"axes.{key}: empty axis; give at least one value")
     return out
-
-
-def _merge(base: Mapping, assignments: Sequence[tuple]) -> dict:
-    """base + axis values (dotted keys go into their nested table)."""
-    d = copy.deepcopy(dict(base))
-    for key, value in assignments:
-        if "." in key:
-            table, sub = key.split(".", 1)
-            t = dict(d.get(table, {})) if isinstance(d.get(table, {}), Mapping) else {}
-            t[sub] = value
-            d[table] = t
-        else:
-            d[key] = value
-    return d
 
 
 def _axis_value(scenario: Scenario, key: str, given: Any = None) -> Any:
@@ -276,9 +344,9 @@ def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
     name, description = parse_header(d, SWEEP_KEYS, "sweep", "a sweep")
     if "seeds" not in d:
         raise ConfigError("seeds: a sweep needs the number of seeds per cell (an integer >= 1)")
-    seeds = _int_key(d, "seeds", None, 1)
-    seed = _int_key(d, "seed", 0, 0)
-    chunk = _int_key(d, "chunk", None, 1)
+    seeds = int_key(d, "seeds", None, 1)
+    seed = int_key(d, "seed", 0, 0)
+    chunk = int_key(d, "chunk", None, 1)
     snapshots = d.get("snapshots")
     if snapshots is not None:
         if (not isinstance(snapshots, list) or not snapshots
@@ -287,31 +355,10 @@ def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
             raise ConfigError(f"snapshots: expected a non-empty list of times >= 0, got {snapshots!r}")
         snapshots = tuple(float(t) for t in snapshots)
 
-    base = d.get("base", {})
-    if not isinstance(base, Mapping):
-        raise ConfigError(f"base: expected a table of scenario values, got {base!r}")
-    base = dict(base)
-    try:
-        scenario_from_dict(base)
-    except ConfigError as e:
-        raise ConfigError(f"[base] {e}") from None
-
+    base, _ = parse_base(d)
     axes = _flatten_axes(d.get("axes", {}))
     for key, values in axes:
-        top = key.split(".", 1)[0]
-        if key in base or ("." in key and isinstance(base.get(top), Mapping)
-                           and key.split(".", 1)[1] in base[top]):
-            raise ConfigError(f"axes.{key}: also set in [base]; give it in one place")
-        seen = []
-        for v in values:
-            try:
-                s = scenario_from_dict(_merge(base, [(key, v)]))
-            except ConfigError as e:
-                raise ConfigError(f"axes.{key} = {v!r}: {e}") from None
-            r = _axis_value(s, key, v)
-            if r in seen:
-                raise ConfigError(f"axes.{key}: value {v!r} appears twice")
-            seen.append(r)
+        check_axis(base, key, values, f"axes.{key}", _axis_value)
     keys = [k for k, _ in axes]
     if len(set(keys)) != len(keys):
         dup = next(k for k in keys if keys.count(k) > 1)
@@ -328,9 +375,9 @@ def parse_sweep(d: Mapping[str, Any], source_text: str | None = None) -> Sweep:
     for i, combo in enumerate(combos):
         assignment = list(zip(keys, combo))
         try:
-            scenario = scenario_from_dict(_merge(base, assignment))
+            scenario = scenario_from_dict(merge_values(base, assignment))
         except ConfigError as e:
-            label = ", ".join(f"{k}={_fmt(v)}" for k, v in assignment)
+            label = ", ".join(f"{k}={fmt_value(v)}" for k, v in assignment)
             raise ConfigError(f"cell ({label}): {e}") from None
         values = tuple((k, _axis_value(scenario, k, v)) for k, v in assignment)
         cells.append(Cell(

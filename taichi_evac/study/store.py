@@ -109,8 +109,9 @@ def atomic_write_parquet(path: Path, df: pd.DataFrame) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def atomic_write_json(path: Path, obj) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False, default=str) + "\n").encode())
+def atomic_write_json(path: Path, obj, default=str) -> None:
+    """``obj`` as indented JSON; ``default``: ``json.dumps``'s, for values JSON has no type for."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False, default=default) + "\n").encode())
 
 
 def atomic_write_npz(path: Path, arrays: dict) -> None:
@@ -122,6 +123,26 @@ def atomic_write_npz(path: Path, arrays: dict) -> None:
 def _unwritable(root: Path, e: OSError) -> StoreError:
     why = e.strerror or str(e)
     return StoreError(f"--out {root}: cannot write there ({why})")
+
+
+def lock_directory(root: Path, busy: str) -> int:
+    """Hold an exclusive lock on ``root/.lock`` (it records this process's id) until the returned
+    descriptor is closed; :class:`StoreError` ``busy`` when another process holds it."""
+    path = Path(root) / LOCK
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise _unwritable(root, e) from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+        os.close(fd)
+        if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise StoreError(busy) from None
+        raise _unwritable(root, e) from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    return fd
 
 
 class Store:
@@ -195,21 +216,8 @@ class Store:
         return cls(root, config)
 
     def _lock(self) -> None:
-        path = self.root / LOCK
-        try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as e:
-            raise _unwritable(self.root, e) from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
-            os.close(fd)
-            if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise StoreError(f"--out {self.root}: another sweep is writing there right now") from None
-            raise _unwritable(self.root, e) from None
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        self._lock_fd = fd
+        self._lock_fd = lock_directory(self.root, f"--out {self.root}: another sweep is writing "
+                                                  "there right now")
 
     def close(self) -> None:
         if self._lock_fd is not None:

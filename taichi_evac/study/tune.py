@@ -71,8 +71,6 @@ values, a scenario file for ``taichi-evac run --config best.toml`` (and a sweep'
 from __future__ import annotations
 
 import copy
-import fcntl
-import io
 import itertools
 import json
 import math
@@ -89,7 +87,9 @@ import pandas as pd
 
 from ..config import FLAT_ALIASES, SCENARIO_KEYS, ConfigError, load_toml, scenario_from_dict, scenario_to_dict
 from ..params import PER_RUN_KEYS, TABLES, Scenario
-from .grid import parse_header, short_hash
+from .grid import (check_axis, flatten_table, fmt_value, int_key, json_default, merge_values,
+                   parse_base, parse_header, short_hash)
+from .store import atomic_write_bytes, atomic_write_json, atomic_write_parquet, lock_directory
 
 #: Top-level keys of a tune file.
 TUNE_KEYS = ("name", "description", "seeds", "holdout_seeds", "budget", "population", "seed",
@@ -145,7 +145,7 @@ class TuneCell:
 
     @property
     def label(self) -> str:
-        return ", ".join(f"{k}={_fmt(v)}" for k, v in self.values) or "base"
+        return ", ".join(f"{k}={fmt_value(v)}" for k, v in self.values) or "base"
 
 
 @dataclass(frozen=True)
@@ -223,14 +223,6 @@ class TuneConfig:
         }
 
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return f"{v:g}"
-    if isinstance(v, (list, tuple)):
-        return json.dumps(v)
-    return str(v)
-
-
 def _canonical_key(key: str) -> str:
     """``friction`` -> ``human.friction`` (the flat aliases); other keys unchanged."""
     if key in FLAT_ALIASES:
@@ -246,72 +238,12 @@ def _is_scenario_key(key: str) -> bool:
     return key in SCENARIO_KEYS and key not in TABLES
 
 
-def _key_value(d: Mapping, key: str) -> Any:
-    """The value of dotted ``key`` given in dict ``d`` (flat alias or nested table), or KeyError."""
-    for alias, (t, f) in FLAT_ALIASES.items():
-        if key == f"{t}.{f}" and alias in d:
-            return d[alias]
-    if "." in key:
-        t, f = key.split(".", 1)
-        if isinstance(d.get(t), Mapping) and f in d[t]:
-            return d[t][f]
-        raise KeyError(key)
-    return d[key]
-
-
-def merge_values(base: Mapping, assignments) -> dict:
-    """``base`` (a scenario dict as written) with each (dotted key, value) set; a value whose key the
-    base spells as a flat alias (``friction``) is written there (flat aliases win in
-    :func:`scenario_from_dict`)."""
-    d = copy.deepcopy(dict(base))
-    for key, value in assignments:
-        alias = next((a for a, (t, f) in FLAT_ALIASES.items() if key == f"{t}.{f}" and a in d), None)
-        if alias is not None:
-            d[alias] = value
-        elif "." in key:
-            t, f = key.split(".", 1)
-            sub = dict(d[t]) if isinstance(d.get(t), Mapping) else {}
-            sub[f] = value
-            d[t] = sub
-        else:
-            d[key] = value
-    return d
-
-
 def _resolved_value(s: Scenario, key: str) -> Any:
     if "." in key:
         t, f = key.split(".", 1)
         return getattr(getattr(s, t), f)
     v = scenario_to_dict(s).get(key)
     return getattr(s, key) if v is None else v
-
-
-def _int_key(d: Mapping, key: str, default: Any, minimum: int, maximum: Optional[int] = None):
-    if key not in d:
-        if default is None:
-            raise ConfigError(f"{key}: required (an integer >= {minimum})")
-        return default
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(f"{key}: expected an integer, got {v!r}")
-    if v < minimum:
-        raise ConfigError(f"{key}: must be >= {minimum}, got {v!r}")
-    if maximum is not None and v > maximum:
-        raise ConfigError(f"{key}: must be <= {maximum}, got {v!r}")
-    return v
-
-
-def _flatten(table: Any, what: str) -> list:
-    """A table whose keys may be dotted strings or nested tables -> [(dotted key, value)]."""
-    if not isinstance(table, Mapping):
-        raise ConfigError(f"{what}: expected a table, got {table!r}")
-    out = []
-    for key, v in table.items():
-        if key in TABLES and isinstance(v, Mapping):
-            out.extend((f"{key}.{sub}", sv) for sub, sv in v.items())
-        else:
-            out.append((key, v))
-    return out
 
 
 def _parse_objective(v: Any) -> tuple:
@@ -335,13 +267,13 @@ def _parse_budget(v: Any, population: int) -> int:
         if len(v) != 1 or next(iter(v)) not in ("generations", "candidates"):
             raise ConfigError(f"budget: expected {{generations = G}} or {{candidates = C}}, got {v!r}")
         (k, n), = v.items()
-        n = _int_key({f"budget.{k}": n}, f"budget.{k}", None, 1)
+        n = int_key({f"budget.{k}": n}, f"budget.{k}", None, 1)
         return n if k == "generations" else -(-n // population)
-    return _int_key({"budget": v}, "budget", None, 1)
+    return int_key({"budget": v}, "budget", None, 1)
 
 
 def _parse_search(search: Any, base: dict, base_scenario: Scenario) -> tuple:
-    entries = _flatten(search, "search")
+    entries = flatten_table(search, "search", tables=TABLES)
     if not entries:
         raise ConfigError("search: give at least one value to search (key = [lower, upper, \"log\"])")
     params, seen = [], set()
@@ -383,7 +315,7 @@ def _parse_search(search: Any, base: dict, base_scenario: Scenario) -> tuple:
 
 
 def _parse_cells(cells: Any, base: dict, searched: set) -> tuple:
-    axes = _flatten(cells if cells is not None else {}, "cells")
+    axes = flatten_table(cells if cells is not None else {}, "cells", tables=TABLES)
     keys = []
     for raw_key, values in axes:
         where = f"cells.{raw_key}"
@@ -395,25 +327,10 @@ def _parse_cells(cells: Any, base: dict, searched: set) -> tuple:
             raise ConfigError(f"{where}: expected a non-empty list of values, got {values!r}")
         if key in searched:
             raise ConfigError(f"{where}: also searched in [search]; give it in one place")
-        try:
-            _key_value(base, key)
-        except KeyError:
-            pass
-        else:
-            raise ConfigError(f"{where}: also set in [base]; give it in one place")
         if key in keys:
             raise ConfigError(f"{where}: given twice")
         keys.append(key)
-        seen = []
-        for v in values:
-            try:
-                s = scenario_from_dict(merge_values(base, [(key, v)]))
-            except ConfigError as e:
-                raise ConfigError(f"{where} = {v!r}: {e}") from None
-            r = _resolved_value(s, key)
-            if r in seen:
-                raise ConfigError(f"{where}: value {v!r} appears twice")
-            seen.append(r)
+        check_axis(base, key, values, where, lambda s, k, _: _resolved_value(s, k))
     out = []
     for i, combo in enumerate(itertools.product(*[v for _, v in axes]) if axes else [()]):
         assignment = list(zip(keys, combo))
@@ -421,7 +338,7 @@ def _parse_cells(cells: Any, base: dict, searched: set) -> tuple:
         try:
             s = scenario_from_dict(d)
         except ConfigError as e:
-            label = ", ".join(f"{k}={_fmt(v)}" for k, v in assignment)
+            label = ", ".join(f"{k}={fmt_value(v)}" for k, v in assignment)
             raise ConfigError(f"cells ({label}): {e}") from None
         values = tuple((k, _jsonable(_resolved_value(s, k))) for k in keys)
         out.append(TuneCell(index=i, values=values, scenario_dict=d))
@@ -439,22 +356,15 @@ def parse_tune(d: Mapping[str, Any], source_text: Optional[str] = None) -> TuneC
     from cmaes import CMA
 
     name, description = parse_header(d, TUNE_KEYS, "tune", "a search")
-    seeds = _int_key(d, "seeds", None, 1, HOLDOUT_OFFSET)
-    holdout = _int_key(d, "holdout_seeds", None, 2)
-    seed = _int_key(d, "seed", 0, 0)
+    seeds = int_key(d, "seeds", None, 1, HOLDOUT_OFFSET, required=True)
+    holdout = int_key(d, "holdout_seeds", None, 2, required=True)
+    seed = int_key(d, "seed", 0, 0)
     sigma = d.get("sigma", DEFAULT_SIGMA)
     if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or not (0 < sigma <= 1):
         raise ConfigError(f"sigma: expected a number in (0, 1] (a fraction of each range), got {sigma!r}")
     objective, q = _parse_objective(d.get("objective", "mean"))
 
-    base = d.get("base", {})
-    if not isinstance(base, Mapping):
-        raise ConfigError(f"base: expected a table of scenario values, got {base!r}")
-    base = copy.deepcopy(dict(base))
-    try:
-        base_scenario = scenario_from_dict(base)
-    except ConfigError as e:
-        raise ConfigError(f"[base] {e}") from None
+    base, base_scenario = parse_base(d)
     if "search" not in d:
         raise ConfigError("search: required: the values to search, key = [lower, upper, \"log\"]")
     params = _parse_search(d["search"], base, base_scenario)
@@ -462,7 +372,7 @@ def parse_tune(d: Mapping[str, Any], source_text: Optional[str] = None) -> TuneC
 
     dim = len(params)
     if "population" in d:
-        population = _int_key(d, "population", None, 2)
+        population = int_key(d, "population", None, 2, required=True)
     else:
         population = CMA(mean=np.full(dim, 0.5), sigma=0.3).population_size
     if "budget" not in d:
@@ -531,40 +441,8 @@ def to_toml(d: Mapping, header: str = "") -> str:
 
 
 # -- files -----------------------------------------------------------------------------------------
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write to ``path.part``, fsync, rename over ``path``."""
-    tmp = path.with_name(path.name + ".part")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
-
-
-def _parquet_bytes(df: pd.DataFrame) -> bytes:
-    buf = io.BytesIO()
-    df.to_parquet(buf, engine="pyarrow", index=False)
-    return buf.getvalue()
-
-
-def _json_bytes(obj) -> bytes:
-    return (json.dumps(obj, indent=2, default=_json_default) + "\n").encode()
-
-
-def _json_default(o):
-    if hasattr(o, "item"):
-        return o.item()
-    if isinstance(o, tuple):
-        return list(o)
-    raise TypeError(f"not JSON-serialisable: {o!r}")
+def _write_json(path: Path, obj) -> None:
+    atomic_write_json(path, obj, default=json_default)  # NumPy scalars as numbers, never as text
 
 
 class TuneDir:
@@ -600,19 +478,13 @@ class TuneDir:
         elif any(p.name != ".lock" for p in root.iterdir()):
             raise ConfigError(f"--out {root}: not empty and not a tune directory; use another directory")
         d = cls(root)
-        fd = os.open(root / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            raise RuntimeError(f"--out {root}: another taichi-evac tune is running there") from None
-        d._lock = fd
+        d._lock = lock_directory(root, f"--out {root}: another taichi-evac tune is running there")
         first = meta_path.is_file() and json.loads(meta_path.read_text())
         meta = {"format": TUNE_FORMAT, "name": cfg.name, "config_hash": cfg.config_hash,
                 "config": cfg.resolved(), "hashed": cfg.hashed(), "raw": cfg.raw,
                 "source_text": cfg.source_text, "created": (first or {}).get("created", time.time()),
                 "updated": time.time()}
-        _atomic_write(meta_path, _json_bytes(meta))
+        _write_json(meta_path, meta)
         return d
 
     def close(self) -> None:
@@ -808,13 +680,13 @@ def run_search(cfg: TuneConfig, tdir: TuneDir, progress: bool = True,
             # the trace first, the state last: a save cut short leaves rows that resume drops
             all_trials = pd.concat(trials_parts, ignore_index=True)
             trials_parts = [all_trials]
-            _atomic_write(tdir.path(TuneDir.TRIALS), _parquet_bytes(all_trials))
-            _atomic_write(tdir.path(TuneDir.GENS), _parquet_bytes(pd.DataFrame(gen_rows)))
+            atomic_write_parquet(tdir.path(TuneDir.TRIALS), all_trials)
+            atomic_write_parquet(tdir.path(TuneDir.GENS), pd.DataFrame(gen_rows))
             state = {**state, "generation": gen + 1, "best": best,
                      "search_seconds": state["search_seconds"] + seconds,
                      "mean": [p.from_unit(u) for p, u in zip(cfg.params, cma.mean)],
                      **_save_cma(cma)}
-            _atomic_write(tdir.path(TuneDir.STATE), pickle.dumps(state))
+            atomic_write_bytes(tdir.path(TuneDir.STATE), pickle.dumps(state))
             bar.update(1)
             bar.set_postfix_str(f"gen {gen + 1}, best {best['objective']:.4f}")
     finally:
@@ -868,9 +740,9 @@ def run_holdout(cfg: TuneConfig, tdir: TuneDir, best: dict, evaluate: Optional[E
                                        **{k: np.asarray(m[k])[sl] for k in METRICS}}))
     df = pd.concat(parts, ignore_index=True)
     df["nonfinite"] = df["nonfinite"].astype(bool)
-    _atomic_write(df_p, _parquet_bytes(df))
-    _atomic_write(meta_p, _json_bytes({"key": key, "seconds": time.perf_counter() - t0,
-                                       "best": best, "run_indices": hold}))
+    atomic_write_parquet(df_p, df)
+    _write_json(meta_p, {"key": key, "seconds": time.perf_counter() - t0, "best": best,
+                         "run_indices": hold})
     return df
 
 
@@ -964,7 +836,7 @@ def write_best(cfg: TuneConfig, tdir: TuneDir, best: dict, summary: Optional[dic
         header.append(f"Held out ({cfg.holdout_seeds} seeds): mean evacuation rate "
                       f"{o['default'][0]:.4f} (defaults) -> {o['best'][0]:.4f} (best)")
     path = tdir.path(TuneDir.BEST)
-    _atomic_write(path, to_toml(d, "\n".join(header)).encode("utf-8"))
+    atomic_write_bytes(path, to_toml(d, "\n".join(header)).encode("utf-8"))
     return path
 
 
@@ -985,7 +857,7 @@ def _record_session(cfg: TuneConfig, tdir: TuneDir, started: float, computed: in
     rec.update({"started": started, "finished": time.time(), "generations_computed": computed,
                 "precision": rt["precision"]})
     sessions.append(rec)
-    _atomic_write(p, _json_bytes(sessions))
+    _write_json(p, sessions)
 
 
 def run_tune(config, out_dir, progress: bool = True,
