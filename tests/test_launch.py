@@ -62,17 +62,109 @@ def test_views_and_stale_generations_fall_back_or_rebuild(taichi64):
     np.testing.assert_array_equal(out, 3.0 * a)
 
 
+def _arrays(sim) -> dict:
+    """Every array of a simulator's workspace (state, outputs, scratch, the controller's)."""
+    return {k: v for k, v in vars(sim.ws).items() if isinstance(v, np.ndarray)}
+
+
+def _assert_same(a, b):
+    got, want = _arrays(a), _arrays(b)
+    assert got.keys() == want.keys()
+    for k in got:
+        np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+
+
 @pytest.mark.parametrize("precision", ["f32", "f64"])
 @pytest.mark.parametrize("setup,controller", [("static", "paper"), ("dynamic", "herd")])
 def test_simulation_equals_plain_taichi_calls(precision, setup, controller, monkeypatch):
+    """Whole steps to T, bit for bit: every array of the workspace and every result."""
+    from taichi_evac.kernels import fields as kf
+
     s = Scenario(humans=40, robots=4, T=1.5, setup=setup, controller=controller,
                  precision=precision)
-    planned = Simulator(s, runs=3, seed=5).run()
+    planned = Simulator(s, runs=3, seed=5)
+    res_planned = planned.run()
+    assert any(v.cache for v in kf.kde_kernel._variants.values())  # the cached path ran
     monkeypatch.setattr(launch, "ENABLED", False)
-    plain = Simulator(s, runs=3, seed=5).run()
-    np.testing.assert_array_equal(planned.evacuation_rate, plain.evacuation_rate)
-    np.testing.assert_array_equal(planned.l2_error, plain.l2_error)
-    np.testing.assert_array_equal(planned.peak_speed, plain.peak_speed)
+    plain = Simulator(s, runs=3, seed=5)
+    res_plain = plain.run()
+    _assert_same(planned, plain)
+    for k in ("evacuation_rate", "l2_error", "peak_speed", "kinetic_energy", "eta_max_raw",
+              "safeguard_events", "violations"):
+        np.testing.assert_array_equal(getattr(res_planned, k), getattr(res_plain, k), err_msg=k)
+
+
+@pytest.fixture
+def cache_state(monkeypatch):
+    """launch.ENABLED and its warning flag, restored after the test."""
+    monkeypatch.setattr(launch, "ENABLED", True)
+    monkeypatch.setattr(launch, "_warned", False)
+    for v in _affine._variants.values():
+        v.cache.clear()
+
+
+def test_another_taichi_version_falls_back_with_one_warning(taichi64, cache_state, monkeypatch):
+    assert launch.installed_version() in launch.SUPPORTED  # this environment's Taichi (1.7.4)
+    assert launch.check_version() and launch.ENABLED
+    monkeypatch.setattr(launch, "installed_version", lambda: (1, 8, 0))
+    with pytest.warns(RuntimeWarning) as rec:
+        assert launch.check_version() is False
+        assert launch.check_version() is False  # warned once
+    msgs = [str(w.message) for w in rec]
+    assert len(msgs) == 1 and "\n" not in msgs[0]
+    assert "written for taichi 1.7.4, found taichi 1.8.0" in msgs[0]
+    assert "Taichi's own call" in msgs[0]
+    assert launch.ENABLED is False
+    a, out = np.arange(6.0).reshape(2, 3), np.zeros((2, 3))
+    _affine(a, 2.0, 1, 0.5, out)
+    np.testing.assert_array_equal(out, a * 2.0 + 1 + 0.5)
+    assert not any(v.cache for v in _affine._variants.values())  # Taichi's own call, uncached
+
+
+def test_a_changed_internal_falls_back_with_one_warning_and_the_same_numbers(cache_state,
+                                                                              monkeypatch):
+    """taichi.lang.impl without get_runtime (as if a release had moved it): setting up a cached
+    context raises AttributeError; every launch goes through Taichi's own call from then on."""
+    from types import SimpleNamespace
+
+    s = Scenario(humans=30, robots=3, T=1.0, setup="static")
+    monkeypatch.setattr(launch, "ENABLED", False)
+    plain = Simulator(s, runs=2, seed=1)
+    plain.run()
+    monkeypatch.setattr(launch, "ENABLED", True)
+    monkeypatch.setattr(launch, "impl", SimpleNamespace())
+    with pytest.warns(RuntimeWarning) as rec:
+        broken = Simulator(s, runs=2, seed=1)
+        broken.run()
+    msgs = [str(w.message) for w in rec if "launch cache" in str(w.message)]
+    assert len(msgs) == 1, msgs
+    assert "failed on kernel" in msgs[0] and "AttributeError" in msgs[0] and "\n" not in msgs[0]
+    assert launch.ENABLED is False
+    _assert_same(broken, plain)
+
+
+def test_a_cached_context_that_breaks_falls_back(taichi64, cache_state):
+    a, out = np.arange(6.0).reshape(2, 3), np.zeros((2, 3))
+    _affine(a, 1.0, 0, 0.0, out)  # a cached context
+    variant = _affine._variants[False]
+    (key, entry), = variant.cache.items()
+    variant.cache[key] = entry[:2] + (object(),) + entry[3:]  # its context lost set_arg_float
+    with pytest.warns(RuntimeWarning, match="launch cache failed on kernel _affine"):
+        _affine(a, 3.0, 2, 0.0, out)
+    np.testing.assert_array_equal(out, 3.0 * a + 2)
+    assert launch.ENABLED is False and not variant.cache
+
+
+def test_wrong_arguments_get_taichis_error_and_keep_the_cache(taichi64, cache_state):
+    import warnings
+
+    out = np.zeros((2, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no fall-back warning
+        with pytest.raises(Exception) as err:
+            _affine(np.ones(3), 1.0, 0, 0.0, out)  # ndim 1 for an ndim=2 argument
+    assert "launch cache" not in str(err.value)
+    assert launch.ENABLED is True
 
 
 def test_one_run_uses_the_serial_compilation_and_gets_the_same_numbers():

@@ -22,10 +22,19 @@ through Taichi's own call, unchanged. :func:`taichi_evac.runtime.ensure` bumps a
 when it re-initialises Taichi, which drops every cached context. The kernel that runs is the one
 Taichi compiled for these arguments, with the same arguments: results are those of the plain call
 (tested bit for bit in tests/test_launch.py).
+
+The cache reaches into Taichi's internals (``taichi.lang.impl``, ``Kernel.compiled_kernels``,
+``ensure_compiled``, ``compile_kernel``, ``make_launch_context``, ``launch_kernel``), which a Taichi
+release may change. So it runs only on the release it was written for (:data:`SUPPORTED`, checked
+once, at import: :func:`check_version`); on another, and whenever setting up or using a cached
+context raises AttributeError or TypeError where Taichi's own call does not (a changed internal
+API), every launch goes through Taichi's own call (``ENABLED`` off), after one warning: slower per
+launch, the same numbers.
 """
 from __future__ import annotations
 
 import functools
+import warnings
 import weakref
 
 import numpy as np
@@ -37,6 +46,36 @@ from .. import runtime as rt
 _MAX_ENTRIES = 16  # contexts per kernel (a few simulators at once); beyond, the cache restarts
 #: False: every call goes through Taichi's own argument handling (for tests and benchmarks)
 ENABLED = True
+#: the Taichi releases whose internals the cache was written against
+SUPPORTED = ((1, 7, 4),)
+_warned = False
+
+
+def installed_version() -> tuple:
+    """The running Taichi's (major, minor, patch)."""
+    return tuple(int(x) for x in tuple(ti.__version__)[:3])
+
+
+def _fall_back(why: str) -> None:
+    """Every launch from now on goes through Taichi's own call; one warning per process."""
+    global ENABLED, _warned
+    ENABLED = False
+    if not _warned:
+        _warned = True
+        warnings.warn(f"taichi-evac: {why}; kernels launch through Taichi's own call (slower per "
+                      "launch, the same numbers)", RuntimeWarning, stacklevel=3)
+
+
+def check_version() -> bool:
+    """Whether the installed Taichi is one the cache was written for; if not, ENABLED off with
+    one warning. Run once, at import."""
+    v = installed_version()
+    if v in SUPPORTED:
+        return True
+    want = " or ".join(".".join(map(str, s)) for s in SUPPORTED)
+    _fall_back(f"the launch cache (kernels/launch.py) was written for taichi {want}, found "
+               f"taichi {'.'.join(map(str, v))}")
+    return False
 
 
 class _Kind:
@@ -105,19 +144,39 @@ class PlannedKernel:
         if entry is None or entry[0] != rt.GENERATION or any(
                 w() is not args[i] for w, i in zip(entry[1], arrays)):
             with rt.serial_compilation(serial):  # a compilation, if any, happens here
-                entry = variant.build(args, arrays, slots)
+                try:
+                    entry = variant.build(args, arrays, slots)
+                except (AttributeError, TypeError) as e:
+                    return self._broken(variant, serial, args, e)
                 if entry is None:
                     return variant.fn(*args)
             if len(variant.cache) >= _MAX_ENTRIES:
                 variant.cache.clear()
             variant.cache[key] = entry
         _, _, ctx, compiled, prog = entry
-        for i, index, is_float in scalars:
-            if is_float:
-                ctx.set_arg_float(index, float(args[i]))
-            else:
-                ctx.set_arg_int(index, int(args[i]))
-        prog.launch_kernel(compiled, ctx)
+        try:
+            for i, index, is_float in scalars:
+                if is_float:
+                    ctx.set_arg_float(index, float(args[i]))
+                else:
+                    ctx.set_arg_int(index, int(args[i]))
+            prog.launch_kernel(compiled, ctx)
+        except (AttributeError, TypeError) as e:
+            variant.cache.pop(key, None)
+            return self._broken(variant, serial, args, e)
+
+    def _broken(self, variant, serial, args, error):
+        """A cached launch raised: Taichi's own call decides. If it raises too, the arguments
+        were wrong (its error is the one to see); if not, Taichi's internals changed under the
+        cache, which is off from now on."""
+        with rt.serial_compilation(serial):
+            out = variant.fn(*args)
+        _fall_back(f"the launch cache failed on kernel {self._py_fn.__name__} "
+                   f"({type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''})"
+                   f" on taichi {'.'.join(map(str, installed_version()))}")
+        for v in self._variants.values():
+            v.cache.clear()
+        return out
 
 
 class _Variant:
@@ -149,3 +208,6 @@ class _Variant:
 def kernel(fn):
     """``@ti.kernel`` whose calls reuse their launch context (see the module docstring)."""
     return PlannedKernel(fn)
+
+
+check_version()
