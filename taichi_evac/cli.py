@@ -13,7 +13,7 @@ from dataclasses import fields
 from typing import Optional, Sequence
 
 from ._version import __version__
-from .params import HerdParams
+from . import plugins
 
 #: The help's description (plain text: the module docstring is reST for the docs).
 DESCRIPTION = ("Batched Taichi simulator of multi-robot-guided crowd evacuation: simulate one "
@@ -31,9 +31,10 @@ def _add_run(sub) -> None:
     p.add_argument("--humans", type=int, default=None, help="N (default 250)")
     p.add_argument("--robots", type=int, default=None, help="n (default 16)")
     p.add_argument("--setup", default=None, help="none | static | dynamic (default none)")
+    from .controllers import available
+
     p.add_argument("--controller", default=None,
-                   help="paper | paper-nonadaptive | naive | none | herd | paper-herd (or a "
-                        "registered one)")
+                   help=" | ".join(available()) + " (default paper)")
     p.add_argument("--contact", default=None,
                    help="obstacle contact: paper (the explicit step) | stable (G2 sub-stepped)")
     p.add_argument("--runs", type=int, default=1, help="B, runs in the batch (default 1)")
@@ -59,10 +60,18 @@ def _add_run(sub) -> None:
                       help="plan length of the model's unit (default: the plan's larger extent)")
     plan.add_argument("--robot-start", dest="robot_start", nargs=2, type=float, metavar=("X", "Y"),
                       default=None, help="where the robots' start array begins (plan units)")
-    herd = p.add_argument_group("herding (controllers herd, paper-herd; the [herd] table)")
-    for f in fields(HerdParams):
-        herd.add_argument(_herd_option(f.name), dest=f"herd_{f.name}", type=float, default=None,
-                          metavar="X", help=f"herd.{f.name} (default {f.default})")
+    from .controllers import users
+
+    for name, cls in plugins.tables().items():  # each plugin table's options (the [herd] table)
+        by = ", ".join(users(cls))
+        group = p.add_argument_group(f"{plugins.title(name)} ("
+                                     + (f"controllers {by}; " if by else "")
+                                     + f"the [{name}] table)")
+        for f in fields(cls):
+            kind = type(f.default) if isinstance(f.default, (int, float, str)) else float
+            group.add_argument(_plugin_option(f), dest=f"{name}_{f.name}", type=kind,
+                               default=None, metavar="X",
+                               help=f"{name}.{f.name} (default {f.default})")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_run)
     try:  # trajectory and animation output, when that module is present
@@ -82,10 +91,11 @@ def _scenario_from_args(args):
         v = getattr(args, key)
         if v is not None:
             d[key] = v
-    herd = {f.name: getattr(args, f"herd_{f.name}") for f in fields(HerdParams)
-            if getattr(args, f"herd_{f.name}", None) is not None}
-    if herd:
-        d["herd"] = {**d.get("herd", {}), **herd}
+    for name, cls in plugins.tables().items():  # d["herd"]: the options over the config's table
+        given = {f.name: getattr(args, f"{name}_{f.name}") for f in fields(cls)
+                 if getattr(args, f"{name}_{f.name}", None) is not None}
+        if given:
+            d[name] = {**d.get(name, {}), **given}
     if getattr(args, "safe_location", None):
         d["safe_locations"] = [list(p) for p in args.safe_location]
     geometry = {}
@@ -102,9 +112,10 @@ def _scenario_from_args(args):
     return scenario_from_dict(d)
 
 
-def _herd_option(name: str) -> str:
-    """--sensing-radius for herd.sensing_radius; --herd-gain for herd.gain (not the paper's gains)."""
-    return "--herd-gain" if name == "gain" else "--" + name.replace("_", "-")
+def _plugin_option(f) -> str:
+    """A plugin parameter's option: its declared one (--herd-gain for herd.gain, not the paper's
+    gains), else --sensing-radius for herd.sensing_radius."""
+    return plugins.spec_of(f).option or "--" + f.name.replace("_", "-")
 
 
 def cmd_run(args) -> int:

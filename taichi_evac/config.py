@@ -11,6 +11,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any, Mapping
 
+from . import plugins
 from .geometry import MOTIONS, Geometry, MovingObstacle, PlanError
 from .params import (
     ARCHES,
@@ -30,7 +31,8 @@ class ConfigError(ValueError):
 
 _TOP = ("humans", "robots", "setup", "controller", "safe_locations", "evac_radius", "T", "dt",
         "grid", "precision", "arch", "contact")
-SCENARIO_KEYS = _TOP + tuple(FLAT_ALIASES) + tuple(TABLES) + ("geometry",)
+#: every key of a scenario (the plugin tables' names among them: read when used)
+SCENARIO_KEYS = plugins.LiveKeys(lambda: _TOP + tuple(FLAT_ALIASES) + tuple(TABLES) + ("geometry",))
 #: Keys of the ``[geometry]`` table (the plan, :class:`taichi_evac.geometry.Geometry`); ``file`` is
 #: a file holding the ``walkable`` WKT (read into ``walkable``), relative to the TOML file;
 #: ``moving`` is an array of tables (``[[geometry.moving]]``, MOVING_KEYS).
@@ -40,14 +42,13 @@ GEOMETRY_KEYS = ("walkable", "file", "obstacles", "length_unit", "safe_weights",
 #: ``polygon`` (WKT) or ``file`` (a WKT file, relative to the TOML file, read into ``polygon``).
 MOVING_KEYS = ("polygon", "file", "motion", "direction", "amplitude", "omega", "phase")
 #: Tables whose keys a sweep axis or a dotted key may name (``gains.k_eta``, ``geometry.wall_force``).
-NESTED_TABLES = tuple(TABLES) + ("geometry",)
+NESTED_TABLES = plugins.LiveKeys(lambda: tuple(TABLES) + ("geometry",))
 
-# Per-key constraints for numbers: (kind, lower bound, lower inclusive?)
+# Per-key constraints for the numbers of the built-in tables (a plugin table's parameters carry
+# their own: taichi_evac.plugins.param)
 _POSITIVE_INT = {"humans", "robots", "grid", "count", "rbf_lattice", "contact_substeps"}
 _NONNEG_FLOAT = {"friction", "g1_amplitude", "amplitude", "omega", "gap", "k_r", "k_o", "nu", "k_u",
-                 "Gamma", "k_w", "k_eta", "g2_strength", "active_tol", "g1_omega", "robot_box",
-                 "delta", "spread_time", "compact_radius", "gain", "coverage", "guide_speed",
-                 "min_group", "herders", "guide_friction"}
+                 "Gamma", "k_w", "k_eta", "g2_strength", "active_tol", "g1_omega", "robot_box"}
 
 
 def _number(key: str, value: Any, integer: bool = False) -> float:
@@ -75,6 +76,25 @@ def _check_number(key: str, value: Any, default: Any) -> Any:
             raise ConfigError(f"{key}: must be >= 0, got {value!r}")
     elif v <= 0:
         raise ConfigError(f"{key}: must be > 0, got {value!r}")
+    return v
+
+
+def _check_param(key: str, value: Any, default: Any, p: plugins.Param) -> Any:
+    """A plugin table's value, checked by its declaration (taichi_evac.plugins.Param)."""
+    if p.choices is not None:
+        return _choice(key, value, p.choices)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    v = _number(key, value, integer=isinstance(default, int))
+    rule = plugins.check_bounds(p, v)
+    if rule is not None:
+        raise ConfigError(f"{key}: {rule}, got {value!r}")
     return v
 
 
@@ -250,7 +270,9 @@ def _table(name: str, value: Any, base, flat: bool = False):
             raise ConfigError(f"{name}.{k}: unknown key; allowed: {', '.join(allowed)}")
         default = getattr(base, k)
         label = k if flat else f"{name}.{k}"  # flat aliases are named as the user wrote them
-        if name == "estimator" and k == "velocity":
+        if plugins.is_table(name):
+            kw[k] = _check_param(label, v, default, plugins.spec_of(allowed[k]))
+        elif name == "estimator" and k == "velocity":
             kw[k] = _choice(label, v, VELOCITY_ESTIMATORS)
         else:
             kw[k] = _check_number(label, v, default)

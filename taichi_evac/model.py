@@ -9,14 +9,14 @@
   robots' force command and coverage weight), :class:`OutputArrays` (what the step writes for
   the host: accelerations, ρ and u, the obstacles at t and t + dt, diagnostics and counters) and
   :class:`ScratchArrays` (the kernels' own scratch). Their fields are the arrays; ``SHAPES``
-  gives each one's shape in the batch's dimensions (:class:`Dims`).
+  gives each one's shape in the batch's dimensions (:class:`Dims`). A controller plugin adds
+  parts of its own, :class:`Arrays` dataclasses like these (controllers/herd.py: ``ws.herd``).
 
 Shapes use B runs, N humans (Np padded, kernels/fields.py), n robots, L moving obstacle slots of P edges, G grid
 cells a side, M RBF neurons, E plan edges, S safe locations.
 """
 from __future__ import annotations
 
-import math
 from collections import namedtuple
 from dataclasses import dataclass, fields
 from typing import Callable, Mapping, Sequence
@@ -47,11 +47,6 @@ class Rows:
 
     def table(self, scenarios: Sequence) -> np.ndarray:
         return np.asarray([[f(s) for f in self._values] for s in scenarios], np.float64)
-
-
-def herder_count(fraction: float, n: int) -> int:
-    """Robots 0 .. k-1 herd (k = ceil(fraction · n), capped at n); the others hold the rim."""
-    return min(n, int(math.ceil(fraction * n - 1e-9)))
 
 
 #: humans: friction γ [S-4], G1 = -a sin(ω t) [1, 1], G2's strength, range and floor [S-7]
@@ -105,26 +100,8 @@ GAINS = Rows("ctrl_gains", {
     name: (lambda s, name=name: getattr(s.gains, name))
     for name in ("k_rho", "grad_floor", "Gamma", "k_w", "k_u", "k_eta", "active_tol", "eta_max")
 })
-#: the herding law (kernels/herd.py; params.HerdParams), lengths already scaled by the run's
-#: evacuation radius and group sizes by its N
-HERD = Rows("herd_par", {
-    "sensing_radius": lambda s: s.herd.sensing_radius,
-    "delta": lambda s: s.herd.delta,
-    "spread_time": lambda s: s.herd.spread_time,
-    "compact_radius": lambda s: s.herd.compact_radius,
-    "done_radius": lambda s: s.herd.done_fraction * s.evac_radius,
-    "gain": lambda s: s.herd.gain,
-    "max_speed": lambda s: s.herd.max_speed,
-    "coverage": lambda s: s.herd.coverage,
-    "guide_speed": lambda s: s.herd.guide_speed + s.herd.guide_friction * s.human.friction,
-    "hold_radius": lambda s: s.herd.hold_fraction * s.evac_radius,
-    "min_group": lambda s: s.herd.min_group * s.humans,
-    "herders": lambda s: herder_count(s.herd.herders, s.robots),
-    "evac_radius": lambda s: s.evac_radius,
-    "nu": lambda s: s.robot.nu,
-})
-
-#: the tables every batch holds (controllers add theirs: GAINS, HERD)
+#: the tables every batch holds (controllers add theirs: GAINS; a plugin's, e.g. the herd's,
+#: are its parameter table's ROWS, filled into its array part)
 BATCH_ROWS = (HUMAN, PAIR, ROBOT, NAV, KDE, OBSTACLE)
 
 
@@ -150,12 +127,14 @@ class Dims:
         return tuple(int(eval(part, {}, env)) for part in spec.split(","))
 
 
-class _Arrays:
-    """Typed array groups: SHAPES maps each field to its shape in Dims' names; INT lists the
-    int32 ones."""
+class Arrays:
+    """Typed array groups (a dataclass of arrays): SHAPES maps each field to its shape in Dims'
+    names; INT lists the int32 ones; ROWS the parameter rows (:class:`Rows`) the Workspace fills,
+    each into the field of its name (a plugin's part, e.g. controllers/herd.py's HerdArrays)."""
 
     SHAPES: dict = {}
     INT: tuple = ()
+    ROWS: tuple = ()
 
     @classmethod
     def names(cls) -> tuple:
@@ -163,7 +142,7 @@ class _Arrays:
 
 
 @dataclass
-class ModelArrays(_Arrays):
+class ModelArrays(Arrays):
     """Constant over a run: the plan (geometry.Layout in model units), each run's target density
     and moving obstacles, and the parameter rows."""
 
@@ -195,7 +174,7 @@ class ModelArrays(_Arrays):
 
 
 @dataclass
-class StateArrays(_Arrays):
+class StateArrays(Arrays):
     """What the step advances (the host-side image is state.State)."""
 
     human_pos: object
@@ -210,7 +189,7 @@ class StateArrays(_Arrays):
 
 
 @dataclass
-class ControlArrays(_Arrays):
+class ControlArrays(Arrays):
     """What a controller writes each iteration (controllers/base.py)."""
 
     robot_eta: object  # θ̇
@@ -221,7 +200,7 @@ class ControlArrays(_Arrays):
 
 
 @dataclass
-class OutputArrays(_Arrays):
+class OutputArrays(Arrays):
     """What the step writes for the host and the controllers to read (simulation.Simulator)."""
 
     human_acc: object  # the humans' accelerations at t
@@ -248,7 +227,7 @@ class OutputArrays(_Arrays):
 
 
 @dataclass
-class ScratchArrays(_Arrays):
+class ScratchArrays(Arrays):
     """The kernels' own scratch: structure-of-arrays copies and KDE weight rows, flat rows of
     N_pad per run (kernels/fields.py, soa_row), and the robots' arrows."""
 

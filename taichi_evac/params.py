@@ -10,7 +10,9 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Tuple
 
+from . import plugins
 from .geometry import Geometry
+from .plugins import PluginParams
 
 SETUPS = ("none", "static", "dynamic")
 CONTACTS = ("paper", "stable")
@@ -100,42 +102,6 @@ class ControllerGains:
 
 
 @dataclass(frozen=True, kw_only=True)
-class HerdParams:
-    """The herding position law of the controllers "herd" and "paper-herd" (not in the paper: the
-    position controller its "future work" paragraph asks for; docs/model.md, "Herding").
-
-    Until ``spread_time`` every robot follows the coverage law (it spreads over Ω). Then each of
-    the first ⌈``herders`` · n⌉ robots takes its group: the humans for which it is the nearest
-    herder, within ``sensing_radius`` of it, and not yet evacuated (farther than
-    ``done_fraction`` · evac_radius from every safe location), when there are at least
-    ``min_group`` · N of them.
-    A compact group (rms radius below ``compact_radius``) is driven: the robot goes
-    ``delta`` + 2·rms behind its centre; otherwise it collects: the robot goes ``delta`` behind the
-    member farthest from its nearest safe location ("behind": on the far side from that safe
-    location). A robot with nothing to herd holds the rim of its nearest safe disc. Lengths in
-    units of the domain's side, times in the paper's seconds. The defaults of spread_time,
-    max_speed, coverage, guide_speed and hold_fraction are those `configs/tune-herd.toml` found
-    (N = 250, n = 10, γ = 0), rounded.
-    """
-
-    sensing_radius: float = 0.4  # ξ: a robot senses humans within this distance
-    delta: float = 0.03  # δ: distance behind the target human (collect) or the group (drive)
-    spread_time: float = 5.0  # s of coverage before herding starts
-    compact_radius: float = 0.05  # rms radius below which a group is driven, not collected
-    done_fraction: float = 2.0  # humans within this · evac_radius of a safe location are done
-    gain: float = 1.0  # k_p of the spring to the herding point (force per unit distance)
-    max_speed: float = 0.4  # the spring force is capped at ν · max_speed (robot cruising speed)
-    coverage: float = 0.2  # weight of the coverage repulsion while herding (1 = the paper's)
-    guide_speed: float = 0.009  # speed towards the safe location that the herd's arrows ask for
-    # ... plus this times the human friction γ: with friction the humans shed kinetic energy
-    # themselves and the arrows need brake less (measured best: 0.009 at γ = 0, 0.1 at γ = 0.5)
-    guide_friction: float = 0.18
-    hold_fraction: float = 0.65  # a robot with nothing to herd holds this · evac_radius from μ
-    min_group: float = 0.1  # a robot leaves the rim for a group of at least this fraction of N
-    herders: float = 0.0  # robots 0 .. ⌈herders·n⌉-1 herd strays; the others hold the rim
-
-
-@dataclass(frozen=True, kw_only=True)
 class Scenario:
     """One simulated evacuation, up to its seed. Runs of one batch share a Scenario up to its
     PER_RUN_KEYS values.
@@ -143,7 +109,9 @@ class Scenario:
     ``safe_locations`` is a tuple of (x, y) points of the walkable area, in the plan's units
     (model units without a plan); ρ* is their mixture, weighted by ``geometry.safe_weights``.
     ``geometry`` is the plan (:mod:`taichi_evac.geometry`); the default is the paper's unit
-    square.
+    square. ``plugins`` holds the registered plugin tables (:mod:`taichi_evac.plugins`), each
+    read and given by its name like a built-in table: ``scenario.herd.delta``,
+    ``Scenario(herd=HerdParams(delta=0.05))``, ``replace(scenario, herd=...)``.
     """
 
     humans: int = 250
@@ -163,8 +131,15 @@ class Scenario:
     robot: RobotParams = field(default_factory=RobotParams)
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     gains: ControllerGains = field(default_factory=ControllerGains)
-    herd: HerdParams = field(default_factory=HerdParams)
+    plugins: PluginParams = field(default_factory=PluginParams)
     geometry: Geometry = field(default_factory=Geometry)
+
+    def __getattr__(self, name: str):
+        # only names that are no field: a plugin table (scenario.herd)
+        if not name.startswith("_") and plugins.is_table(name):
+            p = self.__dict__.get("plugins")
+            return p.get(name) if p is not None else plugins.default(name)
+        raise AttributeError(f"Scenario has no attribute {name!r}")
 
     @property
     def steps(self) -> int:
@@ -185,20 +160,37 @@ class Scenario:
         return len(self.geometry.moving) + (0 if self.setup == "none" else self.obstacle.count)
 
 
+_dataclass_init = Scenario.__init__
+
+
+def _scenario_init(self, **kw):
+    tables = {k: kw.pop(k) for k in tuple(kw) if plugins.is_table(k)}
+    _dataclass_init(self, **kw)
+    if tables:  # Scenario(herd=...), replace(s, herd=...)
+        object.__setattr__(self, "plugins", self.plugins.replace(**tables))
+
+
+_scenario_init.__doc__ = _dataclass_init.__doc__
+Scenario.__init__ = _scenario_init
+
+
 # Flat keys that live in a nested table (CLI and TOML spell them at the top level).
 FLAT_ALIASES = {"friction": ("human", "friction"), "velocity": ("estimator", "velocity")}
-TABLES = {
+#: Every table, name -> class: the built-in ones, then the registered plugin tables
+#: (:func:`taichi_evac.plugins.param_table`; the herd's is controllers/herd.py's).
+TABLES = plugins.LiveTables({
     "human": HumanParams,
     "obstacle": ObstacleParams,
     "robot": RobotParams,
     "estimator": EstimatorParams,
     "gains": ControllerGains,
-    "herd": HerdParams,
-}
+})
+plugins.RESERVED.update(f.name for f in fields(Scenario))
 
 
 #: Values that may differ between the runs of one batch (dotted: table.field). The kernels read
-#: them from (B, ·) rows (human_par, robot_par, nav_par, kde_par, obs_par, ctrl_gains, herd_par)
+#: them from (B, ·) rows (human_par, robot_par, nav_par, kde_par, obs_par, ctrl_gains, and each
+#: plugin table's, e.g. herd_par)
 #: and from tables with one entry per run (ρ*, ∇ρ*, the RBF factors, ∇U's spectrum); gap and
 #: robot_box shape each run's initial layout. The rest defines a batch, because the batch shares it:
 #: - array shapes: humans, robots, grid, gains.rbf_lattice, obstacle.count, the safe locations
@@ -207,7 +199,7 @@ TABLES = {
 #: - compiled paths: setup, controller, contact, the velocity estimator, precision, arch;
 #:   among them whether σ_a = 2σ_r (HumanParams.one_exponential), for which the pair loop has a
 #:   one-exponential path: runs may differ in C_r, σ_r, C_a, σ_a but not in that.
-PER_RUN_KEYS = (
+_CORE_PER_RUN_KEYS = (
     "evac_radius", "human.friction", "human.g1_amplitude", "human.g1_omega",
     "human.C_r", "human.sigma_r", "human.C_a", "human.sigma_a",
     "obstacle.side", "obstacle.gap", "obstacle.robot_box",
@@ -219,8 +211,9 @@ PER_RUN_KEYS = (
     "estimator.bandwidth", "estimator.velocity_eps", "estimator.target_sigma",
     "gains.k_rho", "gains.grad_floor", "gains.Gamma", "gains.k_w", "gains.k_u", "gains.k_eta",
     "gains.active_tol", "gains.eta_max", "gains.rbf_width",
-    *(f"herd.{f.name}" for f in fields(HerdParams)),
 )
+#: ... then the plugin tables' per-run parameters (``herd.<name>``), read when used
+PER_RUN_KEYS = plugins.LiveKeys(lambda: _CORE_PER_RUN_KEYS + plugins.per_run_keys())
 
 
 def per_run_values(s: Scenario) -> dict:
@@ -236,12 +229,19 @@ def per_run_values(s: Scenario) -> dict:
 def batch_key(s: Scenario) -> tuple:
     """What runs of one batch must share: the scenario with its PER_RUN_KEYS values left out."""
     per_run = set(PER_RUN_KEYS)
+
+    def shared(name, table):
+        return tuple((g.name, getattr(table, g.name)) for g in fields(table)
+                     if f"{name}.{g.name}" not in per_run)
+
     items = []
     for f in fields(s):
         v = getattr(s, f.name)
+        if f.name == "plugins":  # each plugin table as if it were a field of its own
+            items.extend((name, shared(name, v.get(name))) for name in plugins.tables())
+            continue
         if f.name in TABLES:
-            v = tuple((g.name, getattr(v, g.name)) for g in fields(v)
-                      if f"{f.name}.{g.name}" not in per_run)
+            v = shared(f.name, v)
         elif f.name in per_run:
             continue
         items.append((f.name, v))
@@ -259,7 +259,6 @@ __all__ = [
     "RobotParams",
     "EstimatorParams",
     "ControllerGains",
-    "HerdParams",
     "Geometry",
     "Scenario",
     "SETUPS",
@@ -270,3 +269,11 @@ __all__ = [
     "VELOCITY_ESTIMATORS",
     "replace",
 ]
+
+
+def __getattr__(name: str):
+    # a registered table's class by its name (``from taichi_evac.params import HerdParams``)
+    for cls in plugins.tables().values():
+        if cls.__name__ == name:
+            return cls
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -35,7 +35,10 @@ class Workspace:
     """Every array a batch needs, allocated once, in typed parts (:mod:`taichi_evac.model`):
     ``model`` (the plan's tables, each run's ρ*, moving obstacles and parameter rows), ``state``
     (what the step advances), ``control`` (what the controller writes), ``outputs`` (what the
-    step writes for the host) and ``scratch`` (the kernels' own). Every array is also reachable by its name (``ws.human_pos`` is
+    step writes for the host) and ``scratch`` (the kernels' own), and the parts the scenario's
+    controller declares (:attr:`taichi_evac.controllers.Controller.parts`: ``ws.herd`` for the
+    herds), allocated from their shapes, their parameter rows filled. Every array is also
+    reachable by its name (``ws.human_pos`` is
     ``ws.state.human_pos``, the same object), which is how the launchers pass them to the
     kernels; :meth:`alloc` and :meth:`put` keep the two the same. On the CPU
     these are NumPy arrays that the kernels read and write in place (no copies); on a GPU they
@@ -58,8 +61,21 @@ class Workspace:
                                 P=edge_slots(scenario), G=scenario.grid,
                                 M=scenario.gains.rbf_lattice ** 2, E=len(lay.walls),
                                 S=len(lay.safe), K=scenario.steps)
-        for part, cls in self.PARTS.items():
+        self.parts = {**self.PARTS, **controllers.get(scenario.controller).parts}
+        for part, cls in self.parts.items():
+            if (part in self.PARTS and cls is not self.PARTS[part] or part in self.__dict__
+                    or hasattr(type(self), part)):
+                raise ValueError(f"controller {scenario.controller!r}: its array part {part!r} "
+                                 "takes the name of the workspace's own")
             setattr(self, part, cls(**dict.fromkeys(cls.names())))
+        taken: dict = {}
+        for part, cls in self.parts.items():
+            for name in cls.names():
+                if name in taken or hasattr(self, name):
+                    raise ValueError(f"controller {scenario.controller!r}: array {name!r} of "
+                                     f"part {part!r} is already part "
+                                     f"{taken.get(name, 'workspace')!r}'s")
+                taken[name] = part
         for cls in (StateArrays, ControlArrays, OutputArrays, ScratchArrays):
             for name, spec in cls.SHAPES.items():
                 self.alloc(name, dims.shape(spec), int_=name in cls.INT)
@@ -82,9 +98,16 @@ class Workspace:
         self.route_on = int(lay.routes)
         for rows in BATCH_ROWS:  # the per-run parameter rows, named columns (model.Rows)
             self.put(rows.name, rows.table(run_scenarios))
+        for part, cls in self.parts.items():  # the controller's own parts
+            if part in self.PARTS:
+                continue
+            for name, spec in cls.SHAPES.items():
+                self.alloc(name, dims.shape(spec), int_=name in cls.INT)
+            for rows in cls.ROWS:
+                self.put(rows.name, rows.table(run_scenarios))
 
     def _part(self, name: str):
-        for part in self.PARTS:
+        for part in self.__dict__.get("parts", self.PARTS):
             obj = self.__dict__.get(part)
             if obj is not None and name in obj.__dataclass_fields__:
                 return obj

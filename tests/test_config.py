@@ -9,6 +9,7 @@ from conftest import assert_config_error
 
 from taichi_evac import ConfigError, Scenario, scenario_from_dict, scenario_to_dict
 from taichi_evac.config import load_scenario
+from taichi_evac.controllers import builtin
 
 
 @pytest.mark.parametrize("d, key, allowed", [
@@ -22,7 +23,7 @@ from taichi_evac.config import load_scenario
     ({"friction": math.nan}, "friction", "finite"),
     ({"friction": -1}, "friction", ">= 0"),
     ({"setup": "maze"}, "setup", "none, static, dynamic"),
-    ({"controller": "magic"}, "controller", "paper, paper-nonadaptive, naive, none"),
+    ({"controller": "magic"}, "controller", ", ".join(builtin())),
     ({"velocity": "cubic"}, "velocity", "kernel, linear"),
     ({"precision": "f16"}, "precision", "f32, f64"),
     ({"safe_locations": [[1.5, 0.5]]}, "safe_locations", "outside the domain"),

@@ -5,7 +5,8 @@ import pytest
 
 from conftest import SEEDS, assert_steps_match_reference, close, dtype_of, obstacles
 from taichi_evac import Scenario, Simulator
-from taichi_evac.params import HerdParams
+from taichi_evac.controllers import builtin
+from taichi_evac.controllers.herd import HERD, HerdParams
 from taichi_evac import reference as ref
 from taichi_evac.kernels import control as kc
 from taichi_evac.kernels import fields as kf
@@ -230,7 +231,7 @@ def test_integrate_walls(precision, seed):
     assert stopped > 0 and viol.sum() == 0
 
 
-_CONTROLLERS = ("paper", "paper-nonadaptive", "naive", "none", "herd", "paper-herd")
+_CONTROLLERS = builtin()
 
 
 @pytest.mark.parametrize("controller,setup,contact", [
@@ -327,7 +328,7 @@ def test_herd_command(precision, seed, set_arrows, t):
     _herd_state(sim, seed)
     s, ws = sim.scenario, sim.ws
     th0 = ws.robot_theta.copy()
-    kherd.herd(s, ws, t, set_arrows=set_arrows)
+    kherd.herd(HERD, ws, t, set_arrows=set_arrows)
     modes = set()
     for b in range(ws.batch):
         want = ref.herd_command(ws.human_pos[b].astype(float), ws.human_vel[b].astype(float),

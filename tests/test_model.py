@@ -3,7 +3,8 @@ parameter rows hold each named value in its named column."""
 import numpy as np
 
 from taichi_evac import ControllerGains, Scenario, Simulator
-from taichi_evac.model import (BATCH_ROWS, GAINS, HERD, HUMAN, ControlArrays, ModelArrays,
+from taichi_evac.controllers.herd import HERD, HerdArrays
+from taichi_evac.model import (BATCH_ROWS, GAINS, HUMAN, ControlArrays, ModelArrays,
                                OutputArrays, ScratchArrays, StateArrays)
 
 
@@ -12,7 +13,7 @@ def test_parts_have_their_shapes():
     sim = Simulator(s, runs=3, seed=0)
     ws = sim.ws
     parts = ((ws.model, ModelArrays), (ws.state, StateArrays), (ws.control, ControlArrays),
-             (ws.outputs, OutputArrays), (ws.scratch, ScratchArrays))
+             (ws.outputs, OutputArrays), (ws.scratch, ScratchArrays), (ws.herd, HerdArrays))
     for part, cls in parts:
         assert set(cls.SHAPES) == set(cls.names()), cls.__name__
         for name, spec in cls.SHAPES.items():

@@ -318,7 +318,7 @@ def test_sweep_geometry_option_replaces_the_walkable_area(tmp_path):
 @pytest.mark.parametrize("name, cells, plan_file", [
     ("building", 36, "building.wkt"), ("l-room", 8, "l-room.wkt"), ("moving", 6, "l-room.wkt")])
 def test_shipped_configs_load_and_validate(name, cells, plan_file):
-    from taichi_evac.controllers import available
+    from taichi_evac.controllers import builtin
     from taichi_evac.study.grid import load_sweep
 
     sw = load_sweep(CONFIGS / f"{name}.toml")
@@ -332,8 +332,7 @@ def test_shipped_configs_load_and_validate(name, cells, plan_file):
         assert lay.routes  # a plan whose shortest routes are not straight lines
     if name == "building":
         # every built-in controller (other tests register controllers of their own)
-        builtin = {"paper", "paper-nonadaptive", "naive", "none", "herd", "paper-herd"}
-        assert {c.value("controller") for c in sw.cells} == builtin <= set(available())
+        assert {c.value("controller") for c in sw.cells} == set(builtin())
         assert {c.value("humans") for c in sw.cells} == {100, 250}
         assert {c.value("robots") for c in sw.cells} == {4, 8, 12}
         # from much of the building the straight line to the nearest exit crosses a wall

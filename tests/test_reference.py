@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from taichi_evac import reference as ref
+from taichi_evac.controllers import builtin
 from taichi_evac.params import (ControllerGains, EstimatorParams, HumanParams, ObstacleParams,
                                 RobotParams, Scenario)
 from taichi_evac.state import initial_run
@@ -388,7 +389,7 @@ def test_no_human_inside_obstacle(setup):
     assert events > 0, "the test should exercise the safeguard"
 
 
-CONTROLLERS = ("paper", "paper-nonadaptive", "naive", "none")
+CONTROLLERS = builtin()
 SETUPS = ("none", "static", "dynamic")
 
 

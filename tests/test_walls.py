@@ -10,6 +10,7 @@ import pytest
 from conftest import SEEDS, assert_steps_match_reference, close, dtype_of
 from taichi_evac import Scenario, Simulator, simulate
 from taichi_evac import reference as ref
+from taichi_evac.controllers import builtin
 from taichi_evac.geometry import Geometry, layout
 from taichi_evac.kernels import fields as kf
 from taichi_evac.kernels import integrate as ki
@@ -19,7 +20,7 @@ from taichi_evac.kernels import walls as kw
 BUILDING = ("POLYGON ((0 0, 16 0, 16 5, 24 5, 24 0, 40 0, 40 14, 24 14, 24 8, 16 8, 16 14, "
             "0 14, 0 0), (6 6, 8 6, 8 8, 6 8, 6 6))")
 L_ROOM = "POLYGON ((0 0, 20 0, 20 10, 10 10, 10 20, 0 20, 0 0))"
-CONTROLLERS = ("paper", "paper-nonadaptive", "naive", "none", "herd", "paper-herd")
+CONTROLLERS = builtin()
 
 
 def _plan(precision="f64", walkable=BUILDING, safe=((38.0, 7.0),), **kw):

@@ -22,11 +22,24 @@ Add your own with :func:`register`::
 and run it with ``Scenario(controller="spin")`` or ``taichi-evac run --controller spin``. A
 controller written in NumPy works on the CPU (the workspace arrays are NumPy arrays there); for
 speed write its body as Taichi kernels over the workspace arrays, like :mod:`.paper`.
+
+A controller with parameters, arrays, kernels and a NumPy reference of its own is a plugin of
+three files, like the herd (docs/architecture.md): ``controllers/<name>.py`` (its parameter table,
+:func:`taichi_evac.plugins.param_table`; its typed array part; the classes, registered with
+``register(name, params=(...), parts={...})``), ``kernels/<name>.py`` and
+``reference/<name>.py`` (registered with :func:`taichi_evac.reference.control.reference`). Every
+module of this package is imported here, so a new file is found without a list.
 """
 from __future__ import annotations
 
-from .base import Controller, available, get, register
-# registers the built-in controllers, in this order
-from . import paper, baselines, herd  # noqa: F401,I001
+import importlib
+import pkgutil
 
-__all__ = ["Controller", "register", "available", "get"]
+from .base import Controller, available, builtin, get, register, users
+
+# the built-in controllers: every module of the package registers its own
+for _m in pkgutil.iter_modules(__path__):
+    importlib.import_module(f"{__name__}.{_m.name}")
+del _m
+
+__all__ = ["Controller", "register", "available", "builtin", "get", "users"]

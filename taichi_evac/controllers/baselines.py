@@ -5,7 +5,7 @@ from ..kernels.control import naive_theta_kernel
 from .base import Controller, register
 
 
-@register("naive")
+@register("naive", order=20)
 class Naive(Controller):
     """Each arrow points at the nearest safe location: θ_i = atan2(μ - r_i); on a plan whose
     shortest paths bend, at the next waypoint of the shortest walkable path instead."""
@@ -16,7 +16,7 @@ class Naive(Controller):
                            ws.robot_eta)
 
 
-@register("none")
+@register("none", order=10)
 class NoGuidance(Controller):
     """No navigation force (F ≡ 0); the robots still move by the coverage controller."""
 

@@ -8,7 +8,7 @@ from ..kernels import fft as kfft
 from .base import Controller, register
 
 
-@register("paper")
+@register("paper", order=30)
 class Paper(Controller):
     """Density feedback, adaptive compensation of G, backstepping: per iteration (order [S-18])
     ρ̃ → u_d (eq:ud) → ũ → ŵ (eq:update law) → F_d (eq:Fd) → A, B, D_i, β_i → η (eq:direction
@@ -78,7 +78,7 @@ class Paper(Controller):
                                  ws.eta_max_raw, self.masked, ws.cell_mask)
 
 
-@register("paper-nonadaptive")
+@register("paper-nonadaptive", order=31)
 class PaperNonAdaptive(Paper):
     """Theorem 2's controller: the same with ŵ ≡ 0."""
 

@@ -24,13 +24,19 @@ with friction shed kinetic energy themselves, so the arrows may ask for more spe
 Everything a robot uses it senses itself (its group, ū_i); the Voronoi cell needs only the
 positions of the neighbouring robots. One thread per run walks the humans once (a gather into the
 robot the human belongs to, serial within the run: deterministic).
+
+The parameters come in one row per run, ``par (B, K)``, whose columns are named by the herd's
+parameter table (controllers/herd.py: ``HERD = HerdParams.ROWS``); this layer may not import that
+table, so the launcher takes the row's layout and compiles it in (``HERD.col``: constant column
+indices, one compilation per layout).
 """
+import functools
 import math
 
 import taichi as ti
 
 from .. import runtime as rt
-from ..model import HERD, NAV
+from ..model import NAV
 from .launch import kernel
 from .robots import kbar
 from .walls import route_target
@@ -81,8 +87,8 @@ def guiding_velocity(r, safe: ti.template(), route: ti.template(), route_on, v_g
 
 @ti.func
 def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.template(),
-             safe: ti.template(), route: ti.template(), route_on, par: ti.template(), t,
-             nav_par: ti.template(),
+             safe: ti.template(), route: ti.template(), route_on, par: ti.template(),
+             HERD: ti.template(), t, nav_par: ti.template(),
              set_arrows: ti.template(), acc: ti.template(), robot_cmd: ti.template(),
              robot_cover: ti.template(), robot_mode: ti.template(), robot_target: ti.template(),
              robot_theta: ti.template(), robot_eta: ti.template(), human_reached: ti.template(),
@@ -177,7 +183,10 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
             robot_eta[b, i] = 0.0
 
 
-def _make_herd_kernel(set_arrows: bool):
+@functools.cache
+def _herd_kernel(HERD, set_arrows: bool):
+    """The kernel for one row layout (HERD: the Rows' column indices) and arrows or not."""
+
     @kernel
     def herd_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
@@ -186,7 +195,7 @@ def _make_herd_kernel(set_arrows: bool):
         safe: ti.types.ndarray(ndim=2),  # (S, 2)
         route: ti.types.ndarray(ndim=3),  # (G, G, 4) geometry.Layout.route
         route_on: int,  # whether routes bend (walls.route_target)
-        par: ti.types.ndarray(ndim=2),  # (B, 14) model.HERD
+        par: ti.types.ndarray(ndim=2),  # (B, K) the herd's row (controllers/herd.py HERD)
         t: float,
         nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
         # outputs
@@ -201,19 +210,17 @@ def _make_herd_kernel(set_arrows: bool):
     ):
         ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
         for b in range(human_pos.shape[0]):
-            herd_run(human_pos, human_vel, robot_pos, safe, route, route_on, par, t, nav_par,
+            herd_run(human_pos, human_vel, robot_pos, safe, route, route_on, par, HERD, t, nav_par,
                      set_arrows, acc, robot_cmd, robot_cover, robot_mode, robot_target,
                      robot_theta, robot_eta, human_reached, b)
 
     return herd_kernel
 
 
-_herd_kernels = {True: _make_herd_kernel(True), False: _make_herd_kernel(False)}
-
-
-def herd(scenario, ws, t: float, set_arrows: bool) -> None:
-    """Launcher: the herding command (and, with set_arrows, the arrows) of every robot at time t."""
-    _herd_kernels[bool(set_arrows)](
+def herd(rows, ws, t: float, set_arrows: bool) -> None:
+    """Launcher: the herding command (and, with set_arrows, the arrows) of every robot at time t.
+    ``rows``: the layout of ``ws.herd_par`` (controllers/herd.py HERD)."""
+    _herd_kernel(rows.col, bool(set_arrows))(
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.safe, ws.route, ws.route_on, ws.herd_par, t,
         ws.nav_par,
         ws.herd_acc, ws.robot_cmd, ws.robot_cover, ws.robot_mode, ws.robot_target,

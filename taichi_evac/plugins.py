@@ -1,0 +1,269 @@
+"""Plugin parameter tables: a table of a plugin's parameters, each declared once.
+
+A controller that brings parameters of its own declares them as a frozen dataclass whose fields
+are made by :func:`param`, and registers it by name with :func:`param_table`::
+
+    @param_table("herd", title="herding")
+    @dataclass(frozen=True, kw_only=True)
+    class HerdParams:
+        sensing_radius: float = param(0.4, gt=0)          # > 0; per run; column "sensing_radius"
+        done_fraction: float = param(2.0, gt=0, column="done_radius",
+                                     row=lambda s, v: v * s.evac_radius)
+        guide_friction: float = param(0.18, min=0, row=None)   # read by another column's row
+
+One declaration gives a parameter its default, its constraint (the config loader's check and
+one-line error), whether it may differ between the runs of one batch (``herd.<name>`` in
+:data:`taichi_evac.params.PER_RUN_KEYS`), its CLI option and its column of the kernel row
+(``HerdParams.ROWS``, a :class:`taichi_evac.model.Rows` named ``"<table>_par"``, (B, K) per run).
+Registering the table makes it
+
+* ``scenario.herd`` (``Scenario(herd=HerdParams(...))`` and ``dataclasses.replace(s, herd=...)``
+  work as for the built-in tables; the Scenario keeps the tables in its ``plugins`` field),
+* the TOML table ``[herd]`` and the sweep and tune keys ``herd.<name>``,
+* the ``taichi-evac run`` options of the table's group (``--sensing-radius``, ...).
+
+This module is of the model layer (tests/test_imports.py): plugin modules of the layers above
+register into it when they are imported (the controllers package imports each of its modules).
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
+from typing import Any, Callable, Dict, Optional, Tuple
+
+from .model import Rows
+
+
+@dataclass(frozen=True)
+class Param:
+    """What one parameter declares besides its default (the field's metadata ``"param"``).
+
+    ``min`` / ``gt`` / ``max``: bounds (value >= min, value > gt, value <= max); ``choices``: the
+    allowed values of a string; ``per_run``: whether the runs of one batch may differ in it;
+    ``row``: its column of the kernel row: True (the value itself), a function
+    ``row(scenario, value) -> float``, or None (no column of its own); ``column``: that column's
+    name (default the field's); ``option``: its ``taichi-evac run`` option (default
+    ``--<name-with-dashes>``); ``help``: one line for the option's help."""
+
+    min: Optional[float] = None
+    gt: Optional[float] = None
+    max: Optional[float] = None
+    choices: Optional[Tuple[Any, ...]] = None
+    per_run: bool = True
+    row: Any = True
+    column: Optional[str] = None
+    option: Optional[str] = None
+    help: str = ""
+
+
+def param(default, *, min=None, gt=None, max=None, choices=None, per_run: bool = True,
+          row: Any = True, column: Optional[str] = None, option: Optional[str] = None,
+          help: str = ""):
+    """A field of a parameter table: its default and its :class:`Param` declaration."""
+    spec = Param(min=min, gt=gt, max=max, choices=None if choices is None else tuple(choices),
+                 per_run=per_run, row=row, column=column, option=option, help=help)
+    return field(default=default, metadata={"param": spec})
+
+
+def spec_of(f) -> Param:
+    """A field's :class:`Param` (a plain field, without one: a number > 0 of no kernel row)."""
+    return f.metadata.get("param") or Param(gt=0, row=None)
+
+
+#: name -> table class, in registration order
+_TABLES: Dict[str, type] = {}
+#: table name -> its ``title`` (the CLI's option group)
+_TITLES: Dict[str, str] = {}
+_DEFAULTS: Dict[type, Any] = {}
+#: names a table may not take: the Scenario's own fields and the built-in tables
+RESERVED: set = set()
+
+
+def param_table(name: str, *, title: str = "",
+                columns: Optional[Mapping[str, Callable]] = None):
+    """Class decorator: register a frozen dataclass of :func:`param` fields as table ``name``.
+
+    ``columns``: further columns of the kernel row, after the parameters' own, each computed
+    from the run's scenario (``{"evac_radius": lambda s: s.evac_radius}``). Sets ``cls.ROWS``,
+    the table's :class:`~taichi_evac.model.Rows` ``"<name>_par"``."""
+
+    def deco(cls):
+        if not (is_dataclass(cls) and cls.__dataclass_params__.frozen):
+            raise TypeError(f"param_table({name!r}): expected a frozen dataclass")
+        if not name.isidentifier() or name in RESERVED:
+            raise ValueError(f"param_table: {name!r} is not a free table name (taken: "
+                             f"{', '.join(sorted(RESERVED))})")
+        old = _TABLES.get(name)
+        if old is not None and (old.__module__, old.__qualname__) != (cls.__module__,
+                                                                      cls.__qualname__):
+            raise ValueError(f"param_table: {name!r} is already {old.__qualname__}'s")
+        for f in fields(cls):
+            if f.default is MISSING:
+                raise TypeError(f"{name}.{f.name}: a parameter needs a default")
+        row = {}
+        for f in fields(cls):
+            p = spec_of(f)
+            if p.row is None or p.row is False:
+                continue
+            fn = p.row if callable(p.row) else None
+            row[p.column or f.name] = (lambda s, n=f.name, fn=fn:
+                                       getattr(getattr(s, name), n) if fn is None
+                                       else fn(s, getattr(getattr(s, name), n)))
+        row.update(columns or {})
+        cls.ROWS = Rows(f"{name}_par", row)
+        cls.TABLE = name
+        _TABLES[name] = cls
+        _TITLES[name] = title or name
+        _DEFAULTS.pop(old, None)
+        return cls
+
+    return deco
+
+
+def tables() -> Dict[str, type]:
+    """The registered tables, name -> class, in registration order (a copy)."""
+    return dict(_TABLES)
+
+
+def is_table(name: str) -> bool:
+    return name in _TABLES
+
+
+def title(name: str) -> str:
+    return _TITLES[name]
+
+
+def default(name: str):
+    """Table ``name``'s defaults (one shared instance: the tables are frozen)."""
+    cls = _TABLES[name]
+    d = _DEFAULTS.get(cls)
+    if d is None:
+        d = _DEFAULTS[cls] = cls()
+    return d
+
+
+def per_run_keys() -> tuple:
+    """``<table>.<name>`` of every per-run parameter of the registered tables."""
+    return tuple(f"{t}.{f.name}" for t, cls in _TABLES.items() for f in fields(cls)
+                 if spec_of(f).per_run)
+
+
+def check_bounds(p: Param, v) -> Optional[str]:
+    """The rule ``v`` breaks (``"must be >= 0"``), or None."""
+    if p.gt is not None and not v > p.gt:
+        return f"must be > {p.gt}"
+    if p.min is not None and not v >= p.min:
+        return f"must be >= {p.min}"
+    if p.max is not None and not v <= p.max:
+        return f"must be <= {p.max}"
+    return None
+
+
+class PluginParams:
+    """The plugin tables of one Scenario (its ``plugins`` field): immutable and hashable. It keeps
+    only the tables that differ from their defaults, so equal scenarios compare and hash equal
+    whenever their tables were registered; ``get(name)`` gives the defaults of the others."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, **tables):
+        items = []
+        for name, value in tables.items():
+            cls = _TABLES.get(name)
+            if cls is None:
+                raise TypeError(f"{name}: no parameter table of that name is registered")
+            if not isinstance(value, cls):
+                raise TypeError(f"{name}: expected a {cls.__name__}, got {type(value).__name__}")
+            if value != default(name):
+                items.append((name, value))
+        object.__setattr__(self, "_items", tuple(sorted(items, key=lambda kv: kv[0])))
+
+    def __setattr__(self, key, value):
+        raise AttributeError("PluginParams is immutable; use replace()")
+
+    def get(self, name: str):
+        for k, v in self._items:
+            if k == name:
+                return v
+        return default(name)
+
+    def replace(self, **tables) -> "PluginParams":
+        return PluginParams(**{**dict(self._items), **tables})
+
+    def __eq__(self, other):
+        return isinstance(other, PluginParams) and self._items == other._items
+
+    def __hash__(self):
+        return hash(self._items)
+
+    def __reduce__(self):
+        return (_rebuild, (self._items,))
+
+    def __repr__(self):
+        return "PluginParams(" + ", ".join(f"{k}={v!r}" for k, v in self._items) + ")"
+
+
+def _rebuild(items):
+    return PluginParams(**dict(items))
+
+
+class LiveKeys(Sequence):
+    """A read-only tuple of keys recomputed on each use, so that tables registered after the
+    import (a plugin module, a test) are in it: ``PER_RUN_KEYS``, ``SCENARIO_KEYS``."""
+
+    def __init__(self, compute: Callable[[], tuple], doc: str = ""):
+        self._compute = compute
+        self.__doc__ = doc
+
+    def __getitem__(self, i):
+        return self._compute()[i]
+
+    def __len__(self):
+        return len(self._compute())
+
+    def __iter__(self):
+        return iter(self._compute())
+
+    def __contains__(self, key):
+        return key in self._compute()
+
+    def __eq__(self, other):
+        return tuple(self) == (tuple(other) if isinstance(other, (tuple, list, LiveKeys)) else other)
+
+    def __hash__(self):
+        return hash(tuple(self))
+
+    def __add__(self, other):
+        return tuple(self) + tuple(other)
+
+    def __radd__(self, other):
+        return tuple(other) + tuple(self)
+
+    def __repr__(self):
+        return repr(tuple(self))
+
+
+class LiveTables(Mapping):
+    """Name -> table class: the fixed tables given, then the registered plugin tables."""
+
+    def __init__(self, fixed: Mapping[str, type]):
+        self._fixed = dict(fixed)
+        RESERVED.update(self._fixed)
+
+    def _all(self) -> dict:
+        return {**self._fixed, **_TABLES}
+
+    def __getitem__(self, key):
+        return self._all()[key]
+
+    def __iter__(self):
+        return iter(self._all())
+
+    def __len__(self):
+        return len(self._all())
+
+    def __contains__(self, key):
+        return key in self._fixed or key in _TABLES
+
+    def __repr__(self):
+        return repr(self._all())
