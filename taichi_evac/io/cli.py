@@ -103,6 +103,7 @@ class RunOutputs:
             writers.append(recorder)
         res = run_with_writers(sim, writers)
         frames = sim.scenario.steps // every + 1
+        k = int(sim.run_indices[k])  # the run's index among all runs, whatever batch it ran in
         if traj is not None:
             units = ", lengths in the plan's units" if sim.scenario.geometry.is_plan else ""
             sys.stderr.write(f"taichi-evac run: wrote {traj} ({frames} frames of run {k}, "
