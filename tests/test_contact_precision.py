@@ -64,7 +64,8 @@ def test_a_start_on_a_moving_face_moving_in_is_stopped():
         p = f(np.float64(c) + m * 2.0 ** -24)
         cases.append((c, p))
     offsets = [np.float64(p - cc) - np.float64(f(HALF)) for cc, p in cases]
-    assert offsets[0] == 0.0 and offsets[1] < 0.0 < offsets[2] < 1e-7 and 5e-7 < offsets[3] < eps / 2
+    assert offsets[0] == 0.0 and offsets[1] < 0.0 < offsets[2] < 1e-7
+    assert 5e-7 < offsets[3] < eps / 2
     for cx, px in cases:
         y = f(0.41429967)
         ws.obs_center[0, 0] = [cx, f(0.4)]
@@ -262,7 +263,7 @@ def test_a_human_pressed_against_a_wall_by_a_moving_obstacle(precision):
     same steps), and are released, outside it, once it has retreated."""
     eps = EPS[precision]
     for gap, room in ((3 * eps, True), (0.0, False)):
-        s, ws, path, centre, events, viol = _pressed(precision, gap)
+        _, ws, path, centre, events, viol = _pressed(precision, gap)
         walls = np.asarray(ws.walls)
         assert all(ref.inside_walkable(p, walls).all() for p in path), f"gap {gap}"
         assert events.sum() > 0
