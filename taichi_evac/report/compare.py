@@ -10,6 +10,7 @@ from typing import Any, Optional
 import numpy as np
 import pandas as pd
 
+from ..controllers import available
 from .claims import paper_claims
 from .stats import (BOOTSTRAP_LEVEL, BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, RANK_TIE,
                     bootstrap_median_ci, rank_desc)
@@ -18,7 +19,7 @@ from .tables import cell_summary
 
 CONTROLLER = "controller"
 #: The order controllers are listed in; names not here follow, sorted.
-CONTROLLER_ORDER = ("none", "naive", "paper", "paper-nonadaptive", "herd", "paper-herd")
+CONTROLLER_ORDER = available()  # the registry's (controllers.register(order=...))
 
 
 def controllers_vary(study: Study) -> bool:
