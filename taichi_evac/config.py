@@ -32,7 +32,8 @@ class ConfigError(ValueError):
 _TOP = ("humans", "robots", "setup", "controller", "safe_locations", "evac_radius", "T", "dt",
         "grid", "precision", "arch", "contact")
 #: every key of a scenario (the plugin tables' names among them: read when used)
-SCENARIO_KEYS = plugins.LiveKeys(lambda: _TOP + tuple(FLAT_ALIASES) + tuple(TABLES) + ("geometry",))
+SCENARIO_KEYS = plugins.LiveKeys(
+    lambda: _TOP + tuple(FLAT_ALIASES) + tuple(TABLES) + ("geometry",))
 #: Keys of the ``[geometry]`` table (the plan, :class:`taichi_evac.geometry.Geometry`); ``file`` is
 #: a file holding the ``walkable`` WKT (read into ``walkable``), relative to the TOML file;
 #: ``moving`` is an array of tables (``[[geometry.moving]]``, MOVING_KEYS).

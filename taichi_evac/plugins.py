@@ -228,7 +228,9 @@ class LiveKeys(Sequence):
         return key in self._compute()
 
     def __eq__(self, other):
-        return tuple(self) == (tuple(other) if isinstance(other, (tuple, list, LiveKeys)) else other)
+        if isinstance(other, (tuple, list, LiveKeys)):
+            return tuple(self) == tuple(other)
+        return NotImplemented
 
     def __hash__(self):
         return hash(tuple(self))

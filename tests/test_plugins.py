@@ -142,8 +142,8 @@ def test_its_part_and_row(precision):
     before = ws.robot_pos[0].copy()  # the kernel reads the positions at the step's start
     sim.step(1)
     tol = 1e-12 if precision == "f64" else 1e-5
-    np.testing.assert_allclose(np.angle(np.exp(1j * (ws.turn_goal[0] - turn_goal(before, ws.safe)))),
-                               0, atol=tol)
+    want = turn_goal(before, ws.safe)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (ws.turn_goal[0] - want))), 0, atol=tol)
     phi = turn_goal(ws.robot_pos[0], ws.safe)
     gap = np.abs(np.angle(np.exp(1j * (phi - ws.robot_theta[0]))))
     assert (gap[gap0 > 0.1] < gap0[gap0 > 0.1]).all(), (gap0, gap)

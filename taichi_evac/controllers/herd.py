@@ -50,17 +50,21 @@ class HerdParams:
     """
 
     sensing_radius: float = param(0.4, gt=0)  # ξ: a robot senses humans within this distance
-    delta: float = param(0.03, min=0)  # δ: distance behind the target human (collect) or the group (drive)
+    # δ: distance behind the target human (collect) or the group (drive)
+    delta: float = param(0.03, min=0)
     spread_time: float = param(5.0, min=0)  # s of coverage before herding starts
-    compact_radius: float = param(0.05, min=0)  # rms radius below which a group is driven, not collected
+    # rms radius below which a group is driven, not collected
+    compact_radius: float = param(0.05, min=0)
     # humans within this · evac_radius of a safe location are done
     done_fraction: float = param(2.0, gt=0, column="done_radius",
                                  row=lambda s, v: v * s.evac_radius)
     # k_p of the spring to the herding point (force per unit distance); --herd-gain: not the
     # paper's gains
     gain: float = param(1.0, min=0, option="--herd-gain")
-    max_speed: float = param(0.4, gt=0)  # the spring force is capped at ν · max_speed (robot cruising speed)
-    coverage: float = param(0.2, min=0)  # weight of the coverage repulsion while herding (1 = the paper's)
+    # the spring force is capped at ν · max_speed (robot cruising speed)
+    max_speed: float = param(0.4, gt=0)
+    # weight of the coverage repulsion while herding (1 = the paper's)
+    coverage: float = param(0.2, min=0)
     # speed towards the safe location that the herd's arrows ask for ...
     guide_speed: float = param(0.009, min=0,
                                row=lambda s, v: v + s.herd.guide_friction * s.human.friction)
