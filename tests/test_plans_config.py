@@ -331,8 +331,9 @@ def test_shipped_configs_load_and_validate(name, cells, plan_file):
         assert lay.contains(lay.safe).all()  # the exits lie inside the walkable area
         assert lay.routes  # a plan whose shortest routes are not straight lines
     if name == "building":
-        # every built-in controller (other tests register controllers of their own)
-        assert {c.value("controller") for c in sw.cells} == set(builtin())
+        # built-in controllers only (other tests register controllers of their own); a new
+        # built-in need not join the building's study
+        assert {c.value("controller") for c in sw.cells} <= set(builtin())
         assert {c.value("humans") for c in sw.cells} == {100, 250}
         assert {c.value("robots") for c in sw.cells} == {4, 8, 12}
         # from much of the building the straight line to the nearest exit crosses a wall
