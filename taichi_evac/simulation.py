@@ -367,6 +367,24 @@ class Simulator:
             seconds=seconds, snapshots=snapshots or {},
             rho_star=ws.rho_star_np.copy())
 
+    def warm_up(self, snapshot: bool = False) -> float:
+        """Launch every kernel a run of this batch launches, once, then go back to t = 0
+        (:meth:`reset`): one step from the initial state (and one snapshot, whose kernels only
+        snapshots launch). Taichi compiles a kernel (or loads it from its offline cache) on its
+        first launch in a process, so a :meth:`run` after this times the arithmetic alone.
+        Returns the wall seconds of the step and snapshot: the compilation plus one step's work
+        (the reset is not counted). Only at t = 0: the state it leaves is the initial one."""
+        if self.iteration != 0:
+            raise RuntimeError(f"warm_up: at t = {self.t}, not at t = 0")
+        t0 = time.perf_counter()
+        if self.scenario.steps > 0:
+            self.step(1)
+        if snapshot:
+            self.snapshot()
+        seconds = time.perf_counter() - t0
+        self.reset()
+        return seconds
+
     def run(self, snapshot_times: Sequence[float] = ()) -> SimResult:
         """Run to T from the current state, taking snapshots at the requested times."""
         s = self.scenario

@@ -47,6 +47,7 @@ def timings(study: Study, summary: pd.DataFrame) -> dict:
         "worker_ms_per_run_iteration": chunk_seconds / run_iterations * 1e3 if run_iterations else float("nan"),
         "worker_seconds": chunk_seconds,
         "paper_ms_per_iteration": PAPER_MS_PER_ITERATION,
+        **compile_times(runs),
     }
     s = with_primary(study, summary)
     s = s[s["runs"] > 0]
@@ -55,6 +56,30 @@ def timings(study: Study, summary: pd.DataFrame) -> dict:
     ref = s[(s["humans"] == 250) & (s["robots"] == 16)]
     out["ms_at_paper_case"] = float(ref["ms_per_run_iteration"].median()) if len(ref) else None
     return out
+
+
+def compile_times(runs: pd.DataFrame) -> dict:
+    """Kernel compilation apart from the runs' wall time, per worker process (host, pid):
+    ``compile_recorded`` False for results written before runs.parquet had ``compile_seconds``
+    (their wall_seconds include the compilation); ``compile_seconds`` the total,
+    ``compile_per_worker`` its mean over the workers, ``compile_workers`` one row per worker
+    (host, pid, compile s, chunks that compiled, runs, worker s without compilation)."""
+    if not len(runs) or "compile_seconds" not in runs.columns:
+        return {"compile_recorded": False, "compile_seconds": float("nan"),
+                "compile_per_worker": float("nan"), "compile_workers": []}
+    r = runs.assign(compile_seconds=pd.to_numeric(runs["compile_seconds"], errors="coerce"))
+    recorded = r[r["compile_seconds"].notna()]
+    workers = []
+    for (host, pid), g in recorded.groupby(["worker_host", "worker_pid"], sort=False):
+        per_chunk = g.groupby(["session", "cell_id", "finished_at"], sort=False)["compile_seconds"]
+        workers.append({"host": host, "pid": int(pid),
+                        "compile_seconds": float(g["compile_seconds"].sum()),
+                        "chunks_compiled": int((per_chunk.sum() > 0).sum()),
+                        "runs": int(len(g)), "worker_seconds": float(g["wall_seconds"].sum())})
+    total = float(recorded["compile_seconds"].sum())
+    return {"compile_recorded": len(recorded) == len(r), "compile_seconds": total,
+            "compile_per_worker": total / len(workers) if workers else float("nan"),
+            "compile_workers": workers}
 
 
 def when(t) -> str:

@@ -3,6 +3,13 @@
 A chunk is one cell × a slice of its seeds, simulated as one batch. :func:`run_chunk` is the function an
 executor calls in its worker (a spawned local process, or a Dask worker); :class:`ChunkResult` is what
 comes back to the parent, which alone writes the store.
+
+Compilation is timed apart from the batch: Taichi compiles a kernel (or loads it from its offline
+cache) on its first launch in a process, so the first chunk of each batch shape a worker runs
+first warms its simulator up (:meth:`taichi_evac.simulation.Simulator.warm_up`: one step, and one
+snapshot where the chunk takes snapshots, then back to t = 0) and only then times the run.
+``seconds`` is the run alone; ``compile_seconds`` the warm-up less one step of the run (its work
+apart from the compilation), 0 for chunks whose shape the worker had already warmed.
 """
 from __future__ import annotations
 
@@ -108,7 +115,7 @@ class ChunkResult:
     safeguard_events: np.ndarray  # (B,)
     eta_max_raw: np.ndarray  # (B,)
     nonfinite: np.ndarray  # (B,) bool
-    seconds: float  # wall time of the batch (simulate), s
+    seconds: float  # wall time of the batch (Simulator.run, after the warm-up), s
     runtime: dict  # Taichi arch / precision / threads in the worker
     host: str
     pid: int
@@ -120,6 +127,7 @@ class ChunkResult:
     kinetic_energy: Optional[np.ndarray] = None  # (B,) the humans' mean ½|v|² over the run
     violations: Optional[np.ndarray] = None  # (B,) (agent, step) pairs outside the walkable area or
     # in a square, by the simulator's own check (expected 0); None: not recorded
+    compile_seconds: float = 0.0  # the worker's kernel compilation before this chunk, s (0: none)
 
 
 def curve_steps(steps: int, every: int = CURVE_EVERY) -> np.ndarray:
@@ -185,7 +193,7 @@ def plan_arrays(scenario: Scenario) -> dict:
 
 
 def from_simulation(task: ChunkTask, res: Any, started_at: float, finished_at: float,
-                    runtime: dict) -> ChunkResult:
+                    runtime: dict, compile_seconds: float = 0.0) -> ChunkResult:
     """Reduce a batch result of ``simulate`` to what the store keeps."""
     run_indices = [int(k) for k in np.asarray(res.run_indices)]
     if run_indices != list(task.seed_indices):
@@ -218,14 +226,37 @@ def from_simulation(task: ChunkTask, res: Any, started_at: float, finished_at: f
         started_at=started_at,
         finished_at=finished_at,
         snapshot=snapshot,
+        compile_seconds=float(compile_seconds),
     )
+
+
+#: batch shapes (params.batch_key, one run or several, threads, snapshots) whose kernels this
+#: process has compiled: a worker warms up once per shape
+_WARMED: set = set()
+
+
+def _run_timed(sim: Any, snapshot_times: tuple, threads: Optional[int]) -> tuple:
+    """(the result of sim.run, compile seconds): a shape this process has not run yet is warmed
+    up first, and its compile time is the warm-up less one step of the timed run."""
+    from ..params import batch_key
+
+    key = (batch_key(sim.scenario), sim.ws.batch == 1, threads, bool(snapshot_times))
+    warm = None
+    if key not in _WARMED:
+        warm = sim.warm_up(snapshot=bool(snapshot_times))
+        _WARMED.add(key)
+    res = sim.run(snapshot_times)
+    if warm is None:
+        return res, 0.0
+    step = float(res.seconds) / max(1, sim.scenario.steps)
+    return res, max(0.0, warm - step)
 
 
 def run_chunk(task):
     """Simulate one chunk (in whatever process the executor chose) and reduce its result: a
     ChunkResult for a ChunkTask, a list of them (one per part) for a BatchTask."""
     from .. import runtime
-    from ..simulation import simulate  # the batched simulator
+    from ..simulation import Simulator  # the batched simulator
 
     if isinstance(task, BatchTask):
         return _run_batch(task)
@@ -234,15 +265,16 @@ def run_chunk(task):
     runtime.ensure(s.arch, s.precision, task.threads)
     started = time.time()
     snapshot_times = tuple(task.snapshot_times) if task.has_representative else ()
-    res = simulate(s, runs=task.runs, seed=task.seed, snapshot_times=snapshot_times,
-                   threads=task.threads, run_indices=tuple(task.seed_indices))
+    sim = Simulator(s, runs=task.runs, seed=task.seed, threads=task.threads,
+                    run_indices=tuple(task.seed_indices))
+    res, compile_s = _run_timed(sim, snapshot_times, task.threads)
     finished = time.time()
-    return from_simulation(task, res, started, finished, runtime.describe())
+    return from_simulation(task, res, started, finished, runtime.describe(), compile_s)
 
 
 def _run_batch(task: BatchTask) -> list:
     from .. import runtime
-    from ..simulation import simulate_runs
+    from ..simulation import Simulator
 
     s = task.parts[0].scenario
     runtime.ensure(s.arch, s.precision, task.threads)
@@ -256,15 +288,20 @@ def _run_batch(task: BatchTask) -> list:
         if part.has_representative:
             want.update(part.snapshot_times)
     started = time.time()
-    res = simulate_runs(scenarios, seed=task.parts[0].seed, run_indices=indices,
-                        snapshot_times=tuple(sorted(want)), threads=task.threads)
+    # simulate_runs, with the warm-up of run_chunk
+    sim = Simulator(scenarios[0], seed=task.parts[0].seed, run_indices=indices,
+                    threads=task.threads, run_scenarios=scenarios)
+    res, compile_s = _run_timed(sim, tuple(sorted(want)), task.threads)
     finished = time.time()
     owner = np.asarray(owner)
     out = []
+    B = len(indices)
     for k, part in enumerate(task.parts):
         pos = np.nonzero(owner == k)[0]
         sub = _slice_result(res, pos, part)
-        out.append(from_simulation(part, sub, started, finished, runtime.describe()))
+        # the compile time shared like the wall time: by the part's share of the runs
+        out.append(from_simulation(part, sub, started, finished, runtime.describe(),
+                                   compile_s * len(pos) / B))
     return out
 
 

@@ -56,8 +56,8 @@ LOCK = ".lock"
 #: Columns that identify a run.
 ID_COLUMNS = ("cell_id", "cell_index", "seed_index", "seed")
 #: Columns that depend on when and where a run was computed, not on what it computed.
-TIMING_COLUMNS = ("wall_seconds", "chunk_seconds", "chunk_runs", "worker_pid", "worker_host",
-                  "threads", "finished_at")
+TIMING_COLUMNS = ("wall_seconds", "chunk_seconds", "chunk_runs", "compile_seconds", "worker_pid",
+                  "worker_host", "threads", "finished_at")
 CURVE_COLUMNS = ("cell_id", "cell_index", "seed_index", "step", "t", "l2_error")
 
 _ALIAS_OF = {v: k for k, v in FLAT_ALIASES.items()}  # ("human", "friction") -> "friction"
@@ -363,6 +363,8 @@ def runs_frame(result: ChunkResult, cell: Cell, session: str) -> pd.DataFrame:
         "wall_seconds": np.full(B, result.seconds / B),
         "chunk_seconds": np.full(B, result.seconds),
         "chunk_runs": np.full(B, B, dtype=np.int64),
+        # the worker's compilation before the chunk, shared like wall_seconds (not in it)
+        "compile_seconds": np.full(B, float(getattr(result, "compile_seconds", 0.0)) / B),
         "steps": np.full(B, cell.scenario.steps, dtype=np.int64),
         "safeguard_events": np.asarray(result.safeguard_events, dtype=np.int64),
         "eta_max_raw": np.asarray(result.eta_max_raw, dtype=np.float64),
