@@ -20,21 +20,24 @@ def _reference_rate(args):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("controller, friction", [
-    pytest.param("naive", 0.5, marks=pytest.mark.ci),
-    ("naive", 0.0),
-    ("paper", 0.5),
-    ("paper", 0.0),
+@pytest.mark.parametrize("controller, friction, humans, robots, T", [
+    # CI's cell: the same comparison on a smaller crowd over half the horizon (the reference's
+    # pair loop is O(N²) a step: about a tenth of the full cell's time)
+    pytest.param("naive", 0.5, 100, 8, 40.0, marks=pytest.mark.ci),
+    ("naive", 0.5, 250, 16, 80.0),
+    ("naive", 0.0, 250, 16, 80.0),
+    ("paper", 0.5, 250, 16, 80.0),
+    ("paper", 0.0, 250, 16, 80.0),
 ])
-def test_mean_evacuation_rate_matches_reference(controller, friction):
-    s = Scenario(humans=250, robots=16, setup="none", controller=controller,
+def test_mean_evacuation_rate_matches_reference(controller, friction, humans, robots, T):
+    s = Scenario(humans=humans, robots=robots, setup="none", controller=controller, T=T,
                  human=HumanParams(friction=friction))
     ti = simulate(s, runs=RUNS, seed=2024).evacuation_rate
     with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
         ref = np.array(list(pool.map(_reference_rate, [(s, 2024, k) for k in range(RUNS)])))
     se = np.sqrt(ti.var(ddof=1) / RUNS + ref.var(ddof=1) / RUNS)
     diff = ti.mean() - ref.mean()
-    msg = (f"{controller} γ={friction}: taichi {ti.mean():.4f} ± {ti.std(ddof=1) / RUNS**.5:.4f}, "
+    msg = (f"{controller} γ={friction} N={humans} n={robots} T={T}: taichi {ti.mean():.4f} ± {ti.std(ddof=1) / RUNS**.5:.4f}, "
            f"reference {ref.mean():.4f} ± {ref.std(ddof=1) / RUNS**.5:.4f}, diff {diff:+.4f}, "
            f"3 s.e. = {3 * se:.4f}")
     print(msg)
