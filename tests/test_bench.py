@@ -1,7 +1,9 @@
 """`taichi-evac bench`: a tiny run (one size, one repeat) writes well-formed JSON records (their
 fields, not their timings), and bad arguments exit 2 with one line on stderr; the machine record
-names the SIMD width and the git commit; --compare prints new/old per configuration; --peer
-without JuPedSim prints one skip line."""
+names the SIMD width, the git commit and the peaks measured on the spot; every Taichi line
+carries its roofline (counts that scale as the code says, achieved rates, fractions of the
+peaks, the bound); --compare prints new/old per configuration and the roofline; --peer without
+JuPedSim prints one skip line."""
 import json
 import math
 import re
@@ -9,8 +11,10 @@ import sys
 
 import pytest
 
+from conftest import SEEDS, close, dtype_of
 from taichi_evac import bench
 from taichi_evac.cli import main
+from taichi_evac.params import HumanParams, Scenario
 
 TIMING_FIELDS = {"record": str, "kernel": str, "impl": str, "N": int, "n": int, "B": int,
                  "precision": str, "median_s": float, "iqr_s": float, "per_run_s": float}
@@ -43,6 +47,9 @@ def test_machine_record(records):
     else:
         assert re.fullmatch(r"[0-9a-f]{4,40}", m["git_commit"]), m["git_commit"]
         assert isinstance(m["git_dirty"], bool)
+    for key in ("peak_gflops_f32", "peak_gflops_f64", "peak_gbs"):
+        assert isinstance(m.get(key), float) and math.isfinite(m[key]) and m[key] > 0, key
+    assert m["peak_threads"] == m["threads"] and m["peak_copy_bytes"] >= 1 << 26
 
 
 def test_simd_width_from_flags(tmp_path):
@@ -85,6 +92,86 @@ def test_timing_records(records):
     assert pair["pairs_per_s"] == pytest.approx(2 * 24 * 24 / pair["median_s"])
 
 
+def test_timing_records_carry_the_roofline(records):
+    m = records[0]
+    for r in (r for r in records if r["record"] == "timing" and r["impl"] == "taichi"):
+        for key in ("flops", "bytes", "gflops", "gbs", "ai", "frac_flops", "frac_bw"):
+            assert isinstance(r.get(key), float) and r[key] > 0, f"{r['kernel']}: {key}"
+        flops, byts = bench.COUNTS[r["kernel"]](bench.roofline_dims(
+            Scenario(humans=24, robots=bench.ROBOTS, precision="f64"), 2))
+        assert (r["flops"], r["bytes"]) == (flops / 2, byts / 2)
+        assert r["gflops"] == pytest.approx(r["flops"] * r["B"] / r["median_s"] / 1e9)
+        assert r["frac_flops"] == pytest.approx(r["gflops"] / m["peak_gflops_f64"])
+        assert r["frac_bw"] == pytest.approx(r["gbs"] / m["peak_gbs"])
+        ridge = m["peak_gflops_f64"] / m["peak_gbs"]
+        assert r["bound"] == ("compute" if r["ai"] >= ridge else "memory")
+
+
+def _counts(kernel, B=1, **over):
+    return bench.COUNTS[kernel](bench.roofline_dims(
+        Scenario(**{"humans": 256, "robots": 16, **over}), B))
+
+
+@pytest.mark.parametrize("kernel", sorted(bench.COUNTS))
+def test_counts_are_positive_and_per_call_scale_with_B(kernel):
+    for prec in ("f32", "f64"):
+        f1, b1 = _counts(kernel, precision=prec)
+        f4, b4 = _counts(kernel, B=4, precision=prec)
+        f7, b7 = _counts(kernel, B=7, precision=prec)
+        assert f1 > 0 and b1 > 0
+        assert f4 == 4 * f1 and f7 == 7 * f1, "the flops of a batch are B runs' flops"
+        # bytes: each run's arrays, and the tables the runs share (the FFT's twiddles, the
+        # direct sum's ∇U table, the walls) read once a call
+        assert b7 - b4 == b4 - b1 > 0 and b4 <= 4 * b1
+    f32, b32 = _counts(kernel, precision="f32")
+    f64, b64 = _counts(kernel, precision="f64")
+    assert b32 < b64 <= 2 * b32 and f64 >= f32  # int32 flags stay 4 bytes; exp_neg is longer
+
+
+def test_counts_scale_with_the_sizes_as_the_code_says():
+    def ratio(kernel, **big):
+        return _counts(kernel, **big)[0] / _counts(kernel)[0]
+
+    # the pair loop is all pairs (N², the blocks' own lanes N·32 aside), per run
+    assert ratio("pair_forces", humans=1024) == pytest.approx(16, rel=0.1)
+    # the KDE's weights are N·G, its sums N·G² (a tile of cells over every human): twice the
+    # grid, between 2 and 4 times the work
+    assert ratio("kde_velocity", humans=512) == pytest.approx(2, rel=0.02)
+    assert 2 < ratio("kde_velocity", grid=60) < 4
+    # the direct sum is G⁴; the FFT ~ P² log P
+    assert ratio("conv_gradU_direct", grid=60) == pytest.approx(16, rel=0.01)
+    assert 4 < ratio("conv_gradU", grid=60) < 6
+    # the robots' coverage is n²; the step holds its parts
+    assert ratio("robot_controller", robots=32) == pytest.approx(4, rel=0.25)
+    parts = sum(_counts(k)[0] for k in ("kde_velocity", "direction_controller", "pair_forces",
+                                        "robot_controller"))
+    assert _counts("step")[0] > parts
+    assert _counts("pair_forces", human=HumanParams(sigma_a=0.05))[0] > _counts("pair_forces")[0], \
+        "two exponentials a pair where σ_a != 2σ_r"
+
+
+def test_fma_loop_and_copy_match_numpy(precision):
+    """The peak kernels against their NumPy reference: the FMA loop in both dtypes (its own,
+    whatever the process's float type), the copy exactly."""
+    import numpy as np
+
+    ks = bench._peak_kernels(8)
+    for seed in SEEDS:
+        rng = np.random.default_rng(seed)
+        T, iters = int(rng.integers(3, 20)), int(rng.integers(1, 50))
+        a, c = float(rng.uniform(0.9, 1.0)), float(rng.uniform(0, 1e-3))
+        for prec, dt in (("f32", np.float32), ("f64", np.float64)):
+            fn, K = ks[prec]
+            out = np.zeros(T, dt)
+            fn(out, iters, a, c)
+            close(out, bench.fma_reference(T, K, iters, a, c, dt), prec, scale=K,
+                  what=f"seed {seed} {prec}")
+        src = rng.standard_normal(1000).astype(dtype_of(precision))
+        dst = np.zeros_like(src)
+        ks["copy"](src, dst)
+        assert np.array_equal(src, dst), f"seed {seed}"
+
+
 @pytest.mark.parametrize("argv, what", [
     (["bench", "--humans", "0"], "--humans"),
     (["bench", "--repeats", "0"], "--repeats"),
@@ -102,14 +189,19 @@ def test_bad_arguments_exit_2_one_line(argv, what, capsys):
     assert len(err.splitlines()) == 1 and what in err, err
 
 
-def test_table_prints_speedups(capsys):
+def test_table_prints_speedups_and_roofline(capsys):
     recs = [dict(record="timing", kernel="step", impl="taichi", N=50, n=16, B=4, precision="f32",
-                 median_s=1e-3, iqr_s=1e-4, per_run_s=2.5e-4, compile_s=1.5),
+                 median_s=1e-3, iqr_s=1e-4, per_run_s=2.5e-4, compile_s=1.5, gflops=12.5,
+                 gbs=0.75, frac_flops=0.125, frac_bw=0.25, bound="compute"),
             dict(record="timing", kernel="step", impl="numpy", N=50, n=16, B=4, precision="f32",
                  median_s=2e-2, iqr_s=1e-3, per_run_s=5e-3)]
-    bench.print_table(recs, "f32")
+    bench.print_table(recs, "f32", dict(peak_gflops_f32=100.0, peak_gflops_f64=50.0,
+                                        peak_gbs=3.0, peak_threads=2))
     out = capsys.readouterr().out
     assert "20.0x" in out and "step" in out
+    line = next(ln for ln in out.splitlines() if ln.startswith("step"))
+    assert line.split()[-5:] == ["12.50", "0.75", "12.5", "25.0", "compute"], line
+    assert "100.0 GFLOP/s f32, 50.0 f64; copy 3.00 GB/s" in out
 
 
 def test_arch_cuda_runs_or_says_why(tmp_path, capsys):
@@ -137,13 +229,15 @@ def _machine(commit):
                 simd_flag="avx2", git_commit=commit, git_dirty=False, taichi_evac="0.1.0")
 
 
-def _compare_lines(out):
-    """{(kernel, impl, N, B, precision): (old ms, new ms, ratio)} from the --compare table."""
+def _compare_lines(out, roofline=False):
+    """{(kernel, impl, N, B, precision): (old ms, new ms, ratio)} from the --compare table (with
+    ``roofline``, the roofline cells after them: old GF/s, new GF/s, GB/s, %peaks, bound)."""
     rows = {}
     for line in out.splitlines():
         f = line.split()
-        if len(f) == 11 and f[2].isdigit():
-            rows[(f[0], f[1], int(f[2]), int(f[3]), f[4])] = tuple(map(float, f[8:11]))
+        if len(f) == 17 and f[2].isdigit():
+            rows[(f[0], f[1], int(f[2]), int(f[3]), f[4])] = tuple(f[11:]) if roofline else \
+                tuple(map(float, f[8:11]))
     return rows
 
 
@@ -181,6 +275,27 @@ def test_compare_two_files(tmp_path, capsys):
         "only in new: step taichi N=50 n=16 B=1 f32 cpu threads=1",
         "only in new: jupedsim_sfm_step jupedsim N=50 n=0 B=1 f64 cpu threads=1 setup=room"]), out
     assert "git aaaaaaa" in out and "git bbbbbbb" in out and "8 f32 lanes (avx2)" in out
+    assert out.count("peaks: not measured") == 2
+
+
+def test_compare_prints_the_roofline(tmp_path, capsys):
+    roof = dict(flops=1e6, bytes=1e4, gflops=2.0, gbs=0.02, ai=100.0, frac_flops=0.05,
+                frac_bw=0.01, bound="compute")
+    peaks = dict(peak_gflops_f32=40.0, peak_gflops_f64=20.0, peak_gbs=2.0, peak_threads=2)
+    old = [dict(_machine("aaaaaaa"), **peaks), _timing("step", "taichi", 50, 1, 2e-3,
+                                                       **dict(roof, gflops=1.0))]
+    new = [dict(_machine("bbbbbbb"), **peaks), _timing("step", "taichi", 50, 1, 1e-3, **roof),
+           _timing("step", "numpy", 50, 1, 8e-3, threads=1)]
+    old.append(_timing("step", "numpy", 50, 1, 8e-3, threads=1))
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    (tmp_path / "new.json").write_text(json.dumps(new))
+    assert main(["bench", "--compare", str(tmp_path / "old.json"), str(tmp_path / "new.json")]) == 0
+    out = capsys.readouterr().out
+    rows = _compare_lines(out, roofline=True)
+    assert rows[("step", "taichi", 50, 1, "f32")] == ("1.00", "2.00", "0.02", "5.0", "1.0",
+                                                      "compute")
+    assert rows[("step", "numpy", 50, 1, "f32")] == ("-",) * 6
+    assert out.count("40.0 GFLOP/s f32, 20.0 f64; copy 2.00 GB/s") == 2
 
 
 def test_compare_against_this_run(tmp_path, capsys, monkeypatch):
