@@ -530,7 +530,7 @@ def roofline_dims(scenario, B: int) -> dict:
 
     s = scenario
     G = s.grid
-    box = min(G, math.ceil(2 * s.robot.K_radius * G) + 3)  # controls.support_box's side, cells
+    box = min(G, math.ceil(2 * s.robot.K_radius * G) + 3)  # control.support_box's side, cells
     lay = layout(s)
     return dict(B=B, N=s.humans, Np=kde_padded(s.humans), n=s.robots, G=G, P=fft_size(G),
                 L=s.gains.rbf_lattice, E=len(lay.walls), Lo=s.n_obstacles,
