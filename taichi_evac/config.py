@@ -41,7 +41,7 @@ GEOMETRY_KEYS = ("walkable", "file", "obstacles", "length_unit", "safe_weights",
                  "wall_force", "clearance", "moving")
 #: Keys of a ``[[geometry.moving]]`` table (:class:`taichi_evac.geometry.MovingObstacle`):
 #: ``polygon`` (WKT) or ``file`` (a WKT file, relative to the TOML file, read into ``polygon``).
-MOVING_KEYS = ("polygon", "file", "motion", "direction", "amplitude", "omega", "phase")
+MOVING_KEYS = ("polygon", "file", "motion", "direction", "amplitude", "omega", "phase", "pivot")
 #: Tables whose keys a sweep axis or a dotted key may name (``gains.k_eta``, ``geometry.wall_force``).
 NESTED_TABLES = plugins.LiveKeys(lambda: tuple(TABLES) + ("geometry",))
 
@@ -198,14 +198,22 @@ def _moving(value: Any, root: Path | None) -> tuple:
         for sub in ("omega", "phase"):  # any sign: omega < 0 runs the motion backwards
             if sub in m:
                 kw[sub] = _number(f"{key}.{sub}", m[sub])
+        if "pivot" in m:  # where it may lie: geometry.Layout's check
+            v = m["pivot"]
+            if not isinstance(v, (list, tuple)) or len(v) != 2:
+                raise ConfigError(f"{key}.pivot: expected [x, y] (plan units), got {v!r}")
+            kw["pivot"] = tuple(_number(f"{key}.pivot", x) for x in v)
         out.append(MovingObstacle(**kw))
     return tuple(out)
 
 
 def moving_to_dict(m: MovingObstacle) -> dict:
     """A ``[[geometry.moving]]`` table of a MovingObstacle (every key; ``polygon`` as WKT text)."""
-    return {"polygon": m.polygon, "motion": m.motion, "direction": list(m.direction),
-            "amplitude": m.amplitude, "omega": m.omega, "phase": m.phase}
+    out = {"polygon": m.polygon, "motion": m.motion, "direction": list(m.direction),
+           "amplitude": m.amplitude, "omega": m.omega, "phase": m.phase}
+    if m.pivot is not None:  # only a turning one has it (the others' tables stay as they were)
+        out["pivot"] = list(m.pivot)
+    return out
 
 
 def _geometry(value: Any, base: Geometry, root: Path | None = None) -> Geometry:

@@ -24,11 +24,15 @@ from typing import Optional, Tuple
 import numpy as np
 
 from . import budget
+from .model import MOTION
 
 UNIT_SQUARE_WKT = "POLYGON ((0 0, 1 0, 1 1, 0 1, 0 0))"
-MOTIONS = ("static", "oscillate", "orbit")
+MOTIONS = ("static", "oscillate", "orbit", "rotate")
 #: the chords that approximate a moving obstacle's path when its swept area is built
 PATH_SAMPLES = 96
+#: the most a turning obstacle may turn in one step (rad): its move check's sub-steps
+#: (kernels/obstacles.py, MAX_ARC_STEPS) then follow the relative path within their bound
+MAX_STEP_TURN = 0.25
 #: a plan of more than budget.PLAN_VERTICES vertices is simplified with this tolerance, in grid
 #: cells: its walls then move by at most a twentieth of a cell, which changes the walkable cells
 #: only where a cell centre lies that close to a wall
@@ -49,8 +53,13 @@ class MovingObstacle:
     * ``orbit``: a circle of radius ``amplitude``, counter-clockwise: u = amplitude (0, 1),
       w = amplitude (1, 0).
 
-    It is a translation: the obstacle does not turn. ``amplitude`` is in plan units, ``omega`` in
-    rad per second, ``phase`` in rad."""
+    These are translations: the obstacle does not turn; ``amplitude`` is in plan units.
+
+    * ``rotate``: it turns about ``pivot`` (plan units) by θ(t) - θ(0): θ(t) = ω t + φ (it
+      revolves, counter-clockwise for ω > 0) with ``amplitude`` 0, else θ(t) = amplitude sin(ω t
+      + φ) (it swings like a door; ``amplitude`` in rad).
+
+    ``omega`` is in rad per second, ``phase`` in rad."""
 
     polygon: str
     motion: str = "oscillate"
@@ -58,6 +67,7 @@ class MovingObstacle:
     amplitude: float = 0.0
     omega: float = 0.2
     phase: float = 0.0
+    pivot: Optional[Tuple[float, float]] = None  # plan units; motion = "rotate" only
 
     def axes(self) -> Tuple[np.ndarray, np.ndarray]:
         """(u, w) of the motion law, plan units."""
@@ -68,6 +78,13 @@ class MovingObstacle:
         if self.motion == "orbit":
             return np.array([0.0, a]), np.array([a, 0.0])
         return np.zeros(2), np.zeros(2)
+
+    def turn(self) -> Tuple[float, float]:
+        """(spin, swing) of the angle law θ(t) = spin (ω t + φ) + swing sin(ω t + φ)."""
+        if self.motion != "rotate":
+            return 0.0, 0.0
+        a = float(self.amplitude)
+        return (0.0, a) if a > 0 else (1.0, 0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -233,11 +250,12 @@ class Layout:
     def _moving(self, moving) -> None:
         """The plan's moving obstacles in model units:
 
-        moving_shapes [(K, 2)]      each one's vertices, counter-clockwise, relative to its
-                                    reference point (its centroid at t = 0)
-        moving_center0 (Lm, 2)      the centre of its reference point's path: the point is at
-                                    c(t) = center0 + u sin(ω t + φ) + w cos(ω t + φ)
-        moving_motion (Lm, 6)       u, w, ω, φ
+        moving_shapes [(K, 2)]      each one's vertices, counter-clockwise, in its own frame:
+                                    about its reference point (its centroid at t = 0; a turning
+                                    one's pivot), at angle 0
+        moving_center0 (Lm, 2)      the centre of its reference point's path
+        moving_motion (Lm, 14)      its motion law, a row of model.MOTION's columns (ux ... phase,
+                                    spin, swing, radius; the rest 0): :func:`pose_at` reads it
         moving_swept                the union of the areas they sweep (shapely), for the squares
                                     [S-5] to keep clear of
 
@@ -264,6 +282,7 @@ class Layout:
                                              or not np.any(e)):
                 raise PlanError(f"{key}.direction: expected a non-zero [x, y], got "
                                 f"{list(mo.direction)}")
+            pivot = self._pivot(key, mo)
             g = _load(f"{key}.polygon", mo.polygon)
             if g.interiors:
                 raise PlanError(f"{key}.polygon: a moving obstacle has no holes")
@@ -271,13 +290,27 @@ class Layout:
                 g, [1 / self.unit, 0, 0, 1 / self.unit, -self.origin[0] / self.unit,
                     -self.origin[1] / self.unit])
             g = orient(g, 1.0)
-            ref = np.asarray(g.centroid.coords)[0]
-            verts = np.asarray(g.exterior.coords)[:-1] - ref
             u, w = (a / self.unit for a in mo.axes())
             phi = float(mo.phase)
-            path = lambda th: u * np.sin(th) + w * np.cos(th)  # noqa: E731
-            area = self._swept(Polygon(verts), path, phi)
-            area = shapely.affinity.translate(area, *(ref - path(phi)))
+            spin, swing = mo.turn()
+            row = np.zeros(len(MOTION))
+            row[[MOTION.ux, MOTION.uy, MOTION.wx, MOTION.wy]] = [*u, *w]
+            row[[MOTION.omega, MOTION.phase, MOTION.spin, MOTION.swing]] = [mo.omega, phi, spin,
+                                                                            swing]
+            if pivot is None:
+                ref = np.asarray(g.centroid.coords)[0]
+                verts = np.asarray(g.exterior.coords)[:-1] - ref
+                path = lambda th: u * np.sin(th) + w * np.cos(th)  # noqa: E731
+                area = self._swept(Polygon(verts), path, phi)
+                area = shapely.affinity.translate(area, *(ref - path(phi)))
+                center0 = ref - path(phi)
+            else:
+                # given at t = 0, at angle θ(0): its own frame is that polygon turned back
+                th0 = angle_at(row, 0.0)
+                verts = _turn(np.asarray(g.exterior.coords)[:-1] - pivot, -th0)
+                area = shapely.affinity.translate(self._swept_turn(verts, row), *pivot)
+                center0 = pivot
+            row[MOTION.radius] = float(np.max(np.hypot(verts[:, 0], verts[:, 1])))
             if not self.polygon.contains(area):
                 raise PlanError(f"{key}: its motion takes it outside the walkable area or into a "
                                 "static obstacle (lower its amplitude, or move it)")
@@ -286,12 +319,59 @@ class Layout:
                     raise PlanError(f"{key}: it sweeps ground that geometry.moving[{j}] sweeps "
                                     "too (moving obstacles may not meet)")
             self.moving_shapes.append(verts)
-            centers.append(ref - path(phi))
-            motions.append([*u, *w, float(mo.omega), phi])
+            centers.append(center0)
+            motions.append(row)
             swept.append(area)
         self.moving_center0 = np.asarray(centers, float).reshape(-1, 2)
-        self.moving_motion = np.asarray(motions, float).reshape(-1, 6)
+        self.moving_motion = np.asarray(motions, float).reshape(-1, len(MOTION))
         self.moving_swept = shapely.union_all(swept) if swept else Polygon()
+
+    def _pivot(self, key: str, mo: MovingObstacle):
+        """A turning obstacle's pivot in model units (None for the others), checked: given exactly
+        for motion = "rotate", a finite [x, y] in the walkable area."""
+        import shapely
+
+        if mo.motion != "rotate":
+            if mo.pivot is not None:
+                raise PlanError(f"{key}.pivot: only motion = 'rotate' turns about a pivot, got "
+                                f"motion = {mo.motion!r} (drop pivot, or set motion = 'rotate')")
+            return None
+        if mo.pivot is None:
+            raise PlanError(f"{key}.pivot: motion = 'rotate' turns the obstacle about a pivot; "
+                            "give pivot = [x, y] (plan units)")
+        p = np.asarray(mo.pivot, float) if len(np.shape(mo.pivot)) == 1 else np.zeros(0)
+        if p.shape != (2,) or not np.all(np.isfinite(p)):
+            raise PlanError(f"{key}.pivot: expected a finite [x, y] (plan units), got "
+                            f"{mo.pivot!r}")
+        q = (p - self.origin) / self.unit
+        if not self.polygon.covers(shapely.Point(q)):
+            raise PlanError(f"{key}.pivot: ({p[0]:g}, {p[1]:g}) lies outside the walkable area "
+                            "(or in a static obstacle)")
+        return q
+
+    @staticmethod
+    def _swept_turn(verts: np.ndarray, row: np.ndarray):
+        """The area that the polygon `verts` (its frame, the pivot at 0) covers as it turns by
+        angle_at(row, ·) over a whole period: the union of the polygon at PATH_SAMPLES (or more)
+        angles and of each edge's hull between consecutive ones, grown by the largest distance of
+        a point's arc from its chord, radius (1 - cos(Δθ/2)) for the largest step Δθ."""
+        import shapely
+
+        spin, swing = row[MOTION.spin], row[MOTION.swing]
+        turn = 2 * np.pi * abs(spin) + 4 * abs(swing)  # the angle covered in a period
+        n = max(PATH_SAMPLES, int(math.ceil(turn / (2 * np.pi / PATH_SAMPLES))))
+        psi = np.linspace(0.0, 2 * np.pi, n + 1)
+        ang = spin * psi + swing * np.sin(psi)  # the angles over a period (from any phase)
+        parts = []
+        poses = [_turn(verts, a) for a in ang]
+        for P, Q in zip(poses[:-1], poses[1:]):
+            parts.append(shapely.Polygon(P))
+            for a0, a1, b0, b1 in zip(P, np.roll(P, -1, axis=0), Q, np.roll(Q, -1, axis=0)):
+                parts.append(shapely.MultiPoint([a0, a1, b0, b1]).convex_hull)
+        area = shapely.union_all(parts)
+        radius = float(np.max(np.hypot(verts[:, 0], verts[:, 1])))
+        step = float(np.max(np.abs(np.diff(ang))))
+        return area.buffer(radius * (1 - math.cos(0.5 * step)) + 1e-9)
 
     @staticmethod
     def _swept(shape, path, phase: float):
@@ -351,7 +431,8 @@ class Layout:
 
     def moving_at(self, k: int, t: float) -> np.ndarray:
         """Moving obstacle k's vertices at time t (K, 2), model units."""
-        return path_point(self.moving_center0[k], self.moving_motion[k], t) + self.moving_shapes[k]
+        c, a = pose_at(self.moving_center0[k], self.moving_motion[k], t)
+        return placed(self.moving_shapes[k], c, a)
 
     def inside_moving(self, p: np.ndarray, k: int, t: float) -> np.ndarray:
         """Mask of points p (P, 2) inside moving obstacle k at time t (its boundary excluded)."""
@@ -500,12 +581,42 @@ def _reflex_corners(rings) -> int:
 
 def path_point(center0, motion, t: float) -> np.ndarray:
     """c(t) = center0 + u sin(ω t + φ) + w cos(ω t + φ): where the reference points of moving
-    obstacles (center0 (..., 2)) are at time t, their motion rows (..., >= 6) starting with
-    ux, uy, wx, wy, ω, φ (Layout.moving_motion; state's obs_motion, model.MOTION). float64."""
+    obstacles (center0 (..., 2)) are at time t, their motion rows (..., 14) in model.MOTION's
+    columns (Layout.moving_motion; state's obs_motion). float64."""
     m = np.asarray(motion, float)
-    th = m[..., 4] * t + m[..., 5]
-    return (np.asarray(center0, float) + np.sin(th)[..., None] * m[..., 0:2]
-            + np.cos(th)[..., None] * m[..., 2:4])
+    th = m[..., MOTION.omega] * t + m[..., MOTION.phase]
+    return (np.asarray(center0, float) + np.sin(th)[..., None] * m[..., MOTION.ux:MOTION.uy + 1]
+            + np.cos(th)[..., None] * m[..., MOTION.wx:MOTION.wy + 1])
+
+
+def angle_at(motion, t: float):
+    """θ(t) = spin (ω t + φ) + swing sin(ω t + φ): the angles of moving obstacles at time t
+    (motion rows (..., 14), model.MOTION's columns); 0 for those that do not turn. float64."""
+    m = np.asarray(motion, float)
+    th = m[..., MOTION.omega] * t + m[..., MOTION.phase]
+    return m[..., MOTION.spin] * th + m[..., MOTION.swing] * np.sin(th)
+
+
+def pose_at(center0, motion, t: float):
+    """The host's motion law, for config checks, the initial state and drawing: (c(t), θ(t)) of
+    moving obstacles (:func:`path_point`, :func:`angle_at`)."""
+    return path_point(center0, motion, t), angle_at(motion, t)
+
+
+def _turn(v: np.ndarray, a: float) -> np.ndarray:
+    """Points v (K, 2) turned by the angle a about 0."""
+    c, s = math.cos(a), math.sin(a)
+    v = np.asarray(v, float)
+    return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=1)
+
+
+def placed(shape: np.ndarray, center, angle: float = 0.0) -> np.ndarray:
+    """A moving obstacle's vertices (K, 2) at pose (center, angle): center + R(angle) shape (the
+    shape itself moved, exactly, when the angle is 0)."""
+    shape = np.asarray(shape, float)
+    if float(angle) == 0.0:
+        return np.asarray(center, float) + shape
+    return np.asarray(center, float) + _turn(shape, float(angle))
 
 
 def _shoelace(v: np.ndarray) -> float:
@@ -540,10 +651,19 @@ def square_shape(side: float) -> np.ndarray:
 def obstacle_shapes(scenario) -> list:
     """The shapes of a run's L = scenario.n_obstacles moving obstacles, model units: the plan's
     (Layout.moving_shapes), then the setup's squares [S-5]. Each is (K, 2), counter-clockwise,
-    about the point whose position at t the simulator reports (the ``obs_center`` arrays)."""
+    in its own frame: about the point whose position at t the simulator reports (the
+    ``obs_center`` arrays), at angle 0 (``obs_angle``: obstacle l at t is
+    placed(shape, obs_center[l], obs_angle[l]))."""
     lay = layout(scenario)
     count = scenario.n_obstacles - len(lay.moving_shapes)
     return list(lay.moving_shapes) + [square_shape(scenario.obstacle.side)] * count
+
+
+def turning(scenario) -> bool:
+    """Whether some moving obstacle of the scenario turns (motion = "rotate"): the kernels are
+    then built with a turning obstacle's arithmetic (a structural, compile-time choice; batches
+    of translations alone run the translations' code)."""
+    return any(m.motion == "rotate" for m in scenario.geometry.moving)
 
 
 def check(scenario) -> Layout:
@@ -562,6 +682,12 @@ def check(scenario) -> Layout:
         raise PlanError(f"robots: robot {bad[0]} of {scenario.robots} would start at "
                         f"({p[0]:.4g}, {p[1]:.4g}), outside the walkable area (fewer robots, or "
                         "move geometry.robot_start / robot.start_spacing)")
+    for k, row in enumerate(lay.moving_motion):
+        turn = abs(row[MOTION.omega]) * (abs(row[MOTION.spin]) + abs(row[MOTION.swing])) * scenario.dt
+        if turn > MAX_STEP_TURN:
+            raise PlanError(f"geometry.moving[{k}].omega: it turns up to {turn:.3g} rad a step "
+                            f"(dt = {scenario.dt:g}), more than {MAX_STEP_TURN}; lower omega or "
+                            "dt")
     for k, shape in enumerate(lay.moving_shapes):
         inside = lay.inside_moving(start, k, 0.0)
         if inside.any():

@@ -89,12 +89,15 @@ KDE = Rows("kde_par", {
 OBSTACLE = Rows("obs_par", {
     "substeps": lambda s: s.obstacle.contact_substeps,
 })
-#: the columns of a moving obstacle's row (state.obs_motion): its reference point is at
-#: c(t) = c0 + u sin(ω t + φ) + w cos(ω t + φ); ``edges`` is how many rows of its edge table are
-#: used (a whole number); (x0, y0)-(x1, y1) is a box about that point that holds the polygon
-#: (the first six are geometry.Layout.moving_motion's, in its order: geometry.path_point reads both)
+#: the columns of a moving obstacle's row (state.obs_motion): its pose is its reference point
+#: c(t) = c0 + u sin(ω t + φ) + w cos(ω t + φ) and its angle θ(t) = spin (ω t + φ) + swing
+#: sin(ω t + φ) (spin 1: it revolves; swing > 0: it swings like a door; both 0: it does not
+#: turn); ``edges`` is how many rows of its edge table are used (a whole number);
+#: (x0, y0)-(x1, y1) is a box about that point that holds the polygon in its own frame, and
+#: ``radius`` the polygon's largest distance from the point (geometry.pose_at reads the same
+#: columns; Layout.moving_motion holds the motion law's, ux ... phase, spin, swing)
 MOTION = namedtuple("obs_motion_columns",
-                    "ux uy wx wy omega phase edges x0 y0 x1 y1")(*range(11))
+                    "ux uy wx wy omega phase edges x0 y0 x1 y1 spin swing radius")(*range(14))
 #: the paper's direction controller (eq:ud ... eq:direction controller, [S-20], [S-21])
 GAINS = Rows("ctrl_gains", {
     name: (lambda s, name=name: getattr(s.gains, name))
@@ -168,7 +171,7 @@ class ModelArrays(Arrays):
               "safe": "S, 2",
               "rho_star_flat": "B*G*G", "grad_rho_star": "B, G, G, 2",
               "gradU_tab": "2*G-1, 2*G-1, 2",
-              "obs_center0": "B, L, 2", "obs_motion": "B, L, 11", "obs_edges": "B, L, P, 8",
+              "obs_center0": "B, L, 2", "obs_motion": f"B, L, {len(MOTION)}", "obs_edges": "B, L, P, 8",
               **{r.name: f"B, {len(r)}" for r in BATCH_ROWS}}
     INT = ("mask_rows",)
 
@@ -209,6 +212,7 @@ class OutputArrays(Arrays):
     u: object  # u on the grid
     obs_center: object  # the moving obstacles' reference points at t
     obs_next: object  # ... and at t + dt
+    obs_angle: object  # their angles θ at t (column 0) and at t + dt (column 1)
     l2: object  # ‖ρ̃‖ at each iteration (SPEC §10)
     eta_max_raw: object  # the largest |η| before the clip [S-21], so far
     speed_peak: object  # the largest human speed, so far
@@ -220,6 +224,7 @@ class OutputArrays(Arrays):
 
     SHAPES = {"human_acc": "B, N, 2", "robot_acc": "B, n, 2", "rho": "B, G, G",
               "u": "B, G, G, 2", "obs_center": "B, L, 2", "obs_next": "B, L, 2",
+              "obs_angle": "B, L, 2",
               "l2": "B, K+1", "eta_max_raw": "B", "speed_peak": "B", "ke_sum": "B",
               "human_events": "B, N", "robot_events": "B, n", "human_violations": "B, N",
               "robot_violations": "B, n"}

@@ -320,6 +320,7 @@ class Simulator:
             "robot_pos": ws.get("robot_pos"), "robot_theta": ws.get("robot_theta"),
             "rho": ws.get("rho"), "u": ws.get("u"),
             "obs_center": self.obstacle_centers(),
+            "obs_angle": np.ascontiguousarray(ws.get("obs_angle")[:, :, 0]),  # at t (obstacle_centers)
             "nav_force": ws.get("nav_grid") if self.controller.navigation
             else np.zeros_like(ws.get("nav_grid")),
         }

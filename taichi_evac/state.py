@@ -8,9 +8,10 @@ Shapes (B runs, N humans, n robots, L obstacle slots, G grid cells a side, M RBF
     robot_vel    (B, n, 2)   velocities ṙ_i
     robot_theta  (B, n)      arrow directions θ_i in [0, 2π)
     obs_center0  (B, L, 2)   moving obstacles: the centre of each one's path
-    obs_motion   (B, L, 11)  its motion law and box (model.MOTION): the obstacle's reference
-                             point is at c(t) = c0 + u sin(ωt + φ) + w cos(ωt + φ)
-    obs_edges    (B, L, P, 8) its edges about that point (x0, y0, x1, y1, 1/|e|², nx, ny, c), n the
+    obs_motion   (B, L, 14)  its motion law, box and radius (model.MOTION): the obstacle's
+                             reference point is at c(t) = c0 + u sin(ωt + φ) + w cos(ωt + φ),
+                             its angle θ(t) = spin (ωt + φ) + swing sin(ωt + φ)
+    obs_edges    (B, L, P, 8) its edges about that point, at angle 0 (x0, y0, x1, y1, 1/|e|², nx, ny, c), n the
                              outward unit normal and n·x = c the edge's line, as for the walls
     w_hat        (B, 2, M)   adaptive weights ŵ, x-component then y-component (eq:ANN)
 
@@ -31,7 +32,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .geometry import Layout, PlanError, layout, obstacle_shapes, path_point, robot_start
+from .geometry import Layout, PlanError, layout, obstacle_shapes, placed, pose_at, robot_start
 from .model import MOTION
 from .params import ObstacleParams, Scenario
 
@@ -146,7 +147,7 @@ def edge_slots(s: Scenario) -> int:
 
 
 def obstacle_tables(s: Scenario, centers: np.ndarray, dirs: np.ndarray, P: int) -> dict:
-    """A run's obs_center0 (L, 2), obs_motion (L, 11) and obs_edges (L, P, 8): the plan's moving
+    """A run's obs_center0 (L, 2), obs_motion (L, 14) and obs_edges (L, P, 8): the plan's moving
     obstacles, then the squares of centres `centers` and axes `dirs` (zeros when static)."""
     lay = layout(s)
     shapes = obstacle_shapes(s)
@@ -158,7 +159,7 @@ def obstacle_tables(s: Scenario, centers: np.ndarray, dirs: np.ndarray, P: int) 
     for l, shape in enumerate(shapes):
         if l < m:
             c0[l] = lay.moving_center0[l]
-            motion[l, :6] = lay.moving_motion[l]
+            motion[l] = lay.moving_motion[l]
         else:
             c0[l] = centers[l - m]
             motion[l, MOTION.ux:MOTION.uy + 1] = s.obstacle.amplitude * dirs[l - m]
@@ -168,18 +169,22 @@ def obstacle_tables(s: Scenario, centers: np.ndarray, dirs: np.ndarray, P: int) 
         pad = 1e-5 * max(float(np.max(hi - lo)), 1e-12)
         motion[l, MOTION.x0:MOTION.y1 + 1] = [*(lo - pad), *(hi + pad)]
         motion[l, MOTION.edges] = len(shape)
+        motion[l, MOTION.radius] = float(np.max(np.hypot(shape[:, 0], shape[:, 1]))) + pad
         edges[l, :len(shape)] = edge_table(shape)
     return dict(obs_center0=c0, obs_motion=motion, obs_edges=edges)
 
 
-def inside_obstacles(p: np.ndarray, centers: np.ndarray, shapes: Sequence[np.ndarray]) -> np.ndarray:
-    """Mask of points p (P, 2) strictly inside any obstacle of the given shapes at `centers`."""
+def inside_obstacles(p: np.ndarray, centers: np.ndarray, shapes: Sequence[np.ndarray],
+                     angles=None) -> np.ndarray:
+    """Mask of points p (P, 2) strictly inside any obstacle of the given shapes at `centers`,
+    turned by `angles` (default 0)."""
     import shapely
 
     p = np.asarray(p, float).reshape(-1, 2)
     out = np.zeros(len(p), bool)
-    for c, v in zip(centers, shapes):
-        out |= shapely.contains_xy(shapely.Polygon(np.asarray(v) + c), p[:, 0], p[:, 1])
+    angles = np.zeros(len(shapes)) if angles is None else angles
+    for c, v, a in zip(centers, shapes, angles):
+        out |= shapely.contains_xy(shapely.Polygon(placed(v, c, a)), p[:, 0], p[:, 1])
     return out
 
 
@@ -201,7 +206,7 @@ def initial_run(s: Scenario, seed: int, run: int, P: int | None = None) -> dict:
         centers, dirs = np.zeros((0, 2)), np.zeros((0, 2))
     obs = obstacle_tables(s, centers, dirs, edge_slots(s) if P is None else P)
     shapes = obstacle_shapes(s)
-    start = path_point(obs["obs_center0"], obs["obs_motion"], 0.0)[:len(shapes)]
+    start, angle = (x[:len(shapes)] for x in pose_at(obs["obs_center0"], obs["obs_motion"], 0.0))
     rng = np.random.default_rng(s_hum)
     plan = s.geometry.is_plan
     extent = np.asarray(lay.polygon.bounds[2:], float)
@@ -210,7 +215,7 @@ def initial_run(s: Scenario, seed: int, run: int, P: int | None = None) -> dict:
         return rng.random((k, 2)) * extent if plan else rng.random((k, 2))
 
     def outside(p):
-        bad = inside_obstacles(p, start, shapes) if shapes else np.zeros(len(p), bool)
+        bad = inside_obstacles(p, start, shapes, angle) if shapes else np.zeros(len(p), bool)
         return bad | ~lay.contains(p) if plan else bad
 
     pos = draw(s.humans)

@@ -29,7 +29,8 @@ def _move(ws, s, n_obs, dtype):
     B = ws.human_pos.shape[0]
     ws.human_acc[:] = 0
     ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          n_obs, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events, viol,
+                          ws.obs_angle, n_obs, ws.obs_motion, ws.obs_edges, ws.walls, s.dt,
+                          events, viol,
                           np.zeros(B, dtype), np.zeros(B, dtype))
     return events, viol
 
@@ -186,7 +187,8 @@ def _carry(precision, steps, runs=2, n_per=25, seed=0):
         ws.human_vel[:] = (v_obs[bi, own] - push * nrm).astype(dtype)
         ws.human_acc[:] = 0
         ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center,
-                              ws.obs_next, L, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events,
+                              ws.obs_next, ws.obs_angle, L, ws.obs_motion, ws.obs_edges, ws.walls,
+                              s.dt, events,
                               viol, np.zeros(runs, dtype), np.zeros(runs, dtype))
     # independently: shapely, the polygons where they stand at the end
     for b in range(runs):
@@ -246,7 +248,8 @@ def _pressed(precision, gap, steps=130):
         ws.human_vel[0] = np.array([0.001, 0.0], dtype)
         ws.human_acc[:] = 0
         ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center,
-                              ws.obs_next, 1, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events,
+                              ws.obs_next, ws.obs_angle, 1, ws.obs_motion, ws.obs_edges, ws.walls,
+                              s.dt, events,
                               viol, np.zeros(1, dtype), np.zeros(1, dtype))
         path.append(ws.human_pos[0].copy())
         centre.append(ws.obs_next[0, 0].copy())

@@ -202,7 +202,8 @@ def _move_humans(ws, s, n_obs, dt):
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
     ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          n_obs, ws.obs_motion, ws.obs_edges, ws.walls, dt, events, viol,
+                          ws.obs_angle, n_obs, ws.obs_motion, ws.obs_edges, ws.walls, dt, events,
+                          viol,
                           np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
     return events, viol
 
@@ -372,7 +373,8 @@ def test_stable_contact_move(precision, seed):
     viol = np.zeros_like(events)
     ki.integrate_humans_stable_kernel(
         ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_motion, ws.obs_edges,
-        ws.obs_center, ws.obs_next, 5, ws.walls, t, s.dt, ws.obs_par, ws.human_par, events, viol,
+        ws.obs_center, ws.obs_next, ws.obs_angle, 5, ws.walls, t, s.dt, ws.obs_par, ws.human_par,
+        events, viol,
         np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
     assert viol.sum() == 0
     for b in range(ws.batch):

@@ -93,7 +93,8 @@ def test_obstacle_queries_match_reference(precision, seed):
     p = _around(ws, L, rng, 300, 0.08).astype(ws.dtype)
     near = np.zeros((2, 300, ws.obs_center.shape[1], 2), ws.dtype)
     inside = np.zeros((2, 300), np.int32)
-    ko.obstacle_queries_kernel(p, ws.obs_center, L, ws.obs_motion, ws.obs_edges, near, inside)
+    ko.obstacle_queries_kernel(p, ws.obs_center, ws.obs_angle, L, ws.obs_motion, ws.obs_edges,
+                               near, inside)
     for b in range(2):
         ob = obstacles(ws, ws.obs_center, b, L)
         close(near[b, :, :L], ob.nearest(p[b]), precision, what=f"nearest, seed {seed}")
@@ -132,7 +133,8 @@ def test_moves_stop_at_polygons_as_reference(precision, seed):
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
     ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          L, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events, viol,
+                          ws.obs_angle, L, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events,
+                          viol,
                           np.zeros(2, ws.dtype), np.zeros(2, ws.dtype))
     assert viol.sum() == 0
     shapes = obstacle_shapes(s)
@@ -180,7 +182,8 @@ def test_a_bar_thinner_than_a_step_is_never_jumped():
         viol = np.zeros_like(events)
         ko.obstacle_centers(s, ws, sim.t + s.dt, ws.obs_next)
         ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center,
-                              ws.obs_next, 1, ws.obs_motion, ws.obs_edges, ws.walls, s.dt,
+                              ws.obs_next, ws.obs_angle, 1, ws.obs_motion, ws.obs_edges, ws.walls,
+                              s.dt,
                               events, viol, np.zeros(2, np.float32), np.zeros(2, np.float32))
         assert viol.sum() == 0
         for b in range(2):

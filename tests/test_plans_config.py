@@ -109,6 +109,20 @@ def moving(*tables, walkable=L_ROOM, **kw):
              "amplitude": 2.5}), "geometry.moving[1]", "geometry.moving[0] sweeps too"),
     (moving({"polygon": "POLYGON ((0.5 0.5, 2 0.5, 2 2, 0.5 2, 0.5 0.5))"}),
      "geometry.moving[0]", "covers robot 0's start"),
+    (moving({"polygon": BOX, "motion": "rotate"}), "geometry.moving[0].pivot",
+     "give pivot = [x, y]"),
+    (moving({"polygon": BOX, "motion": "orbit", "pivot": [5, 15]}), "geometry.moving[0].pivot",
+     "only motion = 'rotate'"),
+    (moving({"polygon": BOX, "motion": "rotate", "pivot": [15, 5]}), "geometry.moving[0].pivot",
+     "outside the walkable area"),
+    (moving({"polygon": BOX, "motion": "rotate", "pivot": [5]}), "geometry.moving[0].pivot",
+     "[x, y]"),
+    (moving({"polygon": BOX, "motion": "rotate", "pivot": ["a", 1]}), "geometry.moving[0].pivot",
+     "expected a number"),
+    (moving({"polygon": BOX, "motion": "rotate", "pivot": [1, 14.5]}), "geometry.moving[0]",
+     "outside the walkable area or into a static obstacle"),
+    (moving({"polygon": BOX, "motion": "rotate", "pivot": [5, 14.5], "omega": 3.0}),
+     "geometry.moving[0].omega", "rad a step"),
     (plan(L_ROOM, safe=[(18.0, 18.0)], moving={"polygon": BOX}), "geometry.moving",
      "expected an array of tables"),
     (plan(L_ROOM, safe=[(18.0, 18.0)], moving=[BOX]), "geometry.moving",
@@ -400,3 +414,14 @@ def test_cli_run_on_a_plan():
     assert p.returncode == 2 and p.stdout == ""
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "safe_locations[0]" in lines[0] and "Traceback" not in p.stderr
+
+
+def test_a_turning_obstacle_parses_and_round_trips():
+    s = scenario_from_dict(moving({"polygon": BOX, "motion": "rotate", "pivot": [5, 14.5],
+                                   "amplitude": 0.5, "omega": 0.4}, robots=1))
+    (m,) = s.geometry.moving
+    assert m.pivot == (5.0, 14.5) and m.turn() == (0.0, 0.5)
+    out = scenario_to_dict(s)
+    assert out["geometry"]["moving"][0]["pivot"] == [5.0, 14.5]
+    assert scenario_from_dict(out) == s
+    assert scenario_from_dict(json.loads(json.dumps(out))) == s

@@ -71,7 +71,8 @@ def test_crossing_check_under_forces_that_jump_walls(precision, seed):
     events = np.zeros(ws.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
     ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          0, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events, viol,
+                          ws.obs_angle, 0, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events,
+                          viol,
                           np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
     lay = layout(s)
     walls = lay.walls.astype(ws.dtype)
@@ -242,7 +243,8 @@ def test_a_move_that_rounds_onto_a_wall_is_stopped():
     events = np.zeros((1, 4), np.int32)
     viol = np.zeros_like(events)
     ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          0, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events, viol, np.zeros(1, ws.dtype),
+                          ws.obs_angle, 0, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events,
+                          viol, np.zeros(1, ws.dtype),
                           np.zeros(1, ws.dtype))
     assert viol.sum() == 0
     p = ws.human_pos[0].astype(float)

@@ -14,7 +14,8 @@ from .. import runtime as rt
 from .launch import kernel
 from .fields import FAR, exp_neg, soa_row
 from ..model import HUMAN, NAV, PAIR
-from .obstacles import g2_from, g2_moving, obstacle_at
+from ..geometry import turning
+from .obstacles import g2_from, g2_moving, obstacle_angle, obstacle_at
 from .robots import navigation_force_e, robot_arrows
 from .walls import edge, nearest_on_segment
 
@@ -139,7 +140,7 @@ def g1_force(t, amplitude, omega):
     return vec2(g, g)
 
 
-def _make_accel_kernel(one_exp: bool):
+def _make_accel_kernel(one_exp: bool, turning: bool):
     @kernel
     def human_accel_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
@@ -147,7 +148,7 @@ def _make_accel_kernel(one_exp: bool):
         robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
         robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
         obs_center0: ti.types.ndarray(ndim=3),  # (B, L, 2) the moving obstacles' path centres
-        obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 11) their motion laws (model.MOTION)
+        obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 14) their motion laws (model.MOTION)
         obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8) their edges (kernels/obstacles.py)
         n_obs: int,  # moving obstacles whose G2 acts here (0 under contact = "stable")
         t: float,
@@ -166,6 +167,7 @@ def _make_accel_kernel(one_exp: bool):
         robot_e: ti.types.ndarray(ndim=3),  # (B, n, 2) scratch: arrows [cos θ, sin θ]
         obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) the obstacles at t (for this step's
         obs_next: ti.types.ndarray(ndim=3),  # (B, L, 2)   forces) and at t + dt (its move)
+        obs_angle: ti.types.ndarray(ndim=3),  # (B, L, 2) their angles at t and at t + dt
         human_acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
     ):
         B, N = human_pos.shape[0], human_pos.shape[1]
@@ -178,6 +180,8 @@ def _make_accel_kernel(one_exp: bool):
             for k in ti.static(range(2)):
                 obs_center[b, l, k] = c[k]
                 obs_next[b, l, k] = d[k]
+            obs_angle[b, l, 0] = obstacle_angle(obs_motion, t, b, l)
+            obs_angle[b, l, 1] = obstacle_angle(obs_motion, t + dt, b, l)
         ti.loop_config(serialize=rt.SERIAL_SMALL)
         for b, i in ti.ndrange(B, robot_theta.shape[1]):
             robot_arrows(robot_theta, robot_e, b, i)
@@ -194,7 +198,8 @@ def _make_accel_kernel(one_exp: bool):
                      + g1_force(t, human_par[b, HUMAN.g1_amplitude], human_par[b, HUMAN.g1_omega]))
                 g2_s, g2_r = human_par[b, HUMAN.g2_strength], human_par[b, HUMAN.g2_range]
                 g2_f = human_par[b, HUMAN.g2_floor]
-                a += g2_moving(x, obs_center, obs_motion, obs_edges, n_obs, g2_s, g2_r, g2_f, b)
+                a += g2_moving(x, obs_center, obs_angle, obs_motion, obs_edges, n_obs, g2_s, g2_r,
+                               g2_f, b, turning)
                 # [S-7] the static obstacles, each seen at its nearest point (the nearest over
                 # its ring's edges, which are consecutive rows of the table). An edge whose line
                 # lies beyond G2's range cannot hold a nearest point within it: skipped, with
@@ -249,7 +254,8 @@ def _make_accel_kernel(one_exp: bool):
     return human_accel_kernel, pair_accel_fast_kernel
 
 
-_accel_kernels = {True: _make_accel_kernel(True), False: _make_accel_kernel(False)}
+#: by (one_exponential, turning): a batch whose obstacles may turn runs the second
+_accel_kernels = {(e, t): _make_accel_kernel(e, t) for e in (False, True) for t in (False, True)}
 
 
 def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
@@ -257,19 +263,19 @@ def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
     same launch, the moving obstacles at t and t + dt into ws.obs_center and ws.obs_next."""
     # contact = "stable" integrates G2 in the move (kernels/integrate.py)
     n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
-    _accel_kernels[scenario.human.one_exponential][0](
+    _accel_kernels[scenario.human.one_exponential, turning(scenario)][0](
         ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center0, ws.obs_motion,
         ws.obs_edges, n_g2, t, scenario.dt, ws.pair_par, ws.human_par, ws.walls, ws.g2_first,
         int(nav_on), ws.nav_par,
         ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, ws.robot_e, ws.obs_center, ws.obs_next,
-        ws.human_acc)
+        ws.obs_angle, ws.human_acc)
 
 
 def pair_accel(scenario, ws, out) -> None:
     """Launcher: the pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), into out (B, N, 2), by the same
     blocked loop as :func:`human_accel` (for tests and benchmarks)."""
-    _accel_kernels[scenario.human.one_exponential][1](ws.human_pos, ws.pair_par, ws.human_x,
-                                                      ws.human_y, ws.pair_x, ws.pair_y, out)
+    _accel_kernels[scenario.human.one_exponential, False][1](
+        ws.human_pos, ws.pair_par, ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, out)
 
 
 @kernel

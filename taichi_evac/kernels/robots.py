@@ -4,7 +4,7 @@ import taichi as ti
 from .. import runtime as rt
 from .launch import kernel
 from ..model import NAV, ROBOT
-from .obstacles import nearest_on_obstacle
+from .obstacles import nearest_on_obstacle, rotated, rotates
 from .walls import edge, nearest_on_segment
 
 
@@ -65,10 +65,10 @@ def coverage_repulsion(d_vec, gain, floor):
 
 @ti.func
 def robot_accel_at(robot_pos: ti.template(), robot_vel: ti.template(), obs_center: ti.template(),
-                   n_obs, obs_motion: ti.template(), obs_edges: ti.template(),
-                   walls: ti.template(), robot_par: ti.template(),
+                   obs_angle: ti.template(), n_obs, obs_motion: ti.template(),
+                   obs_edges: ti.template(), walls: ti.template(), robot_par: ti.template(),
                    robot_cmd: ti.template(), robot_cover: ti.template(),
-                   robot_acc: ti.template(), b, i):
+                   robot_acc: ti.template(), b, i, turning: ti.template()):
     """robot_acc[b, i]: robot i of run b at time t (eq:position controller, [S-12])."""
     n_rob = robot_pos.shape[1]
     k_r, k_o = robot_par[b, ROBOT.k_r], robot_par[b, ROBOT.k_o]
@@ -80,9 +80,19 @@ def robot_accel_at(robot_pos: ti.template(), robot_vel: ti.template(), obs_cente
         if k != i:
             f += coverage_repulsion(r - vec2(robot_pos[b, k, 0], robot_pos[b, k, 1]), k_r, floor)
     for l in range(n_obs):  # every moving obstacle, seen at its nearest point [S-12]
-        q = r - vec2(obs_center[b, l, 0], obs_center[b, l, 1])
-        s = nearest_on_obstacle(q, obs_motion, obs_edges, b, l)
-        f += coverage_repulsion(q - s, k_o, floor)
+        if ti.static(not turning):
+            q = r - vec2(obs_center[b, l, 0], obs_center[b, l, 1])
+            s = nearest_on_obstacle(q, obs_motion, obs_edges, b, l)
+            f += coverage_repulsion(q - s, k_o, floor)
+        elif not rotates(obs_motion, b, l):
+            q = r - vec2(obs_center[b, l, 0], obs_center[b, l, 1])
+            s = nearest_on_obstacle(q, obs_motion, obs_edges, b, l)
+            f += coverage_repulsion(q - s, k_o, floor)
+        else:  # in its frame, the nearest point's offset turned back
+            a = obs_angle[b, l, 0]
+            q = rotated(r - vec2(obs_center[b, l, 0], obs_center[b, l, 1]), -a)
+            s = nearest_on_obstacle(q, obs_motion, obs_edges, b, l)
+            f += coverage_repulsion(rotated(q - s, a), k_o, floor)
     # every edge of the walkable area (the unit square's four walls), seen at its nearest point
     # [S-12]
     for e in range(walls.shape[0]):
@@ -102,8 +112,9 @@ def robot_accel_kernel(
     robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
     robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
     obs_center: ti.types.ndarray(ndim=3),  # (B, L, 2) obstacles at time t
+    obs_angle: ti.types.ndarray(ndim=3),  # (B, L, 2) their angles (column 0: at t)
     n_obs: int,
-    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 11) model.MOTION
+    obs_motion: ti.types.ndarray(ndim=3),  # (B, L, 14) model.MOTION
     obs_edges: ti.types.ndarray(ndim=4),  # (B, L, P, 8) the obstacles' edges
     walls: ti.types.ndarray(ndim=2),  # (E, 8) the walkable area's edges
     robot_par: ti.types.ndarray(ndim=2),  # (B, 5) each run's k_r, k_o, ν, m, floor (model.ROBOT)
@@ -114,15 +125,16 @@ def robot_accel_kernel(
 ):
     ti.loop_config(serialize=rt.SERIAL_SMALL)
     for b, i in ti.ndrange(robot_pos.shape[0], robot_pos.shape[1]):
-        robot_accel_at(robot_pos, robot_vel, obs_center, n_obs, obs_motion, obs_edges, walls,
-                       robot_par, robot_cmd, robot_cover, robot_acc, b, i)
+        robot_accel_at(robot_pos, robot_vel, obs_center, obs_angle, n_obs, obs_motion, obs_edges,
+                       walls, robot_par, robot_cmd, robot_cover, robot_acc, b, i, True)
 
 
 def robot_accel(scenario, ws) -> None:
     """Launcher: ws.robot_acc at time t (the step itself does this inside
     integrate.move_robots_kernel)."""
-    robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.n_obstacles, ws.obs_motion,
-                       ws.obs_edges, ws.walls, ws.robot_par, ws.robot_cmd, ws.robot_cover, ws.robot_acc)
+    robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.obs_angle, ws.n_obstacles,
+                       ws.obs_motion, ws.obs_edges, ws.walls, ws.robot_par, ws.robot_cmd,
+                       ws.robot_cover, ws.robot_acc)
 
 
 @kernel

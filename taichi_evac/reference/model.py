@@ -54,25 +54,52 @@ def g1(t: float, hp: HumanParams, dtype=np.float64) -> np.ndarray:
 @dataclass(frozen=True)
 class Obstacles:
     """A run's moving obstacles at one time: L polygons, obstacle l the edges edges[l, :K_l]
-    (x0, y0, x1, y1, 0, nx, ny, c about its reference point, n outward; state.edge_table) at
-    `centers[l]`. Queries compute in the dtype of their points."""
+    (x0, y0, x1, y1, 0, nx, ny, c about its reference point, n outward, at angle 0;
+    state.edge_table) at pose (centers[l], angles[l]): a point x lies at
+    q = R(-angles[l]) (x - centers[l]) in its frame. `turning` marks those that turn (their move
+    check follows the relative path, reference.walls.stop_at_obstacles), `radius` their largest
+    distance from the reference point. Queries compute in the dtype of their points."""
 
     centers: np.ndarray  # (L, 2) reference points
     edges: np.ndarray  # (L, P, 8)
     counts: np.ndarray  # (L,) edges used
+    angles: np.ndarray | None = None  # (L,) angles; None: 0
+    turning: np.ndarray | None = None  # (L,) bool; None: none turns
+    radius: np.ndarray | None = None  # (L,) for the turning ones
 
     @classmethod
     def at(cls, center0, motion, edges, t: float, count: int) -> "Obstacles":
         """The first `count` obstacles of a state's tables at time t: c(t) = c0 + u sin(ω t + φ)
-        + w cos(ω t + φ) (SPEC §3; the paper's squares: u = ±A e_axis, w = 0, φ = 0), in the
-        dtype of center0."""
+        + w cos(ω t + φ) (SPEC §3; the paper's squares: u = ±A e_axis, w = 0, φ = 0) and
+        θ(t) = spin (ω t + φ) + swing sin(ω t + φ) (0 for the translations), in the dtype of
+        center0."""
         c0 = np.asarray(center0)[:count]
         m = np.asarray(motion, c0.dtype)[:count]
         ft = c0.dtype.type
         th = m[:, MOTION.omega] * ft(t) + m[:, MOTION.phase]
         c = c0 + np.sin(th)[:, None] * m[:, 0:2] + np.cos(th)[:, None] * m[:, 2:4]
-        return cls(c, np.asarray(edges, c0.dtype)[:count],
-                   m[:, MOTION.edges].astype(int))
+        turning = (m[:, MOTION.spin] != 0) | (m[:, MOTION.swing] != 0)
+        a = np.where(turning, m[:, MOTION.spin] * th + m[:, MOTION.swing] * np.sin(th), 0)
+        return cls(c, np.asarray(edges, c0.dtype)[:count], m[:, MOTION.edges].astype(int),
+                   a.astype(c0.dtype), turning, m[:, MOTION.radius])
+
+    def angle(self, l: int, dtype):
+        """Obstacle l's angle in `dtype` (0 when none are given)."""
+        return dtype(0) if self.angles is None else np.asarray(self.angles, dtype)[l]
+
+    def turns(self, l: int) -> bool:
+        return self.turning is not None and bool(self.turning[l])
+
+    def frame(self, l: int, points: np.ndarray) -> np.ndarray:
+        """Points (P, 2) in obstacle l's frame: R(-θ) (x - c); x - c when it does not turn."""
+        p = np.asarray(points)
+        q = p - np.asarray(self.centers[l], p.dtype)
+        return rotate(q, -self.angle(l, p.dtype.type)) if self.turns(l) else q
+
+    def world(self, l: int, v: np.ndarray) -> np.ndarray:
+        """Vectors (..., 2) of obstacle l's frame in the plan's: R(θ) v."""
+        v = np.asarray(v)
+        return rotate(v, self.angle(l, v.dtype.type)) if self.turns(l) else v
 
     @classmethod
     def polygons(cls, centers, shapes) -> "Obstacles":
@@ -111,13 +138,13 @@ class Obstacles:
         out = np.empty((len(p), len(self), 2), p.dtype)
         for l in range(len(self)):
             c = np.asarray(self.centers[l], p.dtype)
-            q = p - c
+            q = self.frame(l, p)
             e = self.local(l, p.dtype)
             near = nearest_on_segments(q, e)  # (P, K, 2)
             d2 = np.sum((q[:, None, :] - near) ** 2, axis=-1)
             s = near[np.arange(len(p)), np.argmin(d2, axis=1)]
             s = np.where(inside_walkable(q, e)[:, None], q, s)
-            out[:, l] = c + s
+            out[:, l] = c + self.world(l, s)
         return out
 
     def inside(self, points: np.ndarray) -> np.ndarray:
@@ -127,8 +154,15 @@ class Obstacles:
         p = np.asarray(points)
         out = np.zeros(len(p), bool)
         for l in range(len(self)):
-            out |= inside_walkable(p - np.asarray(self.centers[l], p.dtype), self.local(l, p.dtype))
+            out |= inside_walkable(self.frame(l, p), self.local(l, p.dtype))
         return out
+
+
+def rotate(v: np.ndarray, a) -> np.ndarray:
+    """R(a) v for vectors v (..., 2), in v's dtype."""
+    v = np.asarray(v)
+    ca, sa = np.cos(a), np.sin(a)
+    return np.stack([ca * v[..., 0] - sa * v[..., 1], sa * v[..., 0] + ca * v[..., 1]], axis=-1)
 
 
 def g2(human_pos: np.ndarray, obstacles: Obstacles, op: ObstacleParams) -> np.ndarray:

@@ -39,6 +39,11 @@ def obstacle_centers_at(st: dict, t: float, scenario: Scenario) -> np.ndarray:
     return np.asarray(obstacles_at(st, t, scenario, np.float64).centers)
 
 
+def obstacle_angles_at(st: dict, t: float, scenario: Scenario) -> np.ndarray:
+    """(L,) the moving obstacles' angles at time t (float64)."""
+    return np.asarray(obstacles_at(st, t, scenario, np.float64).angles)
+
+
 def estimate(human_pos, human_vel, scenario: Scenario):
     """ρ (G, G) by eq:KDE [S-14] and u (G, G, 2) by the scenario's velocity estimator."""
     est = scenario.estimator
@@ -163,7 +168,9 @@ def stable_contact(x, v, a, st: dict, t: float, scenario: Scenario):
     reach = dt * (np.sqrt(np.sum(v * v, axis=-1)) + dt * np.sqrt(np.sum(a * a, axis=-1)))
     m_ = np.asarray(st["obs_motion"], np.float64)[:scenario.n_obstacles]
     speed = np.abs(m_[:, MOTION.omega]) * (np.linalg.norm(m_[:, 0:2], axis=1)
-                                           + np.linalg.norm(m_[:, 2:4], axis=1))
+                                           + np.linalg.norm(m_[:, 2:4], axis=1)
+                                           + (np.abs(m_[:, MOTION.spin]) + np.abs(m_[:, MOTION.swing]))
+                                           * m_[:, MOTION.radius])
     obs_t = obstacles_at(st, t, scenario, ft)
     d = np.sqrt(np.sum((x[:, None, :] - obs_t.nearest(x)) ** 2, axis=-1))
     near = np.any(d <= op.g2_range + reach[:, None] + dt * speed[None, :], axis=1)
@@ -197,7 +204,8 @@ def _snapshot(st: dict, t: float, rho, u, theta_used, scenario: Scenario) -> dic
                 human_vel=np.array(st["human_vel"]), robot_pos=np.array(st["robot_pos"]),
                 robot_theta=np.array(st["robot_theta"]),
                 robot_theta_used=np.array(theta_used), rho=np.array(rho), u=np.array(u),
-                obs_center=obstacle_centers_at(st, t, scenario))
+                obs_center=obstacle_centers_at(st, t, scenario),
+                obs_angle=obstacle_angles_at(st, t, scenario))
 
 
 def _finite(st: dict) -> bool:

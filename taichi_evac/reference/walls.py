@@ -111,11 +111,72 @@ def stop_at_walls(p0, p, v, walls):
     return p, v, hit
 
 
+#: a turning obstacle's move check: sub-steps whose chords stay within ARC_TOL (model units) of
+#: the relative path, at most MAX_ARC_STEPS (kernels/obstacles.py)
+ARC_TOL = 2.5e-6
+MAX_ARC_STEPS = 64
+
+
+def _rot(v, a):
+    ca, sa = np.cos(a), np.sin(a)
+    return np.array([ca * v[0] - sa * v[1], sa * v[0] + ca * v[1]], v.dtype)
+
+
+def _turning_stop(q0s, q1s, a0, a1, e, radius, eps):
+    """The first entry of the relative path of each move into a turning obstacle (edge table e,
+    reversed: its walkable side on the left): the move's ends about the reference point r0 -> r1
+    (q0s, q1s (P, 2), the plan's axes), the obstacle's angle from a0 to a1. The path
+    R(-a(s)) r(s), r and a linear in s, goes through m sub-steps, m the least whole number with
+    (a1 - a0)² max|r| + 2 |a1 - a0| |r1 - r0| <= 8 m² ARC_TOL (the chords then stay within
+    ARC_TOL of the path), 1 <= m <= MAX_ARC_STEPS; the first chord that meets an
+    edge (walls._stops) stops it. A move that keeps farther than radius + WALL_EPS/2 from the
+    reference point meets nothing. Returns s (P,) over the whole step (inf: no entry), the edge,
+    and the stopping chord's start, move and parameter, in the obstacle's frame."""
+    ft = q0s.dtype.type
+    P = len(q0s)
+    S = np.full(P, np.inf, q0s.dtype)
+    E = np.full(P, -1)
+    Q = np.zeros((P, 2), q0s.dtype)
+    D = np.zeros((P, 2), q0s.dtype)
+    U = np.zeros(P, q0s.dtype)
+    h = ft(eps / 2)
+    da = ft(a1 - a0)
+    den = ft(8 * ARC_TOL)
+    for j in range(P):
+        r0, r1 = q0s[j], q1s[j]
+        d = r1 - r0
+        d2 = d @ d
+        u = min(max(-(r0 @ d) / d2, ft(0)), ft(1)) if d2 > 0 else ft(0)
+        if np.sqrt(np.sum((r0 + ft(u) * d) ** 2)) > ft(radius) + h:
+            continue
+        bound = (da * da * max(np.sqrt(r0 @ r0), np.sqrt(r1 @ r1))
+                 + ft(2) * abs(da) * np.sqrt(d @ d))
+        m = int(min(max(np.ceil(np.sqrt(bound / den)), 1), MAX_ARC_STEPS))
+        qa = _rot(r0, -ft(a0))
+        for k in range(m):
+            if k < m - 1:
+                w = ft(k + 1) / ft(m)
+                qb = _rot(r0 + w * d, -(ft(a0) + w * da))
+            else:
+                qb = _rot(r1, -ft(a1))
+            st = _stops(qa[None], (qb - qa)[None], e)[0]
+            if np.isfinite(st).any():
+                E[j] = int(np.argmin(st))
+                U[j] = st[E[j]]
+                S[j] = (ft(k) + U[j]) / ft(m)
+                Q[j], D[j] = qa, qb - qa
+                break
+            qa = qb
+    return S, E, Q, D, U
+
+
 def stop_at_obstacles(p0, p, v, now, nxt):
     """The moves p0 -> p checked against each moving obstacle in its frame (reference.Obstacles
     at t, `now`, and at t + dt, `nxt`): the first entry (or end within WALL_EPS/2 of an edge's
     line) stops a move WALL_EPS in front of that edge's line, carried with the obstacle, the
-    velocity into the edge reflected. Returns (p, v, stopped (P,) bool)."""
+    velocity into the edge reflected. An obstacle that does not turn sees the straight move
+    p0 - c(t) -> p - c(t + dt); one that turns, the relative path (_turning_stop). Returns
+    (p, v, stopped (P,) bool)."""
     p0, p, v = (np.array(a, copy=True) for a in (p0, p, v))
     eps = _eps(p0.dtype)
     L = len(now)
@@ -125,10 +186,16 @@ def stop_at_obstacles(p0, p, v, now, nxt):
     c_next = np.asarray(nxt.centers, p0.dtype)
     S = np.full((len(p0), L), np.inf, p0.dtype)
     E = np.full((len(p0), L), -1)
+    chords = {}
     for l in range(L):
         q0 = p0 - c_now[l]
         e = now.local(l, p0.dtype)
         # reversed, each edge has the obstacle on its right: its left side is the walkable one
+        if now.turns(l):
+            S[:, l], E[:, l], *chords[l] = _turning_stop(
+                q0, p - c_next[l], now.angle(l, p0.dtype.type), nxt.angle(l, p0.dtype.type),
+                e[:, [2, 3, 0, 1, 4]], now.radius[l], eps)
+            continue
         st = _stops(q0, (p - c_next[l]) - q0, e[:, [2, 3, 0, 1, 4]])
         E[:, l] = np.argmin(st, axis=1)
         S[:, l] = st[np.arange(len(p0)), E[:, l]]
@@ -137,14 +204,20 @@ def stop_at_obstacles(p0, p, v, now, nxt):
     for j in np.nonzero(hit)[0]:
         l = first[j]
         e = now.local(l, p0.dtype)[E[j, l]]
-        q0 = p0[j] - c_now[l]
-        d = (p[j] - c_next[l]) - q0
         n = e[5:7]
+        if now.turns(l):
+            Q, D, U = chords[l]
+            q0, d, s = Q[j], D[j], U[j]
+        else:
+            q0 = p0[j] - c_now[l]
+            d = (p[j] - c_next[l]) - q0
+            s = S[j, l]
         d0 = q0 @ n - e[7]
-        p[j] = c_next[l] + _stop(q0, d, n, d0, S[j, l], eps)
-        vn = v[j] @ n
+        p[j] = c_next[l] + nxt.world(l, _stop(q0, d, n, d0, s, eps))
+        nw = nxt.world(l, n)
+        vn = v[j] @ nw
         if vn < 0:
-            v[j] = v[j] - 2 * vn * n
+            v[j] = v[j] - 2 * vn * nw
     return p, v, hit
 
 
