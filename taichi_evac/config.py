@@ -13,24 +13,17 @@ from typing import Any, Mapping
 
 from . import plugins
 from .geometry import MOTIONS, Geometry, MovingObstacle, PlanError
-from .params import (
-    ARCHES,
-    CONTACTS,
-    FLAT_ALIASES,
-    PRECISIONS,
-    SETUPS,
-    TABLES,
-    VELOCITY_ESTIMATORS,
-    Scenario,
-)
+from .params import FLAT_ALIASES, TABLES, Scenario
 
 
 class ConfigError(ValueError):
     """A configuration value is not allowed. The message is one line naming the key."""
 
 
-_TOP = ("humans", "robots", "setup", "controller", "safe_locations", "evac_radius", "T", "dt",
-        "grid", "precision", "arch", "contact")
+#: the Scenario's own keys (its fields but the tables and the plan), in its order
+_TOP = tuple(f.name for f in fields(Scenario) if f.name not in TABLES
+             and f.name not in ("plugins", "geometry"))
+_TOP_FIELDS = {f.name: f for f in fields(Scenario)}
 #: every key of a scenario (the plugin tables' names among them: read when used)
 SCENARIO_KEYS = plugins.LiveKeys(
     lambda: _TOP + tuple(FLAT_ALIASES) + tuple(TABLES) + ("geometry",))
@@ -45,16 +38,11 @@ MOVING_KEYS = ("polygon", "file", "motion", "direction", "amplitude", "omega", "
 #: Tables whose keys a sweep axis or a dotted key may name (``gains.k_eta``, ``geometry.wall_force``).
 NESTED_TABLES = plugins.LiveKeys(lambda: tuple(TABLES) + ("geometry",))
 
-# Per-key constraints for the numbers of the built-in tables (a plugin table's parameters carry
-# their own: taichi_evac.plugins.param)
-_POSITIVE_INT = {"humans", "robots", "grid", "count", "rbf_lattice", "contact_substeps"}
-_NONNEG_FLOAT = {"friction", "g1_amplitude", "amplitude", "omega", "gap", "k_r", "k_o", "nu", "k_u",
-                 "Gamma", "k_w", "k_eta", "g2_strength", "active_tol", "g1_omega", "robot_box"}
-
 
 def _number(key: str, value: Any, integer: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{key}: expected a {'integer' if integer else 'number'}, got {value!r}")
+        what = "an integer" if integer else "a number"
+        raise ConfigError(f"{key}: expected {what}, got {value!r}")
     if integer and (isinstance(value, float) and not value.is_integer()):
         raise ConfigError(f"{key}: expected an integer, got {value!r}")
     if not math.isfinite(value):
@@ -62,26 +50,9 @@ def _number(key: str, value: Any, integer: bool = False) -> float:
     return int(value) if integer else float(value)
 
 
-def _check_number(key: str, value: Any, default: Any) -> Any:
-    leaf = key.rsplit(".", 1)[-1]
-    if isinstance(default, int) and not isinstance(default, bool):
-        v = _number(key, value, integer=True)
-        if leaf in _POSITIVE_INT and v <= 0:
-            raise ConfigError(f"{key}: must be a positive integer (>= 1), got {value!r}")
-        if leaf == "robots" and v > 4096:
-            raise ConfigError(f"{key}: at most 4096 robots are supported, got {value!r}")
-        return v
-    v = _number(key, value)
-    if leaf in _NONNEG_FLOAT:
-        if v < 0:
-            raise ConfigError(f"{key}: must be >= 0, got {value!r}")
-    elif v <= 0:
-        raise ConfigError(f"{key}: must be > 0, got {value!r}")
-    return v
-
-
 def _check_param(key: str, value: Any, default: Any, p: plugins.Param) -> Any:
-    """A plugin table's value, checked by its declaration (taichi_evac.plugins.Param)."""
+    """A value checked by its declaration (taichi_evac.plugins.param: a Scenario key, a built-in
+    or a plugin table's parameter); ``default``: the value it replaces, which gives its type."""
     if p.choices is not None:
         return _choice(key, value, p.choices)
     if isinstance(default, bool):
@@ -92,8 +63,9 @@ def _check_param(key: str, value: Any, default: Any, p: plugins.Param) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"{key}: expected a string, got {value!r}")
         return value
-    v = _number(key, value, integer=isinstance(default, int))
-    rule = plugins.check_bounds(p, v)
+    integer = isinstance(default, int)
+    v = _number(key, value, integer=integer)
+    rule = plugins.check_bounds(p, v, integer=integer)
     if rule is not None:
         raise ConfigError(f"{key}: {rule}, got {value!r}")
     return v
@@ -279,12 +251,7 @@ def _table(name: str, value: Any, base, flat: bool = False):
             raise ConfigError(f"{name}.{k}: unknown key; allowed: {', '.join(allowed)}")
         default = getattr(base, k)
         label = k if flat else f"{name}.{k}"  # flat aliases are named as the user wrote them
-        if plugins.is_table(name):
-            kw[k] = _check_param(label, v, default, plugins.spec_of(allowed[k]))
-        elif name == "estimator" and k == "velocity":
-            kw[k] = _choice(label, v, VELOCITY_ESTIMATORS)
-        else:
-            kw[k] = _check_number(label, v, default)
+        kw[k] = _check_param(label, v, default, plugins.spec_of(allowed[k]))
     return replace(base, **kw)
 
 
@@ -322,20 +289,12 @@ def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None,
         if key not in d:
             continue
         v = d[key]
-        if key == "setup":
-            top[key] = _choice(key, v, SETUPS)
-        elif key == "controller":
+        if key == "controller":  # the registered ones
             top[key] = _choice(key, v, available_controllers())
-        elif key == "precision":
-            top[key] = _choice(key, v, PRECISIONS)
-        elif key == "arch":
-            top[key] = _choice(key, v, ARCHES)
-        elif key == "contact":
-            top[key] = _choice(key, v, CONTACTS)
         elif key == "safe_locations":
             top[key] = _safe_locations(v, plan=geometry.is_plan)
         else:
-            top[key] = _check_number(key, v, getattr(s, key))
+            top[key] = _check_param(key, v, getattr(s, key), plugins.spec_of(_TOP_FIELDS[key]))
     out = replace(s, **top, **tables, geometry=geometry)
     if out.T < out.dt:
         raise ConfigError(f"T: must be at least dt ({out.dt}), got {out.T}")

@@ -2,7 +2,9 @@
 
 * :class:`Rows`: each per-run parameter table (B, K) and the names of its K columns. The kernels
   read a value as ``human_par[b, HUMAN.friction]``: a column by its name, never by position, so
-  two gains cannot be swapped silently. Each column is computed from a run's Scenario here, once.
+  two gains cannot be swapped silently. Each column is computed from a run's Scenario, once: a
+  parameter that declares the row (param_tables.py, ``row="human_par"``), or a value of several
+  (PAIR).
 * :class:`ModelArrays` (constant over a run: the plan's tables, the target density, the moving obstacles'
   layout, the parameter rows), :class:`StateArrays` (what the step advances: positions,
   velocities, arrows, ŵ) and :class:`ControlArrays` (what a controller writes: arrow rates, the
@@ -19,45 +21,15 @@ from __future__ import annotations
 
 from collections import namedtuple
 from dataclasses import dataclass, fields
-from typing import Callable, Mapping, Sequence
 
-import numpy as np
-
-
-class Rows:
-    """A per-run parameter table: (B, K) float64, one row per run, K named columns.
-
-    ``rows.col.<name>`` (also ``rows.<name>``) is a column's index, a compile-time constant in a
-    kernel; :meth:`table` computes the table of a batch's scenarios."""
-
-    def __init__(self, name: str, columns: Mapping[str, Callable]):
-        self.name = name
-        self.columns = tuple(columns)
-        self._values = tuple(columns.values())
-        self.col = namedtuple(f"{name}_columns", self.columns)(*range(len(self.columns)))
-
-    def __getattr__(self, key):
-        col = self.__dict__.get("col")
-        if col is not None and key in col._fields:
-            return getattr(col, key)
-        raise AttributeError(key)
-
-    def __len__(self) -> int:
-        return len(self.columns)
-
-    def table(self, scenarios: Sequence) -> np.ndarray:
-        return np.asarray([[f(s) for f in self._values] for s in scenarios], np.float64)
+from .param_tables import BUILTIN_TABLES
+from .plugins import Rows, declared_rows  # noqa: F401 - Rows: the kernels' row layouts
 
 
+# The rows' columns are the parameters that declare them (param_tables.py: row="human_par"),
+# in the tables' order, then each table's fields'.
 #: humans: friction γ [S-4], G1 = -a sin(ω t) [1, 1], G2's strength, range and floor [S-7]
-HUMAN = Rows("human_par", {
-    "friction": lambda s: s.human.friction,
-    "g1_amplitude": lambda s: s.human.g1_amplitude,
-    "g1_omega": lambda s: s.human.g1_omega,
-    "g2_strength": lambda s: s.obstacle.g2_strength,
-    "g2_range": lambda s: s.obstacle.g2_range,
-    "g2_floor": lambda s: s.obstacle.g2_floor,
-})
+HUMAN = declared_rows("human_par", BUILTIN_TABLES)
 #: the pair force's constants, divided once in double precision: C_r/σ_r, 1/σ_r, C_a/σ_a, 1/σ_a
 PAIR = Rows("pair_par", {
     "cr": lambda s: s.human.C_r / s.human.sigma_r,
@@ -65,30 +37,15 @@ PAIR = Rows("pair_par", {
     "ca": lambda s: s.human.C_a / s.human.sigma_a,
     "inv_sa": lambda s: 1.0 / s.human.sigma_a,
 })
-#: robots (eq:position controller, [S-10], [S-12])
-ROBOT = Rows("robot_par", {
-    "k_r": lambda s: s.robot.k_r,
-    "k_o": lambda s: s.robot.k_o,
-    "nu": lambda s: s.robot.nu,
-    "mass": lambda s: s.robot.mass,
-    "distance_floor": lambda s: s.robot.distance_floor,
-})
+#: robots: k_r, k_o, ν, m, the distance floor (eq:position controller, [S-10], [S-12])
+ROBOT = declared_rows("robot_par", BUILTIN_TABLES)
 #: the navigation kernel K̄(ξ) = amplitude exp(-|ξ|²/width) for |ξ| < radius
-NAV = Rows("nav_par", {
-    "amplitude": lambda s: s.robot.K_amplitude,
-    "width": lambda s: s.robot.K_width,
-    "radius": lambda s: s.robot.K_radius,
-})
-#: the estimator: bandwidth h and ε of u = m/(ρ + ε) (eq:KDE, [S-15])
-KDE = Rows("kde_par", {
-    "bandwidth": lambda s: s.estimator.bandwidth,
-    "eps": lambda s: s.estimator.velocity_eps,
-})
+NAV = declared_rows("nav_par", BUILTIN_TABLES)
+#: the estimator: bandwidth h and ε (eps) of u = m/(ρ + ε) (eq:KDE, [S-15])
+KDE = declared_rows("kde_par", BUILTIN_TABLES)
 #: the "stable" contact's sub-steps near a moving obstacle (a whole number, exact in float32;
 #: the kernels cast it back)
-OBSTACLE = Rows("obs_par", {
-    "substeps": lambda s: s.obstacle.contact_substeps,
-})
+OBSTACLE = declared_rows("obs_par", BUILTIN_TABLES)
 #: the columns of a moving obstacle's row (state.obs_motion): its pose is its reference point
 #: c(t) = c0 + u sin(ω t + φ) + w cos(ω t + φ) and its angle θ(t) = spin (ω t + φ) + swing
 #: sin(ω t + φ) (spin 1: it revolves; swing > 0: it swings like a door; both 0: it does not
@@ -99,10 +56,7 @@ OBSTACLE = Rows("obs_par", {
 MOTION = namedtuple("obs_motion_columns",
                     "ux uy wx wy omega phase edges x0 y0 x1 y1 spin swing radius")(*range(14))
 #: the paper's direction controller (eq:ud ... eq:direction controller, [S-20], [S-21])
-GAINS = Rows("ctrl_gains", {
-    name: (lambda s, name=name: getattr(s.gains, name))
-    for name in ("k_rho", "grad_floor", "Gamma", "k_w", "k_u", "k_eta", "active_tol", "eta_max")
-})
+GAINS = declared_rows("ctrl_gains", BUILTIN_TABLES)
 #: the tables every batch holds (controllers add theirs: GAINS; a plugin's, e.g. the herd's,
 #: are its parameter table's ROWS, filled into its array part)
 BATCH_ROWS = (HUMAN, PAIR, ROBOT, NAV, KDE, OBSTACLE)

@@ -3,102 +3,34 @@
 Units are the paper's (none): the domain is Ω = [0, 1]², time runs in the paper's seconds.
 Equation labels (``eq:...``) are the paper's ``\\label``s; ``[S-n]`` are SPEC.md's choices where the
 paper is ambiguous. Every [S-n] choice is a field here so a user can change it.
+
+Each parameter is declared once, with :func:`taichi_evac.plugins.param`: its default, its
+constraint (the config loader's check), whether it is per run (:data:`PER_RUN_KEYS`) and its
+kernel row. The Scenario's own keys are declared here, the built-in tables (HumanParams, ...) in
+:mod:`taichi_evac.param_tables` (model.py builds its rows from them), and re-exported here.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Tuple
 
 from . import plugins
 from .geometry import Geometry
-from .plugins import PluginParams
+from .param_tables import (
+    BUILTIN_TABLES,
+    VELOCITY_ESTIMATORS,
+    ControllerGains,
+    EstimatorParams,
+    HumanParams,
+    ObstacleParams,
+    RobotParams,
+)
+from .plugins import PluginParams, param
 
 SETUPS = ("none", "static", "dynamic")
 CONTACTS = ("paper", "stable")
-VELOCITY_ESTIMATORS = ("kernel", "linear")
 PRECISIONS = ("f32", "f64")
 ARCHES = ("cpu", "cuda", "gpu", "vulkan", "metal")
-
-
-@dataclass(frozen=True, kw_only=True)
-class HumanParams:
-    """Humans (eq:human model, eq:human social force; SPEC §2)."""
-
-    C_r: float = 0.02  # repulsion strength
-    sigma_r: float = 0.05  # repulsion range
-    C_a: float = 0.01  # attraction strength
-    sigma_a: float = 0.1  # attraction range
-    friction: float = 0.0  # γ: not in the paper [S-4]
-    g1_amplitude: float = 0.01  # G1(x,t) = -a sin(ω t) [1, 1]
-    g1_omega: float = math.pi / 5
-
-    @property
-    def one_exponential(self) -> bool:
-        """σ_a = 2σ_r (the paper's values): e^{-r/σ_r} = (e^{-r/σ_a})², and the pair loop is
-        compiled with one exponential a pair. Runs of one batch share this (see batch_key)."""
-        return abs(self.sigma_a - 2.0 * self.sigma_r) <= 1e-15 * self.sigma_a
-
-
-@dataclass(frozen=True, kw_only=True)
-class ObstacleParams:
-    """Five moving or static squares (SPEC §3)."""
-
-    count: int = 5
-    side: float = 0.05
-    gap: float = 0.02  # [S-5] minimum gap between squares (over the whole run)
-    robot_box: float = 0.35  # [S-5] squares stay clear of [0, robot_box]²
-    amplitude: float = 0.1  # dynamic: c(t) = c(0) ± amplitude sin(omega t) e_axis
-    omega: float = 0.2
-    g2_strength: float = 0.0005  # G2 = Σ strength (x - s)/d³  [S-7]
-    g2_range: float = 0.03
-    g2_floor: float = 0.005
-    # contact = "stable": sub-steps of the G2 term for a human near a square (kernels/integrate.py)
-    contact_substeps: int = 32
-
-
-@dataclass(frozen=True, kw_only=True)
-class RobotParams:
-    """Robots, position controller and navigation kernel (eq:robot model, eq:position controller,
-    eq:human-robot force; SPEC §5-6)."""
-
-    k_r: float = 0.003
-    k_o: float = 0.002
-    nu: float = 1.0  # viscosity
-    mass: float = 1.0  # [S-10]
-    distance_floor: float = 0.01  # [S-12]
-    start_origin: float = 0.05  # [S-11] first robot at (origin, origin)
-    start_spacing: float = 0.075  # [S-11]
-    K_amplitude: float = 0.05  # K̄(ξ) = a exp(-|ξ|²/w) for |ξ| < radius
-    K_width: float = 0.03
-    K_radius: float = 0.15
-
-
-@dataclass(frozen=True, kw_only=True)
-class EstimatorParams:
-    """Macro-state estimates on the grid (eq:KDE; SPEC §7)."""
-
-    bandwidth: float = 0.07  # h
-    velocity: str = "kernel"  # "kernel" (Nadaraya-Watson, [S-15]) or "linear" (Delaunay, SciPy)
-    velocity_eps: float = 1e-3  # ε in u = m / (ρ + ε)
-    target_sigma: float = 0.085  # ρ* Gaussian width [S-16]
-
-
-@dataclass(frozen=True, kw_only=True)
-class ControllerGains:
-    """The paper's direction controller (eq:ud, eq:ANN, eq:update law, eq:Fd, eq:controllability,
-    eq:direction controller; SPEC §8)."""
-
-    k_rho: float = 0.05  # k_ρ = k_rho / max(|∇ρ̃|, grad_floor)
-    grad_floor: float = 1e-8
-    k_u: float = 0.1
-    Gamma: float = 0.1
-    k_w: float = 0.1
-    k_eta: float = 0.1
-    rbf_lattice: int = 5  # [S-19] rbf_lattice² neurons
-    rbf_width: float = 0.2  # [S-19] φ_k(x) = exp(-|x - c_k|² / (2 width²))
-    active_tol: float = 1e-3  # [S-20]
-    eta_max: float = math.pi  # [S-21] not in the paper: |η| clip, rad/s
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -114,18 +46,21 @@ class Scenario:
     ``Scenario(herd=HerdParams(delta=0.05))``, ``replace(scenario, herd=...)``.
     """
 
-    humans: int = 250
-    robots: int = 16
-    setup: str = "none"
-    controller: str = "paper"
+    humans: int = param(250, min=1, per_run=False, row=None)
+    robots: int = param(16, min=1, max=4096, max_error="at most 4096 robots are supported",
+                        per_run=False, row=None)
+    setup: str = param("none", choices=SETUPS, per_run=False, row=None)
+    # one of the registered controllers (taichi_evac.controllers.available: config checks it)
+    controller: str = param("paper", per_run=False, row=None)
     safe_locations: Tuple[Tuple[float, float], ...] = ((13 / 16, 1 / 2),)
-    evac_radius: float = 0.15
-    T: float = 80.0
-    dt: float = 0.1
-    grid: int = 30
-    precision: str = "f64"
-    arch: str = "cpu"
-    contact: str = "paper"  # "paper": the explicit step [S-13]; "stable": G2 sub-stepped near obstacles
+    evac_radius: float = param(0.15, gt=0, row=None)  # per run
+    T: float = param(80.0, gt=0, per_run=False, row=None)
+    dt: float = param(0.1, gt=0, per_run=False, row=None)
+    grid: int = param(30, min=1, per_run=False, row=None)
+    precision: str = param("f64", choices=PRECISIONS, per_run=False, row=None)
+    arch: str = param("cpu", choices=ARCHES, per_run=False, row=None)
+    # "paper": the explicit step [S-13]; "stable": G2 sub-stepped near obstacles
+    contact: str = param("paper", choices=CONTACTS, per_run=False, row=None)
     human: HumanParams = field(default_factory=HumanParams)
     obstacle: ObstacleParams = field(default_factory=ObstacleParams)
     robot: RobotParams = field(default_factory=RobotParams)
@@ -178,13 +113,7 @@ Scenario.__init__ = _scenario_init
 FLAT_ALIASES = {"friction": ("human", "friction"), "velocity": ("estimator", "velocity")}
 #: Every table, name -> class: the built-in ones, then the registered plugin tables
 #: (:func:`taichi_evac.plugins.param_table`; the herd's is controllers/herd.py's).
-TABLES = plugins.LiveTables({
-    "human": HumanParams,
-    "obstacle": ObstacleParams,
-    "robot": RobotParams,
-    "estimator": EstimatorParams,
-    "gains": ControllerGains,
-})
+TABLES = plugins.LiveTables(BUILTIN_TABLES)
 plugins.RESERVED.update(f.name for f in fields(Scenario))
 
 
@@ -199,19 +128,16 @@ plugins.RESERVED.update(f.name for f in fields(Scenario))
 #: - compiled paths: setup, controller, contact, the velocity estimator, precision, arch;
 #:   among them whether σ_a = 2σ_r (HumanParams.one_exponential), for which the pair loop has a
 #:   one-exponential path: runs may differ in C_r, σ_r, C_a, σ_a but not in that.
-_CORE_PER_RUN_KEYS = (
-    "evac_radius", "human.friction", "human.g1_amplitude", "human.g1_omega",
-    "human.C_r", "human.sigma_r", "human.C_a", "human.sigma_a",
-    "obstacle.side", "obstacle.gap", "obstacle.robot_box",
-    "obstacle.amplitude", "obstacle.omega", "obstacle.g2_strength", "obstacle.g2_range",
-    "obstacle.g2_floor", "obstacle.contact_substeps",
-    "robot.k_r", "robot.k_o", "robot.nu", "robot.mass", "robot.distance_floor",
-    "robot.start_origin", "robot.start_spacing",
-    "robot.K_amplitude", "robot.K_width", "robot.K_radius",
-    "estimator.bandwidth", "estimator.velocity_eps", "estimator.target_sigma",
-    "gains.k_rho", "gains.grad_floor", "gains.Gamma", "gains.k_w", "gains.k_u", "gains.k_eta",
-    "gains.active_tol", "gains.eta_max", "gains.rbf_width",
-)
+
+
+def _per_run(cls, prefix: str = "") -> tuple:
+    """The declared per-run parameters of ``cls`` (its fields that :func:`param` made)."""
+    return tuple(prefix + f.name for f in fields(cls)
+                 if "param" in f.metadata and f.metadata["param"].per_run)
+
+
+_CORE_PER_RUN_KEYS = _per_run(Scenario) + tuple(
+    key for name, cls in BUILTIN_TABLES.items() for key in _per_run(cls, f"{name}."))
 #: ... then the plugin tables' per-run parameters (``herd.<name>``), read when used
 PER_RUN_KEYS = plugins.LiveKeys(lambda: _CORE_PER_RUN_KEYS + plugins.per_run_keys())
 

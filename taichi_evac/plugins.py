@@ -14,7 +14,7 @@ are made by :func:`param`, and registers it by name with :func:`param_table`::
 One declaration gives a parameter its default, its constraint (the config loader's check and
 one-line error), whether it may differ between the runs of one batch (``herd.<name>`` in
 :data:`taichi_evac.params.PER_RUN_KEYS`), its CLI option and its column of the kernel row
-(``HerdParams.ROWS``, a :class:`taichi_evac.model.Rows` named ``"<table>_par"``, (B, K) per run).
+(``HerdParams.ROWS``, a :class:`Rows` named ``"<table>_par"``, (B, K) per run).
 Registering the table makes it
 
 * ``scenario.herd`` (``Scenario(herd=HerdParams(...))`` and ``dataclasses.replace(s, herd=...)``
@@ -22,32 +22,68 @@ Registering the table makes it
 * the TOML table ``[herd]`` and the sweep and tune keys ``herd.<name>``,
 * the ``taichi-evac run`` options of the table's group (``--sensing-radius``, ...).
 
-This module is of the model layer (tests/test_imports.py): plugin modules of the layers above
-register into it when they are imported (the controllers package imports each of its modules).
+The built-in tables (taichi_evac/param_tables.py: ``human``, ``robot``, ...) and the Scenario's
+own keys are declared with the same :func:`param`; their fields name the kernel row they go
+into (``row="human_par"``), and :func:`declared_rows` builds model.py's rows from them.
+
+This module is of the model layer (tests/test_imports.py) and imports nothing of the package:
+plugin modules of the layers above register into it when they are imported (the controllers
+package imports each of its modules).
 """
 from __future__ import annotations
 
+from collections import namedtuple
 from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from typing import Any, Callable, Dict, Optional, Tuple
 
-from .model import Rows
+import numpy as np
+
+
+class Rows:
+    """A per-run parameter table: (B, K) float64, one row per run, K named columns.
+
+    ``rows.col.<name>`` (also ``rows.<name>``) is a column's index, a compile-time constant in a
+    kernel; :meth:`table` computes the table of a batch's scenarios (model.py's rows, a plugin
+    table's ``ROWS``)."""
+
+    def __init__(self, name: str, columns: Mapping[str, Callable]):
+        self.name = name
+        self.columns = tuple(columns)
+        self._values = tuple(columns.values())
+        self.col = namedtuple(f"{name}_columns", self.columns)(*range(len(self.columns)))
+
+    def __getattr__(self, key):
+        col = self.__dict__.get("col")
+        if col is not None and key in col._fields:
+            return getattr(col, key)
+        raise AttributeError(key)
+
+    def __len__(self) -> int:
+        return len(self.columns)
+
+    def table(self, scenarios: Sequence) -> np.ndarray:
+        return np.asarray([[f(s) for f in self._values] for s in scenarios], np.float64)
 
 
 @dataclass(frozen=True)
 class Param:
     """What one parameter declares besides its default (the field's metadata ``"param"``).
 
-    ``min`` / ``gt`` / ``max``: bounds (value >= min, value > gt, value <= max); ``choices``: the
-    allowed values of a string; ``per_run``: whether the runs of one batch may differ in it;
-    ``row``: its column of the kernel row: True (the value itself), a function
-    ``row(scenario, value) -> float``, or None (no column of its own); ``column``: that column's
-    name (default the field's); ``option``: its ``taichi-evac run`` option (default
-    ``--<name-with-dashes>``); ``help``: one line for the option's help."""
+    ``min`` / ``gt`` / ``max``: bounds (value >= min, value > gt, value <= max; an integer's
+    ``min=1`` reads "must be a positive integer (>= 1)"), ``max_error`` the error's text when
+    the value is above ``max`` (default "must be <= max"); ``choices``: the allowed values of a
+    string; ``per_run``: whether the runs of one batch may differ in it; ``row``: its column of a
+    kernel row: True (the value itself, in its plugin table's row), the name of a row (the value
+    itself, in that row: the built-in tables', :func:`declared_rows`), a function
+    ``row(scenario, value) -> float`` (a plugin table's), or None (no column of its own);
+    ``column``: that column's name (default the field's); ``option``: its ``taichi-evac run``
+    option (default ``--<name-with-dashes>``); ``help``: one line for the option's help."""
 
     min: Optional[float] = None
     gt: Optional[float] = None
     max: Optional[float] = None
+    max_error: Optional[str] = None
     choices: Optional[Tuple[Any, ...]] = None
     per_run: bool = True
     row: Any = True
@@ -56,18 +92,40 @@ class Param:
     help: str = ""
 
 
-def param(default, *, min=None, gt=None, max=None, choices=None, per_run: bool = True,
-          row: Any = True, column: Optional[str] = None, option: Optional[str] = None,
-          help: str = ""):
+def param(default, *, min=None, gt=None, max=None, max_error: Optional[str] = None,
+          choices=None, per_run: bool = True, row: Any = True, column: Optional[str] = None,
+          option: Optional[str] = None, help: str = ""):
     """A field of a parameter table: its default and its :class:`Param` declaration."""
-    spec = Param(min=min, gt=gt, max=max, choices=None if choices is None else tuple(choices),
-                 per_run=per_run, row=row, column=column, option=option, help=help)
+    spec = Param(min=min, gt=gt, max=max, max_error=max_error,
+                 choices=None if choices is None else tuple(choices), per_run=per_run, row=row,
+                 column=column, option=option, help=help)
     return field(default=default, metadata={"param": spec})
 
 
 def spec_of(f) -> Param:
     """A field's :class:`Param` (a plain field, without one: a number > 0 of no kernel row)."""
     return f.metadata.get("param") or Param(gt=0, row=None)
+
+
+def _column(table: str, f, p: Param):
+    """(column name, column(scenario)) of field ``f`` of table ``table`` (its Param ``p``)."""
+    fn = p.row if callable(p.row) else None
+    return p.column or f.name, (lambda s, n=f.name, fn=fn:
+                                getattr(getattr(s, table), n) if fn is None
+                                else fn(s, getattr(getattr(s, table), n)))
+
+
+def declared_rows(name: str, tables: Mapping[str, type],
+                  columns: Optional[Mapping[str, Callable]] = None) -> Rows:
+    """Kernel row ``name`` read from the declarations: the fields of ``tables`` (table name ->
+    class, in that order, each's fields in theirs) that declare ``row=name``, then ``columns``,
+    further columns computed from the run's scenario (a value of several parameters)."""
+    row = dict(_column(t, f, spec_of(f)) for t, cls in tables.items() for f in fields(cls)
+               if spec_of(f).row == name)
+    row.update(columns or {})
+    if not row:
+        raise ValueError(f"declared_rows: no parameter declares row={name!r}")
+    return Rows(name, row)
 
 
 #: name -> table class, in registration order
@@ -85,7 +143,7 @@ def param_table(name: str, *, title: str = "",
 
     ``columns``: further columns of the kernel row, after the parameters' own, each computed
     from the run's scenario (``{"evac_radius": lambda s: s.evac_radius}``). Sets ``cls.ROWS``,
-    the table's :class:`~taichi_evac.model.Rows` ``"<name>_par"``."""
+    the table's :class:`Rows` ``"<name>_par"``."""
 
     def deco(cls):
         if not (is_dataclass(cls) and cls.__dataclass_params__.frozen):
@@ -105,10 +163,11 @@ def param_table(name: str, *, title: str = "",
             p = spec_of(f)
             if p.row is None or p.row is False:
                 continue
-            fn = p.row if callable(p.row) else None
-            row[p.column or f.name] = (lambda s, n=f.name, fn=fn:
-                                       getattr(getattr(s, name), n) if fn is None
-                                       else fn(s, getattr(getattr(s, name), n)))
+            if isinstance(p.row, str) and p.row != f"{name}_par":
+                raise TypeError(f"{name}.{f.name}: a plugin table's columns are in its own row "
+                                f"{name}_par, not {p.row!r}")
+            key, fn = _column(name, f, p)
+            row[key] = fn
         row.update(columns or {})
         cls.ROWS = Rows(f"{name}_par", row)
         cls.TABLE = name
@@ -148,14 +207,16 @@ def per_run_keys() -> tuple:
                  if spec_of(f).per_run)
 
 
-def check_bounds(p: Param, v) -> Optional[str]:
+def check_bounds(p: Param, v, integer: bool = False) -> Optional[str]:
     """The rule ``v`` breaks (``"must be >= 0"``), or None."""
+    if integer and p.min == 1 and not v >= 1:
+        return "must be a positive integer (>= 1)"
     if p.gt is not None and not v > p.gt:
         return f"must be > {p.gt}"
     if p.min is not None and not v >= p.min:
         return f"must be >= {p.min}"
     if p.max is not None and not v <= p.max:
-        return f"must be <= {p.max}"
+        return p.max_error or f"must be <= {p.max}"
     return None
 
 

@@ -83,3 +83,80 @@ def test_cli_json_is_one_object():
     assert all(0.0 <= r <= 1.0 for r in out["evacuation_rate"])
     assert len(out["l2_error_final"]) == 3 and out["seconds"] > 0
     assert out["scenario"]["humans"] == 30 and out["scenario"]["T"] == 1.0
+
+
+def _declared():
+    """(key, declaration, default) of each Scenario key and built-in table parameter that
+    taichi_evac.plugins.param declares."""
+    from dataclasses import fields
+
+    from taichi_evac.param_tables import BUILTIN_TABLES
+
+    out = [(f.name, f.metadata["param"], f.default) for f in fields(Scenario)
+           if "param" in f.metadata]
+    out += [(f"{t}.{f.name}", f.metadata["param"], f.default)
+            for t, cls in BUILTIN_TABLES.items() for f in fields(cls)]
+    return out
+
+
+def _set(key, value) -> dict:
+    table, _, name = key.rpartition(".")
+    return {table: {name: value}} if table else {key: value}
+
+
+def _get(s, key):
+    table, _, name = key.rpartition(".")
+    return getattr(getattr(s, table) if table else s, name)
+
+
+def test_each_declared_constraint_is_the_loaders_check():
+    declared = _declared()
+    assert {k for k, _, _ in declared} >= {"humans", "robots", "grid", "T", "dt", "evac_radius",
+                                          "human.friction", "gains.k_u", "obstacle.count"}
+    for key, p, default in declared:
+        integer = isinstance(default, int)
+        if p.gt is not None:
+            assert_config_error(_set(key, p.gt), key, f"must be > {p.gt}")
+            above = p.gt + default / 4  # just above the bound, at the default's scale
+            assert _get(scenario_from_dict(_set(key, above)), key) == above
+        if p.min is not None:
+            assert_config_error(_set(key, p.min - (1 if integer else 0.5)), key,
+                                "must be a positive integer (>= 1)" if integer
+                                else f"must be >= {p.min}")
+            assert _get(scenario_from_dict(_set(key, p.min)), key) == p.min  # the bound holds
+        if p.max is not None:
+            assert_config_error(_set(key, p.max + 1), key, p.max_error or f"<= {p.max}")
+        if p.choices is not None:
+            assert_config_error(_set(key, "nope"), key, ", ".join(p.choices))
+        if integer:
+            assert_config_error(_set(key, default + 0.5), key, "expected an integer")
+        elif isinstance(default, float):
+            assert_config_error(_set(key, "fast"), key, "expected a number")
+
+
+def test_each_declared_row_column_reads_its_parameter_per_run():
+    from taichi_evac.model import BATCH_ROWS, GAINS
+    from taichi_evac.params import PER_RUN_KEYS
+
+    rows = {r.name: r for r in (*BATCH_ROWS, GAINS)}
+    base = Scenario(setup="dynamic")
+    before = {name: r.table([base])[0] for name, r in rows.items()}
+    seen = set()
+    for key, p, default in _declared():
+        if not isinstance(p.row, str):
+            continue
+        assert key in PER_RUN_KEYS, f"{key}: a kernel row's column must be per run"
+        value = default + 1 if isinstance(default, int) else default * 1.5 + 0.01
+        s = scenario_from_dict(_set(key, value), base=base)
+        col = rows[p.row].columns.index(p.column or key.split(".")[1])
+        seen.add((p.row, col))
+        for name, r in rows.items():  # exactly its own column changes, to the value
+            row = r.table([s])[0]
+            changed = [k for k in range(len(r)) if row[k] != before[name][k]]
+            if name == p.row:
+                assert changed == [col] and row[col] == value, key
+            else:
+                assert changed == [], (key, name)
+    # every column of the declared rows is some parameter's (PAIR's are computed from several)
+    assert seen == {(r.name, k) for r in rows.values() if r.name != "pair_par"
+                    for k in range(len(r))}
