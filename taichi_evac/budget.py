@@ -1,7 +1,8 @@
 """Memory budget: what a batch will allocate, estimated from its sizes before anything is.
 
 A batch's memory grows with B × (the step's arrays: :mod:`taichi_evac.model`'s ``SHAPES`` tables
-and a controller's grid arrays; the error curve (B, K+1)) plus its plan's tables, once (the
+and those of the array parts the scenario's controller declares, which the controllers' registry
+records in :mod:`taichi_evac.plugins`; the error curve (B, K+1)) plus its plan's tables, once (the
 grid's G² tables and, on a plan whose paths bend, the visibility graph of its corners:
 geometry.Layout). :func:`estimate` adds these up from the scenario's sizes alone, without
 building anything; :func:`check` refuses, in one line naming the key to lower, a batch that
@@ -21,6 +22,7 @@ import os
 import re
 from dataclasses import dataclass, field, replace
 
+from . import plugins
 from .model import ControlArrays, Dims, ModelArrays, OutputArrays, ScratchArrays, StateArrays
 
 #: the share of the available memory a batch may take (the rest: the interpreter, Taichi, others)
@@ -39,6 +41,8 @@ PLAN_VERTICES = 1000
 #: builds one per pair of points it tests
 _SEGMENT_BYTES = 265 + 32 + 1 + 3 * 8
 _PAD = 32  # N is padded to a multiple of this (kernels/fields.py PAD)
+#: the baseline controllers, which allocate no arrays of their own (controllers/baselines.py)
+_NO_ARRAYS = ("naive", "none")
 _UNITS = {"": 1, "b": 1, "k": 10**3, "kb": 10**3, "m": 10**6, "mb": 10**6, "g": 10**9,
           "gb": 10**9, "t": 10**12, "tb": 10**12, "kib": 2**10, "mib": 2**20, "gib": 2**30,
           "tib": 2**40}
@@ -190,16 +194,24 @@ def estimate(scenario, batch: int = 1, snapshots: int = 0, vertices: int | None 
     ws += B * G * G * 8  # each run's ρ*, kept in float64 for the results (rho_star_np)
     host = B * G * G * 3 * 8  # ρ*'s and ∇ρ*'s per-run tables, float64, before the workspace's copy
     ctrl = s.controller
-    if ctrl.startswith("paper") or ctrl not in ("naive", "none", "herd"):
-        # the paper's controller (and, for a registered one, as much): 12 grid vectors
-        # (controllers/paper.py), RBF rows, and ∇U∗ρ by FFT (kernels/fft.py: (B, P, P, 2) and
-        # (B, G, P, 2)); its per-run ∇U tables and spectra are built in float64 first
-        L, P = int(s.gains.rbf_lattice), _fft_size(G)
+    parts = plugins.controller_parts(ctrl)  # its declared parts (controllers.register(parts=))
+    for part in parts.values():
+        for name, spec in part.SHAPES.items():
+            ws += _size(d, spec) * (4 if name in part.INT else f)
+    # The paper's direction controller's arrays, until controllers/paper.py declares them as a
+    # part (PaperArrays: then counted above, and this estimate goes): for the controllers that
+    # run it (paper*) and, as much, for one that declares no part and is no baseline
+    paper = set(plugins.controller_parts("paper").values())
+    guess = not paper and (ctrl.startswith("paper") or (not parts and ctrl not in _NO_ARRAYS))
+    L, P = int(s.gains.rbf_lattice), _fft_size(G)
+    if guess:
+        # 12 grid vectors (controllers/paper.py), RBF rows, and ∇U∗ρ by FFT (kernels/fft.py:
+        # (B, P, P, 2) and (B, G, P, 2))
         ws += f * B * (12 * G * G + 2 * G + 5 * L * G + P * P * 2 + G * P * 2 + 8 + n) + f * P * 2
         ws += 4 * B * n
+    if guess or (paper and paper <= set(parts.values())):
+        # its per-run ∇U tables and spectra, built in float64 first
         host += 8 * B * ((2 * G - 1) ** 2 * 2 + P * P * 2)
-    if "herd" in ctrl:
-        ws += B * (n * (10 + 2) * f + n * 4 + N * 4 + 14 * f)  # controllers/herd.py
     # the initial state, drawn per run in float64 (state.py), then copied in
     host += B * 8 * (4 * N + 5 * n + d.L * (13 + 8 * d.P) + 2 * d.M)
     # the error curve: l2 (B, K+1) in the workspace, and the result's float64 copy (+ the

@@ -28,7 +28,8 @@ into (``row="human_par"``), and :func:`declared_rows` builds model.py's rows fro
 
 This module is of the model layer (tests/test_imports.py) and imports nothing of the package:
 plugin modules of the layers above register into it when they are imported (the controllers
-package imports each of its modules).
+package imports each of its modules), and a controller's array parts are recorded here
+(:func:`record_parts`) so that the model layer (budget.py) can read them.
 """
 from __future__ import annotations
 
@@ -218,6 +219,22 @@ def check_bounds(p: Param, v, integer: bool = False) -> Optional[str]:
     if p.max is not None and not v <= p.max:
         return p.max_error or f"must be <= {p.max}"
     return None
+
+
+#: controller name -> its typed array parts (part name -> a model.Arrays class), recorded by
+#: taichi_evac.controllers.register: the model layer (budget.py) cannot import the controllers
+_PARTS: Dict[str, Dict[str, type]] = {}
+
+
+def record_parts(controller: str, parts: Mapping[str, type]) -> None:
+    """Record the array parts that controller ``controller`` declares (controllers.register)."""
+    _PARTS[controller] = dict(parts)
+
+
+def controller_parts(controller: str) -> Dict[str, type]:
+    """The array parts controller ``controller`` declares, part name -> class ({}: none, or a
+    controller not registered)."""
+    return dict(_PARTS.get(controller, {}))
 
 
 class PluginParams:

@@ -218,3 +218,57 @@ def test_a_sweeps_chunks_are_lowered_to_what_fits(monkeypatch):
     monkeypatch.setenv(budget.ENV_LIMIT, str(per_run // 2))
     with pytest.raises(budget.BudgetError, match="for one run"):
         budget.fit_chunk(32, [s], workers=1)
+
+
+def _part_bytes(part, s: Scenario, runs: int) -> int:
+    d, f = budget.dims(s, runs), 4 if s.precision == "f32" else 8
+    return sum(math.prod(d.shape(spec)) * (4 if name in part.INT else f)
+               for name, spec in part.SHAPES.items())
+
+
+def test_the_herds_declared_part_is_what_the_estimate_adds():
+    from taichi_evac.controllers.herd import HerdArrays
+
+    s = Scenario(humans=300, robots=12, T=1.0, grid=20)
+    for runs in (1, 5):
+        extra = (budget.estimate(replace(s, controller="herd"), runs).workspace
+                 - budget.estimate(replace(s, controller="naive"), runs).workspace)
+        assert extra == _part_bytes(HerdArrays, replace(s, controller="herd"), runs) > 0
+
+
+def test_a_registered_controllers_declared_part_is_counted(monkeypatch):
+    from dataclasses import dataclass
+
+    from taichi_evac import controllers, plugins
+    from taichi_evac.controllers import base
+    from taichi_evac.model import Arrays
+
+    # the registries as they are, restored after the test
+    monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
+    monkeypatch.setattr(plugins, "_PARTS", dict(plugins._PARTS))
+
+    @dataclass
+    class BigArrays(Arrays):
+        trail: object  # every human's last 4096 positions
+        marks: object
+
+        SHAPES = {"trail": "B, N, 4096, 2", "marks": "B, n"}
+        INT = ("marks",)
+
+    @controllers.register("test-big-part", parts={"trail": BigArrays})
+    class Trail(controllers.Controller):
+        pass
+
+    s = Scenario(humans=2000, robots=8, T=1.0, controller="test-big-part", precision="f32")
+    big = _part_bytes(BigArrays, s, 3)
+    naive = budget.estimate(replace(s, controller="naive"), 3).workspace
+    assert big > 10 * naive  # the part is most of the batch
+    assert budget.estimate(s, 3).workspace == naive + big  # and no guess of the paper's arrays
+    # a limit that the baseline fits and the part does not: refused in one line, before any
+    # allocation, by the config loader too
+    monkeypatch.setenv(budget.ENV_LIMIT, str(budget.estimate(replace(s, controller="naive")).total
+                                             + big // 6))
+    budget.check(replace(s, controller="naive"))
+    with pytest.raises(ConfigError, match=r"^humans: 2000 humans need about .* for one run"):
+        scenario_from_dict({"controller": "test-big-part", "humans": 2000, "robots": 8,
+                            "T": 1.0, "precision": "f32"})

@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 from typing import Callable, Dict, Mapping, Optional, Sequence, Type
 
+from .. import plugins
+
 
 class Controller:
     """Base class. Subclasses override :meth:`update`; the defaults do nothing."""
@@ -64,6 +66,7 @@ def register(name: str, *, params: Sequence[type] = (), parts: Optional[Mapping]
         if order is not None:
             cls.order = order
         _REGISTRY[name] = cls
+        plugins.record_parts(name, cls.parts)  # for the model layer: budget.py counts them
         return cls
 
     return deco
