@@ -1,0 +1,390 @@
+"""Walking pedestrians: the social force model ("sfm") and the collision-free speed model
+("cfsm") as JuPedSim 1.4 defines them, batched over runs (docs/model.md, "Walking pedestrians
+(sfm, cfsm)"; parameters, rows and draws in reference/pedestrians_params.py, the NumPy
+reference in reference/pedestrians.py).
+
+Arrays: pos, vel, e0 (desired directions), orientation (B, N, 2); v0, radius (B, N); the walls'
+edge table (E, 8) of kernels/walls.py in metres; a per-run row (B, K) (SFM or CFSM columns).
+Every array is in the working float type (runtime.ensure), the rows too (cast by the
+launchers' callers: :meth:`PedestrianWorkspace.row`).
+
+Neighbours come from cell lists (kernels/neighbours.py): one thread per person gathers over the
+9 cells around it in a fixed order and adds each pair's term once to its own sum; no atomics,
+so results do not depend on threads or batch. Walls are summed edge by edge, as JuPedSim does
+(each segment near the agent acts; an edge whose line lies beyond the wall cutoff is skipped
+with two products).
+"""
+
+import numpy as np
+import taichi as ti
+
+from .. import runtime as rt
+from ..reference.pedestrians_params import CFSM, NORM_EPS, SFM
+from .launch import kernel
+from .neighbours import CellGrid, CellLists
+from .walls import edge, nearest_on_segment
+
+vec2 = ti.math.vec2
+NO_GAP = 1e30  # the headway with nobody ahead (JuPedSim: numeric_limits<double>::max())
+
+
+@ti.func
+def rot90(v):
+    """Point::Rotate90Deg."""
+    return vec2(-v[1], v[0])
+
+
+@ti.func
+def sfm_between(d, dist2, r, dv, A, inv_B, k, kappa):
+    """JuPedSim's ForceBetweenPoints for d = x_i - x_j (or x_i minus a wall's nearest point),
+    contact distance r and velocity difference dv: with n = d/|d|, t = rot90(n),
+    g = max(r - |d|, 0): f = (A e^{(r - |d|)/B} + k g) n + κ g (dv·t) t (Helbing et al. 2000,
+    eq. 2-3); 0 for |d| <= NORM_EPS."""
+    f = vec2(0.0, 0.0)
+    dist = ti.sqrt(dist2)
+    if dist > ti.static(NORM_EPS):
+        n = d / dist
+        t = rot90(n)
+        g = ti.max(r - dist, 0.0)
+        push = A * ti.exp((r - dist) * inv_B) + k * g
+        f = push * n + (kappa * g * dv.dot(t)) * t
+    return f
+
+
+@ti.func
+def cfsm_repulsion(d, dist2, l, a, inv_D):
+    """R = -a e^{(l - |d|)/D} d/|d| for d from the person to a neighbour (or to a wall's nearest
+    point) (Tordeux et al. 2016, eq. 6); 0 for |d| <= NORM_EPS."""
+    f = vec2(0.0, 0.0)
+    dist = ti.sqrt(dist2)
+    if dist > ti.static(NORM_EPS):
+        f = (-a * ti.exp((l - dist) * inv_D) / dist) * d
+    return f
+
+
+@ti.func
+def cross(o, u, w):
+    return (u[0] - o[0]) * (w[1] - o[1]) - (u[1] - o[1]) * (w[0] - o[0])
+
+
+@ti.func
+def segments_meet(p, q, a, b):
+    """Whether the closed segments [p, q] and [a, b] share a point (collinear ones: their boxes
+    overlap), as reference.pedestrians.segments_meet."""
+    d1 = cross(a, b, p)
+    d2 = cross(a, b, q)
+    meet = (d1 * d2 <= 0.0) and (cross(p, q, a) * cross(p, q, b) <= 0.0)
+    if d1 == 0.0 and d2 == 0.0:
+        meet = (ti.min(p[0], q[0]) <= ti.max(a[0], b[0]) and ti.min(a[0], b[0]) <= ti.max(p[0], q[0])
+                and ti.min(p[1], q[1]) <= ti.max(a[1], b[1])
+                and ti.min(a[1], b[1]) <= ti.max(p[1], q[1]))
+    return meet
+
+
+@ti.func
+def visible(xi, xj, walls: ti.template(), n_walls, reach):
+    """Whether no wall edge meets the segment x_i x_j (|x_j - x_i| <= reach): an edge whose line
+    is farther than reach from x_i cannot (two products)."""
+    seen = True
+    for e in range(n_walls):
+        if seen and ti.abs(walls[e, 5] * xi[0] + walls[e, 6] * xi[1] - walls[e, 7]) <= reach:
+            a, b = edge(walls, e)
+            if segments_meet(xi, xj, a, b):
+                seen = False
+    return seen
+
+
+@ti.func
+def neighbour_cell(cell_home: ti.template(), b, i, o, nx, ny):
+    """The o-th (0..8) cell around person i's, row by row, or -1 off the grid."""
+    h = cell_home[b, i]
+    cx = h // ny + o // 3 - 1
+    cy = h % ny + o % 3 - 1
+    c = -1
+    if cx >= 0 and cx < nx and cy >= 0 and cy < ny:
+        c = cx * ny + cy
+    return c
+
+
+@ti.func
+def _vec(a: ti.template(), b, i):
+    return vec2(a[b, i, 0], a[b, i, 1])
+
+
+@kernel
+def sfm_accel_kernel(
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2) [m]
+    vel: ti.types.ndarray(ndim=3),  # (B, N, 2) [m/s]
+    v0: ti.types.ndarray(ndim=2),  # (B, N) desired speeds [m/s]
+    radius: ti.types.ndarray(ndim=2),  # (B, N) [m]
+    e0: ti.types.ndarray(ndim=3),  # (B, N, 2) desired directions (unit, or 0)
+    walls: ti.types.ndarray(ndim=2),  # (E, 8) edges in metres (kernels/walls.py)
+    n_walls: int,  # edges used: [0, n_walls)
+    sfm_par: ti.types.ndarray(ndim=2),  # (B, K) each run's SFM row
+    cell_home: ti.types.ndarray(ndim=2),  # (B, N) int32 (kernels/neighbours.py)
+    cell_start: ti.types.ndarray(ndim=2),  # (B, C + 1) int32
+    cell_items: ti.types.ndarray(ndim=2),  # (B, N) int32
+    nx: int, ny: int,
+    # outputs
+    acc: ti.types.ndarray(ndim=3),  # (B, N, 2) dv/dt [m/s²]
+    pair: ti.types.ndarray(ndim=3),  # (B, N, 2) Σ_j f_ij [N]
+):
+    """Helbing et al. 2000 eq. 1 as JuPedSim's SocialForceModel::ComputeNewPosition:
+    a_i = (v0_i e0_i - v_i)/τ + (1/m) Σ_{j: d_ij <= R_c} f_ij + (1/m) Σ_W f_iW."""
+    B, N = pos.shape[0], pos.shape[1]
+    ti.loop_config(serialize=rt.SERIAL)
+    for b, i in ti.ndrange(B, N):
+        inv_B = sfm_par[b, SFM.inv_B]
+        k, kappa = sfm_par[b, SFM.k], sfm_par[b, SFM.kappa]
+        A = sfm_par[b, SFM.A]
+        rc2 = sfm_par[b, SFM.cutoff] * sfm_par[b, SFM.cutoff]
+        xi, vi, ri = _vec(pos, b, i), _vec(vel, b, i), radius[b, i]
+        drive = (v0[b, i] * _vec(e0, b, i) - vi) * sfm_par[b, SFM.inv_tau]  # driving term
+        f = vec2(0.0, 0.0)
+        for o in range(9):
+            c = neighbour_cell(cell_home, b, i, o, nx, ny)
+            if c >= 0:
+                for s in range(cell_start[b, c], cell_start[b, c + 1]):
+                    j = cell_items[b, s]
+                    d = xi - _vec(pos, b, j)
+                    d2 = d.dot(d)
+                    if j != i and d2 <= rc2:
+                        f += sfm_between(d, d2, ri + radius[b, j], _vec(vel, b, j) - vi, A,
+                                         inv_B, k, kappa)
+        w = vec2(0.0, 0.0)
+        wc = sfm_par[b, SFM.wall_cutoff]
+        for e in range(n_walls):
+            if ti.abs(walls[e, 5] * xi[0] + walls[e, 6] * xi[1] - walls[e, 7]) <= wc:
+                a0, a1 = edge(walls, e)
+                d = xi - nearest_on_segment(xi, a0, a1)
+                d2 = d.dot(d)
+                if d2 <= wc * wc:
+                    # JuPedSim's ObstacleForce passes +v_i as the velocity difference
+                    w += sfm_between(d, d2, ri, vi, sfm_par[b, SFM.A_wall], inv_B, k, kappa)
+        a = drive + f * sfm_par[b, SFM.inv_mass] + w * sfm_par[b, SFM.inv_mass]
+        for q in ti.static(range(2)):
+            acc[b, i, q] = a[q]
+            pair[b, i, q] = f[q]
+
+
+@kernel
+def sfm_integrate_kernel(
+    acc: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    dt: float,
+    # outputs
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
+):
+    """JuPedSim's semi-implicit Euler: v' = v + a dt, then x' = x + v' dt."""
+    ti.loop_config(serialize=rt.SERIAL)
+    for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
+        for q in ti.static(range(2)):
+            v = vel[b, i, q] + acc[b, i, q] * dt
+            vel[b, i, q] = v
+            pos[b, i, q] = pos[b, i, q] + v * dt
+
+
+@kernel
+def cfsm_velocity_kernel(
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2) [m]
+    orientation: ti.types.ndarray(ndim=3),  # (B, N, 2) the last direction (unit, or 0)
+    v0: ti.types.ndarray(ndim=2),  # (B, N) desired speeds [m/s]
+    radius: ti.types.ndarray(ndim=2),  # (B, N) [m]
+    e0: ti.types.ndarray(ndim=3),  # (B, N, 2) desired directions (unit, or 0)
+    walls: ti.types.ndarray(ndim=2),  # (E, 8) edges in metres
+    n_walls: int,
+    cfsm_par: ti.types.ndarray(ndim=2),  # (B, K) each run's CFSM row
+    cell_home: ti.types.ndarray(ndim=2),  # (B, N) int32
+    cell_start: ti.types.ndarray(ndim=2),  # (B, C + 1) int32
+    cell_items: ti.types.ndarray(ndim=2),  # (B, N) int32
+    nx: int, ny: int,
+    # outputs
+    direction: ti.types.ndarray(ndim=3),  # (B, N, 2) e_i
+    speed: ti.types.ndarray(ndim=2),  # (B, N) v_i [m/s]
+    vel: ti.types.ndarray(ndim=3),  # (B, N, 2) v_i e_i
+):
+    """Tordeux et al. 2016 as JuPedSim's CollisionFreeSpeedModel::ComputeNewPosition: the
+    neighbours within R_c that no wall hides; e_i = normalise(e0_i + Σ R_ij + Σ R_iW) (eq. 5-6;
+    the old orientation if that is 0); v_i = min(max(s_i/T, 0), v0_i) with s_i the least
+    d_ij - l_ij over neighbours ahead within the corridor of half-width l_ij (eq. 3-4)."""
+    B, N = pos.shape[0], pos.shape[1]
+    ti.loop_config(serialize=rt.SERIAL)
+    for b, i in ti.ndrange(B, N):
+        rc = cfsm_par[b, CFSM.cutoff]
+        a, inv_D = cfsm_par[b, CFSM.a], cfsm_par[b, CFSM.inv_D]
+        xi, ri = _vec(pos, b, i), radius[b, i]
+        rep = vec2(0.0, 0.0)
+        for o in range(9):
+            c = neighbour_cell(cell_home, b, i, o, nx, ny)
+            if c >= 0:
+                for s in range(cell_start[b, c], cell_start[b, c + 1]):
+                    j = cell_items[b, s]
+                    xj = _vec(pos, b, j)
+                    d = xj - xi
+                    d2 = d.dot(d)
+                    if j != i and d2 <= rc * rc:
+                        if visible(xi, xj, walls, n_walls, rc):
+                            rep += cfsm_repulsion(d, d2, ri + radius[b, j], a, inv_D)
+        wr = vec2(0.0, 0.0)
+        wc = cfsm_par[b, CFSM.wall_cutoff]
+        for e in range(n_walls):
+            if ti.abs(walls[e, 5] * xi[0] + walls[e, 6] * xi[1] - walls[e, 7]) <= wc:
+                a0, a1 = edge(walls, e)
+                d = nearest_on_segment(xi, a0, a1) - xi
+                d2 = d.dot(d)
+                if d2 <= wc * wc:
+                    wr += cfsm_repulsion(d, d2, ri, cfsm_par[b, CFSM.a_wall],
+                                         cfsm_par[b, CFSM.inv_D_wall])
+        u = _vec(e0, b, i) + rep + wr  # eq. 5
+        nu = ti.sqrt(u.dot(u))
+        ei = _vec(orientation, b, i)
+        if nu > ti.static(NORM_EPS):
+            ei = u / nu
+        left = rot90(ei)
+        gap = ti.static(NO_GAP) * 1.0
+        for o in range(9):
+            c = neighbour_cell(cell_home, b, i, o, nx, ny)
+            if c >= 0:
+                for s in range(cell_start[b, c], cell_start[b, c + 1]):
+                    j = cell_items[b, s]
+                    xj = _vec(pos, b, j)
+                    d = xj - xi
+                    d2 = d.dot(d)
+                    l = ri + radius[b, j]
+                    if j != i and d2 <= rc * rc and ei.dot(d) >= 0.0 \
+                            and ti.abs(left.dot(d)) <= l:
+                        if visible(xi, xj, walls, n_walls, rc):
+                            gap = ti.min(gap, ti.sqrt(d2) - l)
+        v = ti.min(ti.max(gap / cfsm_par[b, CFSM.time_gap], 0.0), v0[b, i])  # eq. 3
+        speed[b, i] = v
+        for q in ti.static(range(2)):
+            direction[b, i, q] = ei[q]
+            vel[b, i, q] = v * ei[q]
+
+
+@kernel
+def cfsm_integrate_kernel(
+    vel: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    direction: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    dt: float,
+    # outputs
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    orientation: ti.types.ndarray(ndim=3),  # (B, N, 2)
+):
+    """The first-order move x' = x + v dt; the orientation becomes e."""
+    ti.loop_config(serialize=rt.SERIAL)
+    for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
+        for q in ti.static(range(2)):
+            pos[b, i, q] = pos[b, i, q] + vel[b, i, q] * dt
+            orientation[b, i, q] = direction[b, i, q]
+
+
+# ----------------------------------------------------------------------------- launchers
+MODELS = {"sfm": SFM, "cfsm": CFSM}
+
+
+class PedestrianWorkspace:
+    """What the launchers of one batch shape (B runs, N people, one cell grid, one model) need
+    besides the caller's arrays: the cell lists and the step's scratch, allocated once, in the
+    working float type (runtime.ensure must have run). A per-run row is cast once by
+    :meth:`row`."""
+
+    def __init__(self, model: str, B: int, N: int, grid: CellGrid):
+        if model not in MODELS:
+            raise ValueError(f"model: unknown value {model!r}; allowed: {', '.join(MODELS)}")
+        cur = rt.current()
+        if cur is None:
+            raise RuntimeError("runtime: call taichi_evac.runtime.ensure() before allocating")
+        if not (int(B) >= 1 and int(N) >= 1):
+            raise ValueError(f"B, N: must be positive integers, got {B}, {N}")
+        self.model, self.B, self.N = model, int(B), int(N)
+        self.dtype = np.dtype(rt.numpy_dtype(cur.precision))
+        self.cells = CellLists(B, N, grid)
+        self.acc = np.zeros((B, N, 2), self.dtype)  # sfm: dv/dt
+        self.pair = np.zeros((B, N, 2), self.dtype)  # sfm: Σ_j f_ij
+        self.direction = np.zeros((B, N, 2), self.dtype)  # cfsm: e_i
+        self.speed = np.zeros((B, N), self.dtype)  # cfsm: v_i
+        self.vel = np.zeros((B, N, 2), self.dtype)  # cfsm: v_i e_i
+        self.no_walls = np.zeros((1, 8), self.dtype)
+        self._rows: dict = {}
+
+    def row(self, table: np.ndarray) -> np.ndarray:
+        """The (B, K) row table in the working dtype, checked: one array per distinct table."""
+        rows = MODELS[self.model]
+        t = np.asarray(table)
+        if t.shape != (self.B, len(rows)):
+            raise ValueError(f"{rows.name}: expected shape ({self.B}, {len(rows)}) (columns "
+                             f"{', '.join(rows.columns)}), got {t.shape}")
+        if not np.all(np.isfinite(t)) or np.any(t <= 0):
+            raise ValueError(f"{rows.name}: every value must be finite and > 0")
+        worst = float(t[:, rows.cutoff].max())
+        if not self.cells.grid.covers(worst):
+            raise ValueError(f"{rows.name}: cutoff {worst} is wider than the cell grid's cells "
+                             f"{self.cells.grid.cell} (build the grid for the largest cutoff)")
+        key = t.tobytes()
+        out = self._rows.get(key)
+        if out is None:
+            out = self._rows[key] = np.ascontiguousarray(t, self.dtype)
+        return out
+
+    def check(self, walls, **arrays) -> tuple:
+        """(walls table, its used rows): each array's shape and dtype checked, one line naming
+        the first wrong one."""
+        shapes = {"pos": (self.B, self.N, 2), "vel": (self.B, self.N, 2),
+                  "orientation": (self.B, self.N, 2), "e0": (self.B, self.N, 2),
+                  "v0": (self.B, self.N), "radius": (self.B, self.N)}
+        for name, a in arrays.items():
+            if not isinstance(a, np.ndarray) or a.shape != shapes[name] or a.dtype != self.dtype \
+                    or not a.flags.c_contiguous:
+                got = (f"{a.dtype} array of shape {a.shape}" if isinstance(a, np.ndarray)
+                       else type(a).__name__)
+                raise ValueError(f"{name}: expected a C-contiguous {self.dtype} array of shape "
+                                 f"{shapes[name]}, got {got}")
+        if walls is None or len(walls) == 0:
+            return self.no_walls, 0
+        if not (isinstance(walls, np.ndarray) and walls.ndim == 2 and walls.shape[1] == 8
+                and walls.dtype == self.dtype and walls.flags.c_contiguous):
+            raise ValueError(f"walls: expected a C-contiguous {self.dtype} (E, 8) edge table "
+                             f"(x0, y0, x1, y1, ring, nx, ny, c), got "
+                             f"{getattr(walls, 'dtype', type(walls).__name__)} "
+                             f"{getattr(walls, 'shape', '')}")
+        return walls, len(walls)
+
+
+def sfm_accel(ws: PedestrianWorkspace, pos, vel, v0, radius, e0, walls, sfm_par) -> None:
+    """Launcher: ws.acc (B, N, 2) [m/s²] and ws.pair (B, N, 2) [N] of the social force model at
+    this state (cell lists rebuilt from pos)."""
+    w, E = ws.check(walls, pos=pos, vel=vel, v0=v0, radius=radius, e0=e0)
+    row = ws.row(sfm_par)
+    ws.cells.build(pos)
+    c = ws.cells
+    sfm_accel_kernel(pos, vel, v0, radius, e0, w, E, row, c.home, c.start, c.items,
+                     c.grid.nx, c.grid.ny, ws.acc, ws.pair)
+
+
+def sfm_step(ws: PedestrianWorkspace, pos, vel, v0, radius, e0, walls, sfm_par,
+             dt: float) -> None:
+    """Launcher: one step of the social force model, in place on pos and vel (JuPedSim's
+    semi-implicit Euler, every force from the old state)."""
+    sfm_accel(ws, pos, vel, v0, radius, e0, walls, sfm_par)
+    sfm_integrate_kernel(ws.acc, float(dt), pos, vel)
+
+
+def cfsm_velocity(ws: PedestrianWorkspace, pos, orientation, v0, radius, e0, walls,
+                  cfsm_par) -> None:
+    """Launcher: ws.direction (B, N, 2), ws.speed (B, N) and ws.vel (B, N, 2) of the
+    collision-free speed model at this state (cell lists rebuilt from pos)."""
+    w, E = ws.check(walls, pos=pos, orientation=orientation, v0=v0, radius=radius, e0=e0)
+    row = ws.row(cfsm_par)
+    ws.cells.build(pos)
+    c = ws.cells
+    cfsm_velocity_kernel(pos, orientation, v0, radius, e0, w, E, row, c.home, c.start, c.items,
+                         c.grid.nx, c.grid.ny, ws.direction, ws.speed, ws.vel)
+
+
+def cfsm_step(ws: PedestrianWorkspace, pos, orientation, v0, radius, e0, walls, cfsm_par,
+              dt: float) -> None:
+    """Launcher: one step of the collision-free speed model, in place on pos and orientation
+    (x' = x + v dt, every velocity from the old state); the velocity stays in ws.vel."""
+    cfsm_velocity(ws, pos, orientation, v0, radius, e0, walls, cfsm_par)
+    cfsm_integrate_kernel(ws.vel, ws.direction, float(dt), pos, orientation)
