@@ -104,7 +104,7 @@ def rows(model: str, params) -> np.ndarray:
     if model not in MODELS:
         raise ValueError(f"model: unknown value {model!r}; allowed: {', '.join(MODELS)}")
     cls, row = MODELS[model]
-    ps = [params] if isinstance(params, cls) else list(params)
+    ps = [params] if not isinstance(params, (list, tuple)) else list(params)
     for p in ps:
         if not isinstance(p, cls):
             raise ValueError(f"params: a {model} row needs {cls.__name__}, got "
