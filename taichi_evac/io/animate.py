@@ -52,8 +52,9 @@ class Frame:
     nav_points: np.ndarray  # (K, 2) cell centres where F ≠ 0
     nav_force: np.ndarray  # (K, 2) F at those cells (the model's force, drawn to the scene's scale)
     obstacle_centers: np.ndarray  # (L, 2) the moving obstacles' reference points (L = 0: none)
-    obstacles: tuple  # ((K_l, 2), ...) the moving obstacles' polygons, counter-clockwise
+    obstacles: tuple  # ((K_l, 2), ...) the moving obstacles' polygons at their poses, counter-clockwise
     evacuated: float  # fraction of humans within evac_radius of a safe location
+    obstacle_angles: Optional[np.ndarray] = None  # (L,) their angles θ, rad (None: 0, none turns)
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ class Scene:
 
     safe_locations: np.ndarray  # (S, 2)
     evac_radius: float
-    obstacle_shapes: tuple  # ((K_l, 2), ...) each moving obstacle about its reference point
+    obstacle_shapes: tuple  # ((K_l, 2), ...) each moving obstacle about its reference point, at angle 0
     grid: int
     rho_star: np.ndarray  # (G, G), NaN off the walkable cells
     rho_max: float  # colour scale of ρ: the largest ρ over the frames
@@ -94,6 +95,9 @@ def frame_from_snapshot(snap: dict, run: int, scenario) -> Frame:
     d2 = ((pos[:, None, :] - lay.safe[None, :, :]) ** 2).sum(-1)
     L = scenario.n_obstacles
     centers = lay.to_plan(np.array(snap["obs_center"][run, :L], dtype=np.float64).reshape(L, 2))
+    # a snapshot made without the angles (by hand, say) is one at angle 0
+    angles = (np.array(snap["obs_angle"][run, :L], dtype=np.float64).reshape(L)
+              if "obs_angle" in snap else np.zeros(L))
     shapes = [np.asarray(v, np.float64) * lay.unit for v in geometry.obstacle_shapes(scenario)]
     rho = np.array(snap["rho"][run], dtype=np.float64)
     rho[lay.mask == 0] = np.nan
@@ -106,8 +110,9 @@ def frame_from_snapshot(snap: dict, run: int, scenario) -> Frame:
         rho=rho,
         nav_points=lay.to_plan(cells[keep]), nav_force=nav[keep],
         obstacle_centers=centers,
-        obstacles=tuple(obstacle_polygons(centers, shapes)),
+        obstacles=tuple(obstacle_polygons(centers, shapes, angles)),
         evacuated=float((d2 < scenario.evac_radius ** 2).any(-1).mean()),
+        obstacle_angles=angles,
     )
 
 

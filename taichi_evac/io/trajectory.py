@@ -17,17 +17,20 @@ The file :class:`SqliteTrajectoryWriter` writes holds the tables of JuPedSim's
 and, not in JuPedSim's format (readers that do not know them ignore them)::
 
     robot_data(frame INTEGER, id INTEGER, pos_x REAL, pos_y REAL, theta REAL)   θ_i in [0, 2π)
-    obstacle_data(frame INTEGER, id INTEGER, center_x REAL, center_y REAL)
+    obstacle_data(frame INTEGER, id INTEGER, center_x REAL, center_y REAL, angle REAL)
     obstacle_shape(id INTEGER UNIQUE PRIMARY KEY, wkt TEXT)
     metadata: dt, every_nth_frame, length_unit, time_unit, time_of_frame, seed, run_index,
               humans, robots, setup, controller, n_obstacles, scenario (JSON),
               generator, walkable_wkt, model_unit, origin_x, origin_y
 
 The moving obstacles (ids 0..n_obstacles-1: the plan's ``geometry.moving``, then the setup's
-squares) are polygons that translate: ``obstacle_shape`` holds each one's polygon about its
-reference point (WKT, counter-clockwise; a square of side s is ``POLYGON ((-s/2 -s/2, ...))``),
-``obstacle_data`` where that point is at each frame (the simulator's ``obs_center``). Obstacle l at
-frame f is the shape's vertices plus (center_x, center_y) (:func:`read_obstacles`).
+squares) are polygons with a pose: ``obstacle_shape`` holds each one's polygon in its own frame,
+about its reference point at angle 0 (WKT, counter-clockwise; a square of side s is
+``POLYGON ((-s/2 -s/2, ...))``), ``obstacle_data`` its pose at each frame, where that point is
+(the simulator's ``obs_center``) and its angle θ in rad (``obs_angle``; 0 for those that do not
+turn). Obstacle l at frame f is :func:`taichi_evac.geometry.placed` (shape, (center_x, center_y),
+angle): the shape turned by the angle about the point, then moved there (:func:`read_obstacles`;
+a file written before the angle column reads as angle 0).
 
 Frame f holds the state at iteration f·K (K = ``every_nth_frame``), i.e. at t = f·K·dt, so
 fps = 1 / (dt·K). Human ids are their index j in ``human_pos[:, j]`` and robot ids their index i
@@ -130,10 +133,13 @@ def run_with_writers(sim, writers: Sequence[TrajectoryWriter], seconds_from: Opt
 
 
 # -- geometry -------------------------------------------------------------------------------------
-def obstacle_polygons(centers: np.ndarray, shapes) -> list:
-    """The moving obstacles' polygons [(K_l, 2)]: shape l about reference point l, ``centers[l] +
-    shapes[l]``. `shapes` is a list of L (K_l, 2) vertex arrays about the reference points (the
-    units of `centers`), or a number: squares of that side about their centres."""
+def obstacle_polygons(centers: np.ndarray, shapes, angles=None) -> list:
+    """The moving obstacles' polygons [(K_l, 2)]: shape l at pose l, ``geometry.placed(shapes[l],
+    centers[l], angles[l])`` (``centers[l] + shapes[l]`` at angle 0). `shapes` is a list of L
+    (K_l, 2) vertex arrays about the reference points at angle 0 (the units of `centers`), or a
+    number: squares of that side about their centres; `angles` (L,) in rad, None: 0."""
+    from ..geometry import placed
+
     centers = np.asarray(centers, dtype=float).reshape(-1, 2)
     if np.isscalar(shapes) or (isinstance(shapes, np.ndarray) and shapes.ndim == 0):
         from ..geometry import square_shape
@@ -141,12 +147,15 @@ def obstacle_polygons(centers: np.ndarray, shapes) -> list:
         shapes = [square_shape(float(shapes))] * len(centers)
     if len(shapes) != len(centers):
         raise ValueError(f"shapes: {len(shapes)} shapes for {len(centers)} obstacles")
+    angles = np.zeros(len(centers)) if angles is None else np.asarray(angles, float).reshape(-1)
+    if len(angles) != len(centers):
+        raise ValueError(f"angles: {len(angles)} angles for {len(centers)} obstacles")
     out = []
-    for c, v in zip(centers, shapes):
+    for c, v, a in zip(centers, shapes, angles):
         v = np.asarray(v, dtype=float).reshape(-1, 2)
         if len(v) > 3 and np.array_equal(v[0], v[-1]):  # a closed ring: drop its repeated point
             v = v[:-1]
-        out.append(c + v)
+        out.append(placed(v, c, a))
     return out
 
 
@@ -162,9 +171,10 @@ def _signed_area(v: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
-def domain_wkt(centers: np.ndarray, shapes, walkable: Optional[str] = None) -> str:
-    """WKT of the walkable area less the moving obstacles: the polygons ``centers[l] + shapes[l]``
-    (see :func:`obstacle_polygons`; `shapes` a number: squares of that side at `centers`).
+def domain_wkt(centers: np.ndarray, shapes, walkable: Optional[str] = None, angles=None) -> str:
+    """WKT of the walkable area less the moving obstacles: the polygons of `shapes` at the poses
+    (`centers`, `angles`) (see :func:`obstacle_polygons`; `shapes` a number: squares of that side
+    at `centers`; `angles` None: 0, ``centers[l] + shapes[l]``).
 
     ``walkable`` is the area as WKT (a plan's :attr:`~taichi_evac.geometry.Layout.wkt`, in the same
     units as `centers` and `shapes`); None is Ω = [0,1]². Obstacles that lie inside Ω with
@@ -173,7 +183,7 @@ def domain_wkt(centers: np.ndarray, shapes, walkable: Optional[str] = None) -> s
     own obstacle parameters), and any obstacle on a plan, go through shapely's difference instead,
     which keeps the polygon valid.
     """
-    polys = obstacle_polygons(centers, shapes)
+    polys = obstacle_polygons(centers, shapes, angles)
     if walkable is not None:
         import shapely
 
@@ -262,7 +272,7 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
         con.execute("PRAGMA synchronous=OFF")
         con.execute("PRAGMA journal_mode=OFF")
         fps = frame_rate(s.dt, self._every)
-        # plan units, about each obstacle's reference point (a translation: no origin)
+        # plan units, about each obstacle's reference point at angle 0 (a pose: no origin)
         shapes = [np.asarray(v, dtype=np.float64) * lay.unit for v in geometry.obstacle_shapes(s)]
         x0, y0, x1, y1 = plan_bounds(lay)
         meta = {
@@ -299,7 +309,7 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
             con.execute("CREATE TABLE robot_data(frame INTEGER NOT NULL, id INTEGER NOT NULL,"
                         " pos_x REAL NOT NULL, pos_y REAL NOT NULL, theta REAL NOT NULL)")
             con.execute("CREATE TABLE obstacle_data(frame INTEGER NOT NULL, id INTEGER NOT NULL,"
-                        " center_x REAL NOT NULL, center_y REAL NOT NULL)")
+                        " center_x REAL NOT NULL, center_y REAL NOT NULL, angle REAL NOT NULL)")
             con.execute("CREATE TABLE obstacle_shape(id INTEGER NOT NULL UNIQUE PRIMARY KEY,"
                         " wkt TEXT NOT NULL)")
             con.executemany("INSERT INTO obstacle_shape VALUES(?, ?)",
@@ -310,7 +320,7 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
         self._layout = lay
         self._shapes = shapes
         self._walkable = lay.wkt if plan else None  # None: Ω, written exactly (domain_wkt)
-        self._last_centers: Optional[bytes] = None
+        self._last_pose: Optional[bytes] = None
 
     def write_iteration_state(self, sim) -> None:
         if self._con is None:
@@ -338,18 +348,19 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
                         zip([frame] * len(rpos), range(len(rpos)), rpos[:, 0].tolist(),
                             rpos[:, 1].tolist(), theta.tolist()))
         L = self._n_obstacles
-        centers = lay.to_plan(np.asarray(sim.obstacle_centers()[k, :L], dtype=np.float64) if L
-                              else np.zeros((0, 2)))
-        con.executemany("INSERT INTO obstacle_data VALUES(?, ?, ?, ?)",
-                        zip([frame] * L, range(L), centers[:, 0].tolist(), centers[:, 1].tolist()))
-        key = centers.tobytes()
-        if key != self._last_centers:  # static obstacles: the geometry is built once
-            wkt = domain_wkt(centers, self._shapes, self._walkable)
+        centers, angles = obstacle_pose(sim, k, L)
+        centers = lay.to_plan(centers)
+        con.executemany("INSERT INTO obstacle_data VALUES(?, ?, ?, ?, ?)",
+                        zip([frame] * L, range(L), centers[:, 0].tolist(), centers[:, 1].tolist(),
+                            angles.tolist()))
+        key = centers.tobytes() + angles.tobytes()
+        if key != self._last_pose:  # static obstacles: the geometry is built once
+            wkt = domain_wkt(centers, self._shapes, self._walkable, angles)
             ghash = geometry_hash(wkt)
             if ghash != self._last_geometry:
                 con.execute("INSERT OR IGNORE INTO geometry(hash, wkt) VALUES(?, ?)", (ghash, wkt))
                 self._last_geometry = ghash
-            self._last_centers = key
+            self._last_pose = key
         ghash = self._last_geometry
         con.execute("INSERT INTO frame_data VALUES(?, ?)", (frame, ghash))
         self.frames_written += 1
@@ -374,6 +385,17 @@ class SqliteTrajectoryWriter(TrajectoryWriter):
             self._con = None
         if self._tmp.exists():
             self._tmp.unlink()
+
+
+def obstacle_pose(sim, run: int, L: int) -> tuple:
+    """(centers (L, 2), angles (L,)) of run `run`'s moving obstacles at the simulator's current
+    time, model units and rad, float64: the simulator's own (``obstacle_centers`` also leaves
+    the angles at t in the workspace's ``obs_angle[..., 0]``, as ``Simulator.snapshot`` reads)."""
+    if not L:
+        return np.zeros((0, 2)), np.zeros(0)
+    centers = np.asarray(sim.obstacle_centers()[run, :L], dtype=np.float64)
+    angles = np.asarray(sim.ws.get("obs_angle")[run, :L, 0], dtype=np.float64)
+    return centers, angles
 
 
 def plan_bounds(lay) -> tuple:
@@ -403,17 +425,22 @@ def read_walkable_wkt(path, frame: Optional[int] = None) -> str:
 
 def read_obstacles(path, frame: int) -> list:
     """The moving obstacles of `frame` in a trajectory file: their polygons [(K_l, 2)], plan units,
-    in id order (each one's shape from ``obstacle_shape`` about its centre in ``obstacle_data``)."""
+    in id order (each one's shape from ``obstacle_shape`` at its pose in ``obstacle_data``, turned
+    by its angle about its centre; a file without the angle column: angle 0)."""
     import shapely
+
+    from ..geometry import placed
 
     with sqlite3.connect(path) as con:
         shapes = dict(con.execute("SELECT id, wkt FROM obstacle_shape").fetchall())
-        rows = con.execute("SELECT id, center_x, center_y FROM obstacle_data WHERE frame = ? "
-                           "ORDER BY id", (int(frame),)).fetchall()
+        cols = {r[1] for r in con.execute("PRAGMA table_info(obstacle_data)")}
+        angle = "angle" if "angle" in cols else "0.0"
+        rows = con.execute(f"SELECT id, center_x, center_y, {angle} FROM obstacle_data "
+                           "WHERE frame = ? ORDER BY id", (int(frame),)).fetchall()
     out = []
-    for l, x, y in rows:
+    for l, x, y, a in rows:
         ring = np.asarray(shapely.from_wkt(shapes[l]).exterior.coords, dtype=np.float64)[:-1]
-        out.append(ring + np.array([x, y]))
+        out.append(placed(ring, np.array([x, y]), float(a)))
     return out
 
 
