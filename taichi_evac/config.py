@@ -325,6 +325,9 @@ def geometry_to_dict(g: Geometry) -> dict:
     return d
 
 
+_PACKAGE = __name__.rpartition(".")[0] + "."
+
+
 def scenario_to_dict(s: Scenario) -> dict:
     """Flat, TOML-friendly dict of every value (tables nested). The ``geometry`` table is there
     when the scenario's differs from the default (the unit square), so that the dicts, and the
@@ -333,6 +336,11 @@ def scenario_to_dict(s: Scenario) -> dict:
     d["safe_locations"] = [list(p) for p in s.safe_locations]
     for name in TABLES:
         t = getattr(s, name)
+        # a table registered from outside the package is there only when it differs from its
+        # defaults: importing a plugin leaves the dicts (and the results' hashes) of scenarios
+        # that do not use it as they were, in processes with and without it
+        if not type(t).__module__.startswith(_PACKAGE) and t == type(t)():
+            continue
         d[name] = {f.name: getattr(t, f.name) for f in fields(t)}
     if s.geometry != Geometry():
         d["geometry"] = geometry_to_dict(s.geometry)

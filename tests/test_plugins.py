@@ -107,6 +107,15 @@ def test_config_reads_its_table():
     assert scenario_from_dict(scenario_to_dict(s)) == s
 
 
+def test_a_plugin_at_its_defaults_leaves_other_scenarios_dicts_alone():
+    """Importing a plugin must not change the dict (and so a study's config hash) of a scenario
+    that leaves its table at the defaults: a spawned worker without the plugin gets the same."""
+    d = scenario_to_dict(Scenario(controller="paper"))
+    assert "turn" not in d and "herd" in d  # the package's own tables are always there
+    assert scenario_from_dict(d) == Scenario(controller="paper")
+    assert scenario_to_dict(Scenario(turn=TurnParams(rate=2.0)))["turn"] == {"rate": 2.0}
+
+
 @pytest.mark.parametrize("d, key, says", [
     ({"turn": {"rate": -1.0}}, "turn.rate", "must be > 0"),
     ({"turn": {"rate": 0}}, "turn.rate", "must be > 0"),
