@@ -1,17 +1,18 @@
 """Moving obstacles that are polygons in a report: the stored snapshot carries their shapes
-(plan_obstacle_shapes, plan_obstacle_sizes), the drawing puts them where the snapshot's obs_center
-does, the snapshot figure draws them as polygons. First on a snapshot made here, then on one the
-simulator stores."""
+(plan_obstacle_shapes, plan_obstacle_sizes) and poses (obs_center, obs_angle), the drawing puts them
+where the snapshot's pose does (turned by its angle), the snapshot figure draws them as polygons.
+First on a snapshot made here, then on one the simulator stores."""
 from __future__ import annotations
 
 import io
 
 import numpy as np
 import pytest
-from test_trajectory_moving import SQUARE, TRIANGLE, scenario, triangle_at
+from test_trajectory_moving import (SQUARE, TRIANGLE, law_at, placed_plan, scenario, triangle_at,
+                                    turning_scenario)
 
 from taichi_evac import Scenario, simulate
-from taichi_evac.geometry import layout
+from taichi_evac.geometry import layout, obstacle_shapes, pose_at
 from taichi_evac.params import ObstacleParams
 from taichi_evac.report import figures
 from taichi_evac.report.views import SnapshotView, plan_view, snapshot_drawing
@@ -100,4 +101,76 @@ def test_stored_snapshot_of_a_simulation_draws_the_triangle(simulated_view):
         assert len(drawn) == 1
         # float32 positions: within a few float32 ulps of a model unit (20 m)
         np.testing.assert_allclose(drawn[0].get_xy()[:3], triangle_at(float(t)), atol=1e-4)
+    figures.to_png_base64(fig, dpi=40)
+
+
+# -- obstacles that turn --------------------------------------------------------------------------
+def made_turning_snapshot(s, times, angles=True):
+    """A snapshot of the triangle, the revolving bar and the swinging door at `times`, their poses
+    by the host's motion law; without the angles (``angles=False``) as stored before them."""
+    lay = layout(s)
+    G, S, N, n = s.grid, len(times), 10, 2
+    poses = [pose_at(lay.moving_center0, lay.moving_motion, t) for t in times]
+    rng = np.random.default_rng(2)
+    arrays = {"t": np.asarray(times, float), "human_pos": rng.uniform(0.3, 0.65, (S, N, 2)),
+              "human_vel": rng.normal(0, 0.01, (S, N, 2)),
+              "robot_pos": rng.uniform(0.05, 0.2, (S, n, 2)), "robot_theta": np.zeros((S, n)),
+              "rho": np.ones((S, G, G)), "u": np.zeros((S, G, G, 2)),
+              "nav_force": np.zeros((S, G, G, 2)), "obs_center": np.array([c for c, _ in poses]),
+              "rho_star": np.ones((G, G)), "n_obstacles": np.asarray(s.n_obstacles),
+              **plan_arrays(s)}
+    if angles:
+        arrays["obs_angle"] = np.array([a for _, a in poses])
+    return arrays
+
+
+def test_figure_draws_a_made_snapshot_turned():
+    s = turning_scenario()
+    times = np.array([0.0, 1.5, 3.0])
+    view = view_of(stored(made_turning_snapshot(s, times)), s)
+    np.testing.assert_array_equal(view.drawn["obs_angle"][:, 1], times)  # the bar: θ = t
+    fig = figures.snapshot_figure(view)
+    for j, t in enumerate(times):
+        drawn = moving_patches(fig.axes[j])
+        assert [len(p.get_xy()) for p in drawn] == [4, 5, 5]  # closed: the first point again
+        for l in range(3):
+            np.testing.assert_allclose(view.drawn["obstacles"][j][l], law_at(s, l, t), atol=1e-9)
+            np.testing.assert_allclose(drawn[l].get_xy()[:-1], law_at(s, l, t), atol=1e-9)
+    figures.to_png_base64(fig, dpi=40)
+    # stored before the angles: each shape at angle 0 about its centre
+    old = view_of(stored(made_turning_snapshot(s, times, angles=False)), s)
+    shapes = obstacle_shapes(s)
+    for j in range(len(times)):
+        for l in range(3):
+            np.testing.assert_allclose(old.drawn["obstacles"][j][l],
+                                       placed_plan(s, l, old.arrays["obs_center"][j, l], 0.0),
+                                       atol=1e-9)
+        np.testing.assert_allclose(old.drawn["obstacles"][j][1] - old.drawn["obs_center"][j, 1],
+                                   20.0 * shapes[1], atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def turning_view():
+    s = turning_scenario(T=4.0)
+    res = simulate(s, runs=2, seed=0, snapshot_times=[0, 2, 4])
+    return s, res, view_of(stored(representative_snapshot(res, 0)), s)
+
+
+def test_stored_snapshot_of_a_simulation_draws_it_turned(turning_view):
+    """The stored snapshot holds the simulator's own angles; the figure's polygons are the shapes
+    placed at them, within float32 rounding of the host's motion law."""
+    s, res, view = turning_view
+    assert res.violations.tolist() == [0, 0]
+    a = view.arrays
+    assert a["obs_angle"].shape == (3, 3)
+    np.testing.assert_array_equal(a["obs_angle"], np.asarray(res.snapshots["obs_angle"])[:, 0])
+    fig = figures.snapshot_figure(view)
+    for j, t in enumerate(view.drawn["t"]):
+        drawn = moving_patches(fig.axes[j])
+        assert len(drawn) == 3
+        for l in range(3):
+            np.testing.assert_allclose(drawn[l].get_xy()[:-1],
+                                       placed_plan(s, l, a["obs_center"][j, l], a["obs_angle"][j, l]),
+                                       atol=1e-9)
+            np.testing.assert_allclose(drawn[l].get_xy()[:-1], law_at(s, l, float(t)), atol=1e-4)
     figures.to_png_base64(fig, dpi=40)

@@ -310,7 +310,8 @@ def plot_agents(ax: Axes, human_pos: np.ndarray, human_vel: np.ndarray, robot_po
                 force_scale: float = 1.0, title: Optional[str] = None,
                 plan=None, robot_arrow: float = 0.06) -> Axes:
     """Humans with velocity arrows, robots with their arrows and navigation force field, the moving
-    obstacles (``obstacles``: their polygons, each (K, 2)), the safe area(s), and the plan's walls
+    obstacles (``obstacles``: their polygons at their poses, each (K, 2): views.snapshot_drawing
+    turns each shape by the snapshot's angle), the safe area(s), and the plan's walls
     and holes (``plan``: a ``PlanView``; None: the unit square). ``*_scale``: data units of arrow
     length per unit of the quantity; ``robot_arrow``: the robots' arrow length, data units. Every
     length is in the plan's units."""

@@ -7,6 +7,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from ..geometry import placed
 from .study_data import Study, groups_of, primary_values, rows_where, with_primary
 
 @dataclass
@@ -101,7 +102,7 @@ class SnapshotView:
 
 def obstacle_shapes(arrays: dict, L: int, unit: float) -> list:
     """The L moving obstacles' shapes [(K_l, 2)] of a stored snapshot, plan units, about their
-    reference points: ``plan_obstacle_shapes`` (see
+    reference points at angle 0: ``plan_obstacle_shapes`` (see
     :func:`taichi_evac.study.results.plan_arrays`); a snapshot stored before them holds squares of
     ``obstacle_side`` (model units) about their centres."""
     if "plan_obstacle_shapes" in arrays:
@@ -114,7 +115,9 @@ def obstacle_shapes(arrays: dict, L: int, unit: float) -> list:
 
 def snapshot_drawing(arrays: dict, plan: PlanView) -> tuple:
     """(drawn, scales) of a stored snapshot: positions, velocities and the moving obstacles'
-    polygons (``obstacles``: per instant, per obstacle, (K_l, 2)) in plan units,
+    polygons at their poses (``obstacles``: per instant, per obstacle, (K_l, 2), each shape turned
+    by the snapshot's ``obs_angle`` about its ``obs_center``; a snapshot stored before the angles:
+    angle 0) in plan units,
     ρ, ρ* and u NaN off the walkable cells; the arrow scales (plan units of arrow per unit of the
     quantity: the largest arrow of a figure is 6% of a model unit, F's 5%) and ρ's colour scale."""
     u_len = plan.unit
@@ -132,13 +135,16 @@ def snapshot_drawing(arrays: dict, plan: PlanView) -> tuple:
     L = int(arrays["n_obstacles"])
     centers = plan.to_plan(np.asarray(arrays["obs_center"], float)[:, :L])  # (S, L, 2)
     shapes = obstacle_shapes(arrays, L, u_len)
+    angles = (np.asarray(arrays["obs_angle"], float)[:, :L] if "obs_angle" in arrays
+              else np.zeros((S, L)))
     drawn = {
         "t": t, "human_pos": plan.to_plan(arrays["human_pos"]), "human_vel": vel,
         "robot_pos": plan.to_plan(arrays["robot_pos"]),
         "robot_theta": np.asarray(arrays["robot_theta"], float),
         "nav_force": nav, "u": u, "rho": rho, "rho_star": rho_star,
-        "obs_center": centers, "n_obstacles": L,
-        "obstacles": [[centers[j, l] + shapes[l] for l in range(L)] for j in range(S)],
+        "obs_center": centers, "obs_angle": angles, "n_obstacles": L,
+        "obstacles": [[placed(shapes[l], centers[j, l], angles[j, l]) for l in range(L)]
+                      for j in range(S)],
     }
     speed = np.hypot(vel[..., 0], vel[..., 1])
     vmax_speed = float(speed.max()) if speed.size and speed.max() > 0 else 1.0

@@ -165,8 +165,10 @@ def plan_arrays(scenario: Scenario) -> dict:
       plan_mask (G, G)         1 on walkable grid cells, else 0
       plan_obstacle_shapes (L, P, 2)   the L moving obstacles' polygons (the plan's, then the
                                setup's squares), plan units, about each one's reference point (the
-                               snapshot's ``obs_center``): obstacle l at a snapshot is
-                               ``to_plan(obs_center[l]) + plan_obstacle_shapes[l, :K_l]``;
+                               snapshot's ``obs_center``) at angle 0: obstacle l at a snapshot is
+                               ``geometry.placed(plan_obstacle_shapes[l, :K_l],
+                               to_plan(obs_center[l]), obs_angle[l])`` (the snapshot's own
+                               angles; a snapshot stored before them: angle 0);
                                counter-clockwise, padded with NaN to P = max K_l
       plan_obstacle_sizes (L,) K_l, the number of vertices of each
     """
