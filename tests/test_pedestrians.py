@@ -31,6 +31,8 @@ def scene(seed, N=70, spacing=0.72, jitter=0.12):
     pos = lat[g.choice(len(lat), N, replace=False)] + g.uniform(-jitter, jitter, (N, 2))
     vel = g.normal(0.0, 0.6, (N, 2))
     v0, r = pp.draw_people(seed, 1, N)
+    pos[0] = (g.uniform(1.0, 9.0), r[0, 0] - 0.03)  # in contact with the bottom wall (SFM's
+    vel[0] = (1.0, -0.2)  # wall body force and friction)
     e0 = pp.desired_directions(pos, np.array([9.5, 4.0]))
     orient = pp.desired_directions(pos, pos + g.normal(size=(N, 2)))
     return dict(pos=pos, vel=vel, v0=v0[0], radius=r[0], e0=e0, orientation=orient)
@@ -108,6 +110,11 @@ def test_cfsm_matches_reference(precision):
         close(ws.speed[b], s, precision, what=f"cfsm speed, seed {seed}")
         close(ws.vel[b], v, precision, what=f"cfsm velocity, seed {seed}")
         kinds += [np.sum(s == 0), np.sum((s > 0) & (s < a["v0"][b])), np.sum(s == a["v0"][b])]
+        x = a["pos"][b].astype(float)
+        close_pairs = np.sum((x[:, None] - x[None]) ** 2, -1) <= PARAMS["cfsm"].cutoff ** 2
+        hidden = rp.segments_meet(x[:, None, None], x[None, :, None], WALLS[None, None, :, 0:2],
+                                  WALLS[None, None, :, 2:4]).any(-1)
+        assert np.sum(close_pairs & hidden) > 0, f"seed {seed}: the pillar hides nobody"
     assert np.all(kinds > 0), f"the scenes should hold stopped, slowed and free walkers: {kinds}"
     start = {k: v.copy() for k, v in a.items()}
     run_cfsm(ws, a, w, steps=3)

@@ -75,7 +75,8 @@ def segments_meet(p, q, a, b):
     d2 = cross(a, b, q)
     meet = (d1 * d2 <= 0.0) and (cross(p, q, a) * cross(p, q, b) <= 0.0)
     if d1 == 0.0 and d2 == 0.0:
-        meet = (ti.min(p[0], q[0]) <= ti.max(a[0], b[0]) and ti.min(a[0], b[0]) <= ti.max(p[0], q[0])
+        meet = (ti.min(p[0], q[0]) <= ti.max(a[0], b[0])
+                and ti.min(a[0], b[0]) <= ti.max(p[0], q[0])
                 and ti.min(p[1], q[1]) <= ti.max(a[1], b[1])
                 and ti.min(a[1], b[1]) <= ti.max(p[1], q[1]))
     return meet
