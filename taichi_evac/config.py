@@ -28,10 +28,11 @@ _TOP_FIELDS = {f.name: f for f in fields(Scenario)}
 SCENARIO_KEYS = plugins.LiveKeys(
     lambda: _TOP + tuple(FLAT_ALIASES) + tuple(TABLES) + ("geometry",))
 #: Keys of the ``[geometry]`` table (the plan, :class:`taichi_evac.geometry.Geometry`); ``file`` is
-#: a file holding the ``walkable`` WKT (read into ``walkable``), relative to the TOML file;
-#: ``moving`` is an array of tables (``[[geometry.moving]]``, MOVING_KEYS).
+#: a file holding the ``walkable`` WKT (read into ``walkable``), relative to the TOML file, or a
+#: DXF drawing (``.dxf``: taichi_evac.cad, its layers named by the ``[geometry.dxf]`` table,
+#: cad.LAYERS); ``moving`` is an array of tables (``[[geometry.moving]]``, MOVING_KEYS).
 GEOMETRY_KEYS = ("walkable", "file", "obstacles", "length_unit", "safe_weights", "robot_start",
-                 "wall_force", "clearance", "moving")
+                 "wall_force", "clearance", "moving", "start", "dxf")
 #: Keys of a ``[[geometry.moving]]`` table (:class:`taichi_evac.geometry.MovingObstacle`):
 #: ``polygon`` (WKT) or ``file`` (a WKT file, relative to the TOML file, read into ``polygon``).
 MOVING_KEYS = ("polygon", "file", "motion", "direction", "amplitude", "omega", "phase", "pivot")
@@ -204,8 +205,18 @@ def _geometry(value: Any, base: Geometry, root: Path | None = None) -> Geometry:
         v = value["walkable"]
         # "" is the paper's unit square (no plan)
         kw["walkable"] = "" if v == "" else _wkt_text(f"{name}.walkable", v)
-    if "file" in value:
+    drawing = _drawing(value, root)
+    if drawing is not None:  # a DXF plan: its start areas too, unless geometry.start gives them
+        kw["walkable"], kw["start"] = drawing.walkable, drawing.start
+    elif "file" in value:
         kw["walkable"] = _read_plan(f"{name}.file", value["file"], root)
+    if "start" in value:
+        v = value["start"]
+        v = [v] if isinstance(v, str) else v
+        if not isinstance(v, (list, tuple)):
+            raise ConfigError(f"{name}.start: expected a WKT POLYGON or a list of them (the start "
+                              f"areas, plan units), got {v!r}")
+        kw["start"] = tuple(_wkt_text(f"{name}.start[{k}]", w) for k, w in enumerate(v))
     if "obstacles" in value:
         v = value["obstacles"]
         if not isinstance(v, (list, tuple)):
@@ -238,6 +249,29 @@ def _geometry(value: Any, base: Geometry, root: Path | None = None) -> Geometry:
     if "moving" in value:  # replaces base's moving obstacles, all of them
         kw["moving"] = _moving(value["moving"], root)
     return replace(base, **kw)
+
+
+def _is_dxf(value: Any) -> bool:
+    return isinstance(value, str) and Path(value.strip()).suffix.lower() == ".dxf"
+
+
+def _drawing(value: Mapping, root: Path | None):
+    """The :class:`taichi_evac.cad.CadPlan` of a ``[geometry]`` table whose ``file`` is a DXF
+    drawing (read once: cad.read caches it), else None (and no ``dxf`` table)."""
+    from . import cad
+
+    if not _is_dxf(value.get("file")):
+        if "dxf" in value:
+            raise ConfigError("geometry.dxf: the DXF layer names go with a geometry.file that is "
+                              "a .dxf drawing")
+        return None
+    p = Path(value["file"].strip()).expanduser()
+    if root is not None and not p.is_absolute():
+        p = Path(root) / p
+    try:
+        return cad.read(p, value.get("dxf"))
+    except cad.CadError as e:
+        raise ConfigError(str(e)) from None
 
 
 def _table(name: str, value: Any, base, flat: bool = False):
@@ -275,6 +309,16 @@ def scenario_from_dict(d: Mapping[str, Any], base: Scenario | None = None,
         if key not in SCENARIO_KEYS:
             raise ConfigError(f"{key}: unknown key; allowed: {', '.join(SCENARIO_KEYS)}")
     geometry = _geometry(d["geometry"], s.geometry, root) if "geometry" in d else s.geometry
+    drawing = _drawing(d["geometry"], root) if isinstance(d.get("geometry"), Mapping) else None
+    if drawing is not None and "safe_locations" not in d:
+        if not drawing.exits:
+            from .cad import layer_options
+
+            layer = layer_options(d["geometry"].get("dxf"))["exit_layer"]
+            raise ConfigError(f"safe_locations: {Path(d['geometry']['file']).name} has no exit "
+                              f"on a layer {layer!r} (geometry.dxf.exit_layer); give "
+                              "safe_locations, [x, y] points in plan units")
+        d = {**d, "safe_locations": [list(p) for p in drawing.exits]}  # the exits' centroids
     if geometry.is_plan and not s.geometry.is_plan and "safe_locations" not in d:
         raise ConfigError("safe_locations: a plan (geometry.walkable) needs its safe locations, "
                           "[x, y] points of the walkable area in plan units")
@@ -322,6 +366,8 @@ def geometry_to_dict(g: Geometry) -> dict:
         d["robot_start"] = list(g.robot_start)
     if g.moving:
         d["moving"] = [moving_to_dict(m) for m in g.moving]
+    if g.start:  # as with moving: the plans without start areas keep their dicts
+        d["start"] = list(g.start)
     return d
 
 

@@ -99,6 +99,7 @@ class Geometry:
     wall_force: bool = False  # G2 acts from the outer walls too (else from obstacles only)
     clearance: float = 0.02  # model units: route waypoints sit this far from the corners
     moving: Tuple[MovingObstacle, ...] = ()  # obstacles that move (plan units, at t = 0)
+    start: Tuple[str, ...] = ()  # WKT POLYGONs: the humans start over their union; () = anywhere
 
     @property
     def is_plan(self) -> bool:
@@ -244,7 +245,28 @@ class Layout:
         self._route_tables()
         rs = geometry.robot_start
         self._robot_start = None if rs is None else (np.asarray(rs, float) - self.origin) / unit
+        self._start_areas(geometry.start, walk)
         self._moving(geometry.moving)
+
+    def _start_areas(self, start, walk) -> None:
+        """start_area: where the humans start (model units): the union of the start polygons
+        within the walkable area; None without them (anywhere in it)."""
+        import shapely
+        import shapely.affinity
+
+        self.start_area = None
+        if not start:
+            return
+        areas = [_load(f"geometry.start[{k}]", w) for k, w in enumerate(start)]
+        for k, a in enumerate(areas):
+            if not a.intersection(walk).area > 0:
+                raise PlanError(f"geometry.start[{k}]: lies outside the walkable area (a start "
+                                "area must overlap geometry.walkable)")
+        u, o = self.unit, self.origin
+        m = shapely.affinity.affine_transform(shapely.union_all(areas),
+                                              [1 / u, 0, 0, 1 / u, -o[0] / u, -o[1] / u])
+        self.start_area = m.intersection(self.polygon)
+        shapely.prepare(self.start_area)
 
     # -- moving obstacles ---------------------------------------------------------------------
     def _moving(self, moving) -> None:
@@ -425,9 +447,31 @@ class Layout:
 
     def capacity(self) -> int:
         """How many humans fit: discs of HUMAN_DIAMETER in hexagonal packing, on the walkable
-        area less the moving obstacles at t = 0."""
-        free = self.area - sum(_shoelace(v) for v in self.moving_shapes)
+        area (the start areas, when given) less the moving obstacles at t = 0."""
+        if self.start_area is not None:
+            import shapely
+
+            moving = shapely.union_all([shapely.Polygon(self.moving_at(k, 0.0))
+                                        for k in range(len(self.moving_shapes))])
+            free = self.start_area.difference(moving).area
+        else:
+            free = self.area - sum(_shoelace(v) for v in self.moving_shapes)
         return int(free / (math.sqrt(3) / 2 * HUMAN_DIAMETER ** 2))
+
+    def start_box(self) -> Tuple[np.ndarray, np.ndarray]:
+        """(lower-left corner, size) of the box the humans' start positions are drawn from
+        (model units): the start areas' bounding box, else the plan's."""
+        b = (self.start_area if self.start_area is not None else self.polygon).bounds
+        return np.asarray(b[:2], float), np.asarray(b[2:], float) - np.asarray(b[:2], float)
+
+    def in_start(self, p: np.ndarray) -> np.ndarray:
+        """Mask of points p (P, 2) (model units) inside the start areas (all True without)."""
+        import shapely
+
+        p = np.asarray(p, float).reshape(-1, 2)
+        if self.start_area is None:
+            return np.ones(len(p), bool)
+        return shapely.contains_xy(self.start_area, p[:, 0], p[:, 1])
 
     def moving_at(self, k: int, t: float) -> np.ndarray:
         """Moving obstacle k's vertices at time t (K, 2), model units."""
@@ -672,7 +716,9 @@ def check(scenario) -> Layout:
     lay = layout(scenario)
     cap = lay.capacity()
     if scenario.humans > cap:
-        raise PlanError(f"humans: {scenario.humans} humans do not fit in the walkable area "
+        where = "the start areas (geometry.start)" if lay.start_area is not None else \
+            "the walkable area"
+        raise PlanError(f"humans: {scenario.humans} humans do not fit in {where} "
                         f"(it holds at most {cap} discs of {HUMAN_DIAMETER} model units)")
     rp = scenario.robot
     start = lay.robot_origin(rp.start_origin) + robot_start(scenario.robots, 0.0, rp.start_spacing)

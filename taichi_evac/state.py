@@ -190,8 +190,8 @@ def inside_obstacles(p: np.ndarray, centers: np.ndarray, shapes: Sequence[np.nda
 
 def initial_run(s: Scenario, seed: int, run: int, P: int | None = None) -> dict:
     """Initial arrays of one run (float64, model units): humans uniform over the walkable area
-    (outside the moving obstacles), the robots' array [S-11], the moving obstacles: the plan's
-    and the squares [S-5]."""
+    (over its start areas, geometry.start, when given; outside the moving obstacles), the
+    robots' array [S-11], the moving obstacles: the plan's and the squares [S-5]."""
     ss = run_seed_sequence(seed, run)
     s_obs, s_hum, s_rob = ss.spawn(3)
     lay = layout(s)
@@ -210,13 +210,18 @@ def initial_run(s: Scenario, seed: int, run: int, P: int | None = None) -> dict:
     rng = np.random.default_rng(s_hum)
     plan = s.geometry.is_plan
     extent = np.asarray(lay.polygon.bounds[2:], float)
+    if lay.start_area is not None:  # geometry.start: uniform over the start areas
+        corner, size = lay.start_box()
 
-    def draw(k):
-        return rng.random((k, 2)) * extent if plan else rng.random((k, 2))
+        def draw(k):
+            return corner + rng.random((k, 2)) * size
+    else:
+        def draw(k):
+            return rng.random((k, 2)) * extent if plan else rng.random((k, 2))
 
     def outside(p):
         bad = inside_obstacles(p, start, shapes, angle) if shapes else np.zeros(len(p), bool)
-        return bad | ~lay.contains(p) if plan else bad
+        return bad | ~lay.contains(p) | ~lay.in_start(p) if plan else bad
 
     pos = draw(s.humans)
     bad = outside(pos)

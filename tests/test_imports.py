@@ -17,8 +17,8 @@ import taichi_evac
 ROOT = Path(taichi_evac.__file__).parent
 
 LAYERS = [
-    ("model", ["_version", "runtime", "params", "param_tables", "plugins", "geometry", "model",
-               "tables", "state", "reference", "budget"]),
+    ("model", ["_version", "runtime", "params", "param_tables", "plugins", "geometry", "cad",
+               "model", "tables", "state", "reference", "budget"]),
     ("kernels", ["kernels"]),
     ("controllers", ["controllers"]),
     ("simulation", ["simulation"]),
