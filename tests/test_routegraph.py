@@ -139,6 +139,21 @@ def test_two_rooms_with_a_pillar_by_the_door():
     assert np.linalg.norm(d.position - (8.25, 3.75)) < 0.2 and abs(d.width - 1.5) < 0.05
 
 
+def test_a_cad_bottleneck():
+    """JuPedSim's ISO bottleneck drawing (tests/data/dxf): two 10 m rooms joined by a passage
+    2 m wide and 10 m long: three rooms, the passage's two ends."""
+    pytest.importorskip("ezdxf")
+    from taichi_evac import cad
+
+    plan = cad.read(Path(__file__).parent / "data" / "dxf" / "ISO-Bottleneck.dxf")
+    g = route_graph(plan.walkable, plan.exits)
+    assert len(g.rooms) == 3 and [r.kind for r in g.rooms].count("corridor") == 1
+    doors = _doors(g)
+    assert [d.kind for d in doors] == ["corridor-end"] * 2
+    for d, x in zip(doors, (10.0, 20.0)):
+        assert np.linalg.norm(d.position - (x, 5.0)) < 0.2 and abs(d.width - 2.0) < 0.05
+
+
 def test_building_routes_match_the_layout():
     """On the building's Layout (model units, its own route nodes): every room's route length to
     each exit is the Layout's geodesic distance, up to the distance from the room's centre to
