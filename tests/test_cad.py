@@ -101,12 +101,23 @@ def test_iso_office_obstacles_become_the_walkable_area_s_holes():
     assert abs(outer.area - 0.5 * (20.0 + 19.9) * 11.0) <= 1e-9  # the outline is a trapezoid
 
 
+def test_the_shipped_building_drawing_is_the_building_plan():
+    plans = ROOT / "configs" / "plans"
+    plan = cad.read(plans / "building.dxf")
+    wkt = shapely.from_wkt((plans / "building.wkt").read_text())
+    walk = shapely.from_wkt(plan.walkable)
+    assert walk.symmetric_difference(wkt).area == 0.0 and walk.area == wkt.area == 448.0
+    assert plan.exits == ((1.5, 7.0), (38.5, 7.0))  # configs/building.toml's safe locations
+    assert [shapely.from_wkt(w).bounds for w in plan.start] == [(9.5, 0.5, 15.5, 13.5),
+                                                               (24.5, 0.5, 30.5, 13.5)]
+
+
 def test_a_dxf_plan_makes_the_scenario_its_exits_the_safe_locations(tmp_path):
     s = scenario_from_dict({"geometry": {"file": str(DXF / "ISO-Bottleneck.dxf")},
                             "humans": 40, "robots": 2})
     plan = cad.read(DXF / "ISO-Bottleneck.dxf")
-    assert s.safe_locations == plan.exits == ((29.45, 5.1),) or np.allclose(
-        s.safe_locations, [(29.45, 5.1)], atol=1e-12)
+    assert s.safe_locations == plan.exits  # the exit 29..29.9 x 0.4..9.8's centroid
+    np.testing.assert_allclose(s.safe_locations, [(29.45, 5.1)], rtol=0, atol=1e-12)
     assert s.geometry.walkable == plan.walkable and s.geometry.start == plan.start
     lay = layout(s)
     assert abs(lay.area * lay.unit ** 2 - 220.0) <= 1e-9
