@@ -83,7 +83,7 @@ class Route:
 
     room: int
     exit: int
-    length: float  # the geodesic length
+    length: float  # the geodesic length (inf where no walkable path leads to the exit)
     path: np.ndarray  # (K, 2) the polyline, from the room's centre to the exit
     points: Tuple[int, ...]  # the decision points it passes, in order
     rooms: Tuple[int, ...]  # the rooms it passes through, in order (the first is `room`)
@@ -203,7 +203,8 @@ def route_graph(source, safe_locations: Optional[Sequence] = None, *, ratio: flo
     chords = []  # (kind, chord (2, 2), group)
     for group, (kind, nodes) in enumerate(cands):
         for v in nodes:
-            chords.append((kind, _chord(tree, samples, boundary, vertices, xy[v], c[v], spacing), group))
+            ch = _chord(tree, samples, boundary, vertices, xy[v], c[v], spacing)
+            chords.append((kind, ch, group))
     pieces, doors = _cut(filled, chords, extent)
 
     rooms = []
@@ -232,7 +233,7 @@ def route_graph(source, safe_locations: Optional[Sequence] = None, *, ratio: flo
                                     width=float(np.linalg.norm(ch[1] - ch[0])), chord=ch,
                                     rooms=tuple(sorted(doors[k]))))
     graph = _Routes(poly, exits, clearance, layout_nodes)
-    room_of = _Locator(rooms)
+    room_of = _locator(rooms)
     starts = np.array([r.centre for r in rooms]).reshape(-1, 2)
     lattice = _lattice(poly, extent / LATTICE)
     bends = set()
@@ -249,7 +250,7 @@ def route_graph(source, safe_locations: Optional[Sequence] = None, *, ratio: flo
     corner_of = {}
     for v in sorted(bends, key=lambda v: tuple(graph.nodes[v])):
         q = graph.nodes[v]
-        if any(_segment_distance(q, d.chord) <= 0.5 * d.width for d in points if d.kind != "corner"):
+        if any(_segment_distance(q, d.chord) <= 0.5 * d.width for d in points):
             continue  # a door's jamb: the door is the decision point
         corner_of[v] = len(points)
         points.append(DecisionPoint(id=len(points), kind="corner", position=q.copy(), width=0.0,
@@ -369,36 +370,26 @@ def _narrowings(xy, c, adj, alive, ratio, plateau, corridor):
             seen[list(P)] = True
             continue  # part of a lower plateau
         seen[list(P)] = True
-        ends = []  # (node in P, way out) for the ways out that open up
+        ways = {}  # node of P -> how many of its ways out open up
         for p in P:
             for u in adj[p]:
                 if alive[u] and u not in P:
                     up = _component(u, adj, alive, lambda w: c[w] > level)
                     if max(c[w] for w in up) >= ratio * c[v]:
-                        ends.append(p)
-        ends = sorted(set(ends))
-        if len(ends) < 2 and not (len(ends) == 1 and _ways_out(ends[0], P, adj, alive, c,
-                                                             level, ratio * c[v]) >= 2):
-            continue
+                        ways[p] = ways.get(p, 0) + 1
+        if sum(ways.values()) < 2:
+            continue  # a dead end, or a dip on the way up
+        ends = sorted(ways)
         if len(ends) == 1:
-            out.append(("door", [ends[0]]))
+            out.append(("door", ends))
             continue
-        dist = _path_lengths(ends, P, adj)
-        far = max(dist[i][j] for i in range(len(ends)) for j in range(len(ends)))
+        tables = [_dijkstra(e, P, adj) for e in ends]
+        far = max(t[e] for t in tables for e in ends)
         if far > corridor * 2 * c[v]:
             out.append(("corridor-end", ends))
-        else:
-            out.append(("door", [_middle(ends, P, adj, dist)]))
+        else:  # its middle: the node whose longest path to an end is least
+            out.append(("door", [min(P, key=lambda p: (max(t[p] for t in tables), p))]))
     return out
-
-
-def _ways_out(p, P, adj, alive, c, level, top) -> int:
-    n = 0
-    for u in adj[p]:
-        if alive[u] and u not in P:
-            up = _component(u, adj, alive, lambda w: c[w] > level)
-            n += max(c[w] for w in up) >= top
-    return n
 
 
 def _component(v, adj, alive, ok) -> set:
@@ -424,17 +415,6 @@ def _dijkstra(src, P, adj) -> dict:
                 dist[u] = d + w
                 heapq.heappush(heap, (d + w, u))
     return dist
-
-
-def _path_lengths(ends, P, adj):
-    tables = [_dijkstra(e, P, adj) for e in ends]
-    return [[tables[i].get(e, math.inf) for e in ends] for i in range(len(ends))]
-
-
-def _middle(ends, P, adj, dist) -> int:
-    """The node of P whose largest path length to the ends is least (a door's centre)."""
-    tables = [_dijkstra(e, P, adj) for e in ends]
-    return min(P, key=lambda p: (max(t.get(p, math.inf) for t in tables), p))
 
 
 def _chord(tree, samples, boundary, vertices, p, c, spacing) -> np.ndarray:
@@ -611,17 +591,16 @@ class _Routes:
         return out
 
 
-class _Locator:
-    def __init__(self, rooms):
-        import shapely
+def _locator(rooms):
+    """p (2,) -> the id of the room nearest p (the one holding it)."""
+    import shapely
 
-        self.rooms = rooms
-        self.shapely = shapely
-
-    def __call__(self, p) -> int:
-        pt = self.shapely.Point(np.asarray(p, float))
-        d = [r.polygon.distance(pt) for r in self.rooms]
+    def room_of(p) -> int:
+        pt = shapely.Point(np.asarray(p, float))
+        d = [r.polygon.distance(pt) for r in rooms]
         return int(np.argmin(d)) if d else -1
+
+    return room_of
 
 
 def _route(graph, r, s, start, first, length, points, corner_of) -> Route:
@@ -653,4 +632,5 @@ def _route(graph, r, s, start, first, length, points, corner_of) -> Route:
         p = points[k]
         if p.kind != "corner" and rooms[-1] in p.rooms:
             rooms.append(p.rooms[1] if p.rooms[0] == rooms[-1] else p.rooms[0])
-    return Route(room=r, exit=s, length=float(length), path=path, points=tuple(ids), rooms=tuple(rooms))
+    return Route(room=r, exit=s, length=float(length), path=path, points=tuple(ids),
+                 rooms=tuple(rooms))

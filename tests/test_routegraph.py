@@ -84,19 +84,25 @@ def _row(k: int, side=6.0, wall=0.3, widths=(1.0,), ys=(1.0, 3.5, 2.2)):
     return poly, doors
 
 
+@pytest.mark.parametrize("angle", [0.0, 30.0])
 @pytest.mark.parametrize("k,widths", [(2, (1.0,)), (3, (1.0, 1.6)), (5, (0.9, 1.2, 2.0))])
-def test_a_row_of_rooms_has_k_rooms_and_k_minus_1_doors(k, widths):
+def test_a_row_of_rooms_has_k_rooms_and_k_minus_1_doors(k, widths, angle):
+    """k rooms in a row (turned by `angle` degrees about 0): k rooms, k - 1 doors at the doors'
+    centres with their widths, and the last room's route through every door."""
+    import shapely.affinity
+
     poly, want = _row(k, widths=widths)
-    g = route_graph(poly, [[0.5, 0.5]])
+    th = np.radians(angle)
+    turn = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    g = route_graph(shapely.affinity.rotate(poly, angle, origin=(0, 0)), [turn @ [0.5, 0.5]])
     assert len(g.rooms) == k
-    doors = _doors(g)
+    doors = sorted(g.doors(), key=lambda d: (turn.T @ d.position)[0])
     assert len(doors) == k - 1, [(d.kind, d.position) for d in doors]
     for d, (pos, w) in zip(doors, want):
         assert d.kind == "door"
-        assert np.linalg.norm(d.position - pos) < 0.2, (d.position, pos)
+        assert np.linalg.norm(turn.T @ d.position - pos) < 0.2, (d.position, pos)
         assert abs(d.width - w) < 0.05, (d.width, w)
-    # the route from the last room to the exit crosses every door, last to first
-    last = g.room_at([(k - 1) * 6.3 + 3, 3])
+    last = g.room_at(turn @ [(k - 1) * 6.3 + 3, 3])
     assert g.route(last, 0).points == tuple(d.id for d in reversed(doors))
     assert len(g.route(last, 0).rooms) == k
 
