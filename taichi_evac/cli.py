@@ -51,7 +51,8 @@ def _add_run(sub) -> None:
     plan = p.add_argument_group("plan (the [geometry] table; without one, the paper's unit square)")
     plan.add_argument("--geometry", metavar="FILE", default=None,
                       help="a WKT file holding the walkable area, a POLYGON in plan units (metres, "
-                           "say) whose holes are obstacles; replaces the config's walkable area")
+                           "say) whose holes are obstacles, or a DXF drawing on JuPedSim's layers "
+                           "(its exits the safe locations); replaces the config's walkable area")
     plan.add_argument("--safe-location", dest="safe_location", nargs=2, type=float,
                       action="append", metavar=("X", "Y"), default=None,
                       help="a safe location (repeat for more); plan units with a plan, else "

@@ -34,8 +34,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--animate", action="store_true",
                    help="embed an animation of each representative run in the report (larger file)")
     p.add_argument("--geometry", metavar="FILE", default=None,
-                   help="a WKT file (a POLYGON in plan units) that replaces the walkable area of "
-                        "[base.geometry]; the base's safe locations must lie in it")
+                   help="a WKT file (a POLYGON in plan units) or a DXF drawing that replaces the "
+                        "walkable area of [base.geometry]; the base's safe locations, else the "
+                        "drawing's exits, must lie in it")
     p.set_defaults(func=cmd_sweep)
 
     r = subparsers.add_parser("report", help="write DIR/report.html from a sweep's (or a search's) results",
