@@ -407,13 +407,14 @@ def measure(cfg: dict) -> List[dict]:
             first_step.setdefault("s", time.perf_counter() - t0)
             sim.step(1)  # a state that has moved: ∂t terms, ŵ, velocities non-zero
             ws, hp, G = sim.ws, s.human, s.grid
-            host = {k: ws.get(k) for k in ("human_pos", "human_vel", "robot_pos", "robot_vel",
-                                           "robot_theta", "w_hat", "obs_center0", "obs_motion",
-                                           "obs_edges")}
+            host = {k: ws.download(getattr(ws.state, k)) for k in (
+                "human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta", "w_hat")}
+            host.update({k: ws.download(getattr(ws.model, k)) for k in (
+                "obs_center0", "obs_motion", "obs_edges")})
             dt = host["human_pos"].dtype
             nb = max(1, min(B, cfg["numpy_runs"]))  # NumPy runs timed per repeat, times B / nb
-            pair_out = ws.alloc("bench_pair", (B, N, 2))
-            conv_out = ws.alloc("bench_conv", (B, G, G, 2))
+            pair_out = ws.new((B, N, 2))
+            conv_out = ws.new((B, G, G, 2))
 
             def numpy_line(kernel, fn_b, **extra):
                 """fn_b(b) = one run's reference call; per-run median times B."""
@@ -444,22 +445,22 @@ def measure(cfg: dict) -> List[dict]:
                         host["human_pos"][b], host["human_vel"][b], G, est.bandwidth,
                         est.velocity_eps))
             kf.estimate(s, ws)
-            rho, u = ws.get("rho"), ws.get("u")
+            rho, u = ws.download(ws.outputs.rho), ws.download(ws.outputs.u)
             if "conv_gradU" in ks:
                 rec("conv_gradU", "taichi", N, B, _time(
-                    lambda: kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work,
+                    lambda: kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work,
                                                 conv_out), cfg["repeats"], sync), method="fft")
                 if np_ok:
                     numpy_line("conv_gradU", lambda b: ref.conv_gradU(rho[b], hp, G))
             if "conv_gradU_direct" in ks:
                 rec("conv_gradU_direct", "taichi", N, B, _time(
-                    lambda: kf.conv_gradU_kernel(ws.rho, ws.gradU_tab, conv_out), cfg["repeats"],
+                    lambda: kf.conv_gradU_kernel(ws.outputs.rho, ws.model.gradU_tab, conv_out), cfg["repeats"],
                     sync), method="direct sum")
             if "direction_controller" in ks:
-                ud_prev, Fd_prev = ws.get("ud"), ws.get("Fd")
+                ud_prev, Fd_prev = ws.download(ws.paper.ud), ws.download(ws.paper.Fd)
                 rec("direction_controller", "taichi", N, B, _time(
                     lambda: sim.controller.update(sim, False), cfg["repeats"], sync))
-                rs = ws.rho_star_np.astype(dt)  # (B, G, G)
+                rs = ws.rho_star_host.astype(dt)  # (B, G, G)
                 if np_ok:
                     numpy_line("direction_controller", lambda b: ref.paper_direction(
                         rho[b], u[b], rs[b], host["robot_pos"][b], host["robot_theta"][b],

@@ -157,7 +157,8 @@ def dims(scenario, batch: int = 1, vertices: int | None = None) -> Dims:
                 n=int(s.robots), L=max(1, s.n_obstacles),
                 P=max(1, square, _moving_edges(s.geometry)), G=int(s.grid),
                 M=int(s.gains.rbf_lattice) ** 2, E=min(V, PLAN_VERTICES),
-                S=len(s.safe_locations), K=int(s.steps))
+                S=len(s.safe_locations), K=int(s.steps), R=int(s.gains.rbf_lattice),
+                F=_fft_size(int(s.grid)))
 
 
 def _size(d: Dims, spec: str) -> int:

@@ -15,12 +15,17 @@
   parts of its own, :class:`Arrays` dataclasses like these (controllers/herd.py: ``ws.herd``).
 
 Shapes use B runs, N humans (Np padded, kernels/fields.py), n robots, L moving obstacle slots of P edges, G grid
-cells a side, M RBF neurons, E plan edges, S safe locations.
+cells a side, M RBF neurons (R a side), E plan edges, S safe locations, F the FFT's length
+(kernels/fft.py).
+
+* :class:`Batch`: what the launchers compile in or branch on, fixed for a batch (its Dims, float
+  type, the plan's Layout, ...), built once by the Workspace and handed to every launcher.
 """
 from __future__ import annotations
 
 from collections import namedtuple
 from dataclasses import dataclass, fields
+from typing import Callable
 
 from .param_tables import BUILTIN_TABLES
 from .plugins import Rows, declared_rows  # noqa: F401 - Rows: the kernels' row layouts
@@ -77,6 +82,8 @@ class Dims:
     E: int
     S: int
     K: int  # iterations; the error curve holds K + 1 values
+    R: int = 0  # the RBF lattice's side (M = R²)
+    F: int = 0  # the FFT's length (kernels/fft.py fft_size(G))
 
     def shape(self, spec: str) -> tuple:
         """A shape written with these names, e.g. "B, N, 2" or "B*Np"."""
@@ -96,6 +103,35 @@ class Arrays:
     @classmethod
     def names(cls) -> tuple:
         return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def allocate(cls, dims: Dims, new: Callable) -> "Arrays":
+        """The part with every field allocated, zeroed: ``new(shape, is_int)`` makes one array."""
+        return cls(**{name: new(dims.shape(cls.SHAPES[name]), name in cls.INT)
+                      for name in cls.names()})
+
+    def arrays(self) -> dict:
+        """Field name -> array."""
+        return {name: getattr(self, name) for name in self.names()}
+
+
+@dataclass(frozen=True)
+class Batch:
+    """What a batch's launchers compile in or branch on, fixed when its Workspace is built
+    (simulation.Workspace): the Dims, the float type, the plan (geometry.Layout, derived once
+    here), and the batch-wide options that pick a kernel's compilation."""
+
+    dims: Dims
+    dtype: object  # numpy.float32 or numpy.float64
+    device: bool  # ti.ndarray arrays (a GPU), not NumPy
+    layout: object  # geometry.Layout, in model units
+    dt: float
+    n_obstacles: int  # moving obstacles in use (L holds at least one slot)
+    g2_first: int  # walls rows from which G2 acts (geometry.Layout.g2_first)
+    route_on: int  # whether routes bend (walls.route_target)
+    masked: bool  # a plan: the grid work covers the walkable cells
+    one_exp: bool  # σ_a = 2σ_r: the pair loop's one-exponential path
+    stable: bool  # contact = "stable": G2 sub-stepped in the move
 
 
 @dataclass
@@ -175,13 +211,14 @@ class OutputArrays(Arrays):
     robot_events: object
     human_violations: object  # points found outside the walkable area or in an obstacle
     robot_violations: object
+    nav_grid: object  # the navigation force F on the grid, for snapshots (Simulator.snapshot)
 
     SHAPES = {"human_acc": "B, N, 2", "robot_acc": "B, n, 2", "rho": "B, G, G",
               "u": "B, G, G, 2", "obs_center": "B, L, 2", "obs_next": "B, L, 2",
               "obs_angle": "B, L, 2",
               "l2": "B, K+1", "eta_max_raw": "B", "speed_peak": "B", "ke_sum": "B",
               "human_events": "B, N", "robot_events": "B, n", "human_violations": "B, N",
-              "robot_violations": "B, n"}
+              "robot_violations": "B, n", "nav_grid": "B, G, G, 2"}
     INT = ("human_events", "robot_events", "human_violations", "robot_violations")
 
 

@@ -25,8 +25,9 @@ from .kernels import humans as khumans
 from .kernels import integrate as kintegrate
 from .kernels import obstacles as kobstacles
 from .kernels import robots as krobots
-from .model import (BATCH_ROWS, ControlArrays, Dims, ModelArrays, OutputArrays, ScratchArrays,
-                    StateArrays)
+from .kernels import fft as kfft
+from .model import (BATCH_ROWS, Batch, ControlArrays, Dims, ModelArrays, OutputArrays,
+                    ScratchArrays, StateArrays)
 from .params import Scenario, batch_key
 from .state import State, edge_slots, initial_state
 
@@ -37,12 +38,12 @@ class Workspace:
     (what the step advances), ``control`` (what the controller writes), ``outputs`` (what the
     step writes for the host) and ``scratch`` (the kernels' own), and the parts the scenario's
     controller declares (:attr:`taichi_evac.controllers.Controller.parts`: ``ws.herd`` for the
-    herds), allocated from their shapes, their parameter rows filled. Every array is also
-    reachable by its name (``ws.human_pos`` is
-    ``ws.state.human_pos``, the same object), which is how the launchers pass them to the
-    kernels; :meth:`alloc` and :meth:`put` keep the two the same. On the CPU
-    these are NumPy arrays that the kernels read and write in place (no copies); on a GPU they
-    are ``ti.ndarray`` s."""
+    herds, ``ws.paper`` for the paper's), allocated from their shapes, their parameter rows
+    filled. Each array belongs to one part and is reached through it (``ws.state.human_pos``);
+    ``ws.info`` (:class:`taichi_evac.model.Batch`) holds the batch's dims, float type and plan.
+    The launchers take the parts they read and write. On the CPU the arrays are NumPy arrays
+    that the kernels read and write in place (no copies); on a GPU they are ``ti.ndarray`` s:
+    :meth:`upload` and :meth:`download` move host values in and out of either."""
 
     PARTS = {"model": ModelArrays, "state": StateArrays, "control": ControlArrays,
              "outputs": OutputArrays, "scratch": ScratchArrays}
@@ -50,103 +51,90 @@ class Workspace:
     def __init__(self, scenario: Scenario, batch: int,
                  run_scenarios: Optional[Sequence[Scenario]] = None):
         run_scenarios = tuple(run_scenarios) if run_scenarios is not None else (scenario,) * batch
-        self.scenario = scenario
-        self.layout = lay = geometry.layout(scenario)
-        self.batch = batch
-        self.dtype = runtime.numpy_dtype(scenario.precision)
-        self.device = scenario.arch != "cpu"
-        self.n_obstacles = scenario.n_obstacles
-        self.dims = dims = Dims(B=batch, N=scenario.humans, Np=kfields.kde_padded(scenario.humans),
-                                n=scenario.robots, L=max(1, scenario.n_obstacles),
-                                P=edge_slots(scenario), G=scenario.grid,
-                                M=scenario.gains.rbf_lattice ** 2, E=len(lay.walls),
-                                S=len(lay.safe), K=scenario.steps)
+        lay = geometry.layout(scenario)
+        G = scenario.grid
+        dims = Dims(B=batch, N=scenario.humans, Np=kfields.kde_padded(scenario.humans),
+                    n=scenario.robots, L=max(1, scenario.n_obstacles), P=edge_slots(scenario),
+                    G=G, M=scenario.gains.rbf_lattice ** 2, E=len(lay.walls), S=len(lay.safe),
+                    K=scenario.steps, R=scenario.gains.rbf_lattice, F=kfft.fft_size(G))
+        #: the batch's dims, float type, plan and compiled options, for the launchers
+        self.info = Batch(dims=dims, dtype=runtime.numpy_dtype(scenario.precision),
+                          device=scenario.arch != "cpu", layout=lay, dt=scenario.dt,
+                          n_obstacles=scenario.n_obstacles, g2_first=int(lay.g2_first),
+                          route_on=int(lay.routes), masked=bool(scenario.geometry.is_plan),
+                          one_exp=bool(scenario.human.one_exponential),
+                          stable=scenario.contact == "stable")
+        #: part name -> its Arrays class (the workspace's own, then the controller's)
         self.parts = {**self.PARTS, **controllers.get(scenario.controller).parts}
-        for part, cls in self.parts.items():
-            if (part in self.PARTS and cls is not self.PARTS[part] or part in self.__dict__
-                    or hasattr(type(self), part)):
-                raise ValueError(f"controller {scenario.controller!r}: its array part {part!r} "
-                                 "takes the name of the workspace's own")
-            setattr(self, part, cls(**dict.fromkeys(cls.names())))
         taken: dict = {}
         for part, cls in self.parts.items():
+            if (part in self.PARTS and cls is not self.PARTS[part]
+                    or part in ("info", "parts") or hasattr(type(self), part)):
+                raise ValueError(f"controller {scenario.controller!r}: its array part {part!r} "
+                                 "takes the name of the workspace's own")
             for name in cls.names():
-                if name in taken or hasattr(self, name):
+                if name in taken:
                     raise ValueError(f"controller {scenario.controller!r}: array {name!r} of "
-                                     f"part {part!r} is already part "
-                                     f"{taken.get(name, 'workspace')!r}'s")
+                                     f"part {part!r} is already part {taken[name]!r}'s")
                 taken[name] = part
-        for cls in (StateArrays, ControlArrays, OutputArrays, ScratchArrays):
-            for name, spec in cls.SHAPES.items():
-                self.alloc(name, dims.shape(spec), int_=name in cls.INT)
-        for name in ("obs_center0", "obs_motion", "obs_edges"):
-            self.alloc(name, dims.shape(ModelArrays.SHAPES[name]))
+            setattr(self, part, cls.allocate(dims, self.new))
+        m = self.model
         # ρ* (B, G, G) and ∇ρ* (B, G, G, 2), one table per run (estimator.target_sigma is per run);
-        # the kernels read ρ* flat (the KDE kernel's ‖ρ - ρ*‖); the host keeps rho_star_np for
-        # results and reports
-        self.rho_star_np = tables.per_run(tables.target_density, run_scenarios)
-        self.put("rho_star_flat", self.rho_star_np.reshape(-1))
-        self.put("grad_rho_star", tables.per_run(tables.target_gradient, run_scenarios))
-        self.put("gradU_tab", tables.gradU_table(scenario))
+        # the kernels read ρ* flat (the KDE kernel's ‖ρ - ρ*‖)
+        rho_star = tables.per_run(tables.target_density, run_scenarios)
+        self.upload(m.rho_star_flat, rho_star.reshape(-1))
+        self.upload(m.grad_rho_star, tables.per_run(tables.target_gradient, run_scenarios))
+        self.upload(m.gradU_tab, tables.gradU_table(scenario))
         # the plan (geometry.Layout), in model units: edges, walkable cells, routes
-        self.put("safe", lay.safe)
-        self.put("walls", lay.walls)
-        self.g2_first = lay.g2_first
-        self.put("cell_mask", lay.mask.reshape(-1))
-        self.put("mask_rows", lay.mask_rows)
-        self.put("route", lay.route)
-        self.route_on = int(lay.routes)
-        for rows in BATCH_ROWS:  # the per-run parameter rows, named columns (model.Rows)
-            self.put(rows.name, rows.table(run_scenarios))
-        for part, cls in self.parts.items():  # the controller's own parts
-            if part in self.PARTS:
-                continue
-            for name, spec in cls.SHAPES.items():
-                self.alloc(name, dims.shape(spec), int_=name in cls.INT)
-            for rows in cls.ROWS:
-                self.put(rows.name, rows.table(run_scenarios))
+        self.upload(m.safe, lay.safe)
+        self.upload(m.walls, lay.walls)
+        self.upload(m.cell_mask, lay.mask.reshape(-1))
+        self.upload(m.mask_rows, lay.mask_rows)
+        self.upload(m.route, lay.route)
+        for part, cls in self.parts.items():  # the per-run parameter rows, named columns
+            rows_of = BATCH_ROWS if part == "model" else cls.ROWS
+            for rows in rows_of:
+                self.upload(getattr(getattr(self, part), rows.name), rows.table(run_scenarios))
+        #: each run's ρ* as the host keeps it (float64), for results and reports
+        self.rho_star_host = rho_star
 
-    def _part(self, name: str):
-        for part in self.__dict__.get("parts", self.PARTS):
-            obj = self.__dict__.get(part)
-            if obj is not None and name in obj.__dataclass_fields__:
-                return obj
-        return None
-
-
-    def alloc(self, name: str, shape: tuple, int_: bool = False):
-        dt = np.int32 if int_ else self.dtype
-        if self.device:
+    def new(self, shape: tuple, is_int: bool = False):
+        """A zeroed array of the workspace's kind (NumPy on the CPU, ti.ndarray on a device),
+        outside its parts: for a caller's own buffer (tests, benchmarks)."""
+        dt = np.int32 if is_int else self.info.dtype
+        if self.info.device:
             import taichi as ti
 
-            arr = ti.ndarray(dtype=ti.i32 if int_ else (ti.f32 if dt == np.float32 else ti.f64),
+            arr = ti.ndarray(dtype=ti.i32 if is_int else (ti.f32 if dt == np.float32 else ti.f64),
                              shape=shape)
             arr.fill(0)
-        else:
-            arr = np.zeros(shape, dt)
-        # a typed part's array is also the workspace's attribute of that name: the launchers read
-        # a dozen arrays a launch, and a plain attribute is the fastest lookup
-        part = self._part(name)
-        if part is not None:
-            setattr(part, name, arr)
-        setattr(self, name, arr)
-        return arr
+            return arr
+        return np.zeros(shape, dt)
 
-    def put(self, name: str, values: np.ndarray) -> None:
-        """Set array `name` (allocating it on first use) from host values."""
-        values = np.ascontiguousarray(values, dtype=self.dtype if values.dtype.kind == "f" else values.dtype)
-        arr = getattr(self, name, None)
-        if arr is None or tuple(arr.shape) != values.shape:
-            arr = self.alloc(name, values.shape, int_=values.dtype.kind == "i")
-        if self.device:
-            arr.from_numpy(values)
-        else:
-            np.copyto(arr, values)
+    def upload(self, arr, values) -> None:
+        """Set array ``arr`` (a part's field) from host values of its shape, converted to its
+        type (floats to the batch's precision, as NumPy rounds)."""
+        values = np.asarray(values)
+        if tuple(arr.shape) != values.shape:
+            raise ValueError(f"upload: values of shape {values.shape} for an array of shape "
+                             f"{tuple(arr.shape)}")
+        if self.info.device:
+            import taichi as ti
 
-    def get(self, name: str) -> np.ndarray:
-        """A host copy of array `name`."""
-        arr = getattr(self, name)
-        return arr.to_numpy() if self.device else arr.copy()
+            want = np.int32 if arr.dtype == ti.i32 else self.info.dtype
+            arr.from_numpy(np.ascontiguousarray(values, dtype=want))
+        else:
+            np.copyto(arr, values, casting="same_kind")
+
+    def download(self, arr) -> np.ndarray:
+        """A host copy of array ``arr`` (a part's field)."""
+        return arr.to_numpy() if self.info.device else arr.copy()
+
+    def arrays(self) -> dict:
+        """Name -> array, every array of the workspace, part by part (names are unique across
+        parts): for tests and tools that compare whole workspaces."""
+        return {name: arr for part in self.parts
+                for name, arr in getattr(self, part).arrays().items()}
 
 
 @dataclass
@@ -234,16 +222,22 @@ class Simulator:
     def reset(self) -> None:
         """Back to t = 0 with the seeded initial state."""
         s, ws = self.scenario, self.ws
-        st = initial_state(s, self.seed, self.run_indices, dtype=ws.dtype,
+        st = initial_state(s, self.seed, self.run_indices, dtype=ws.info.dtype,
                            run_scenarios=self.run_scenarios)
-        for name in ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta",
-                     "obs_center0", "obs_motion", "obs_edges", "w_hat"):
-            ws.put(name, getattr(st, name))
-        for name in ("robot_eta", "eta_max_raw", "l2", "robot_cmd", "speed_peak", "ke_sum"):
-            ws.put(name, np.zeros(tuple(getattr(ws, name).shape), ws.dtype))
-        ws.put("robot_cover", np.ones(tuple(ws.robot_cover.shape), ws.dtype))
-        for name in ("human_events", "robot_events", "human_violations", "robot_violations"):
-            ws.put(name, np.zeros(tuple(getattr(ws, name).shape), np.int32))
+        m, sa, c, out = ws.model, ws.state, ws.control, ws.outputs
+        for arr, values in ((sa.human_pos, st.human_pos), (sa.human_vel, st.human_vel),
+                            (sa.robot_pos, st.robot_pos), (sa.robot_vel, st.robot_vel),
+                            (sa.robot_theta, st.robot_theta), (m.obs_center0, st.obs_center0),
+                            (m.obs_motion, st.obs_motion), (m.obs_edges, st.obs_edges),
+                            (sa.w_hat, st.w_hat)):
+            ws.upload(arr, values)
+        for arr in (c.robot_eta, out.eta_max_raw, out.l2, c.robot_cmd, out.speed_peak,
+                    out.ke_sum):
+            ws.upload(arr, np.zeros(tuple(arr.shape), ws.info.dtype))
+        ws.upload(c.robot_cover, np.ones(tuple(c.robot_cover.shape), ws.info.dtype))
+        for arr in (out.human_events, out.robot_events, out.human_violations,
+                    out.robot_violations):
+            ws.upload(arr, np.zeros(tuple(arr.shape), np.int32))
         self.iteration = 0
         self._estimated_at = -1
         self.controller.reset(self)
@@ -256,18 +250,19 @@ class Simulator:
     def state(self) -> State:
         """The current state as host arrays (views of the workspace on the CPU)."""
         ws = self.ws
-        g = (lambda n: getattr(ws, n)) if not ws.device else ws.get
-        return State(human_pos=g("human_pos"), human_vel=g("human_vel"), robot_pos=g("robot_pos"),
-                     robot_vel=g("robot_vel"), robot_theta=g("robot_theta"),
-                     obs_center0=g("obs_center0"), obs_motion=g("obs_motion"),
-                     obs_edges=g("obs_edges"), w_hat=g("w_hat"),
-                     n_obstacles=ws.n_obstacles, seeds=(self.seed, tuple(self.run_indices)))
+        g = (lambda a: a) if not ws.info.device else ws.download
+        sa, m = ws.state, ws.model
+        return State(human_pos=g(sa.human_pos), human_vel=g(sa.human_vel),
+                     robot_pos=g(sa.robot_pos), robot_vel=g(sa.robot_vel),
+                     robot_theta=g(sa.robot_theta), obs_center0=g(m.obs_center0),
+                     obs_motion=g(m.obs_motion), obs_edges=g(m.obs_edges), w_hat=g(sa.w_hat),
+                     n_obstacles=ws.info.n_obstacles, seeds=(self.seed, tuple(self.run_indices)))
 
     def obstacle_centers(self) -> np.ndarray:
         """(B, L, 2) the moving obstacles' reference points (geometry.obstacle_shapes) at the
         current time."""
-        kobstacles.obstacle_centers(self.scenario, self.ws, self.t, self.ws.obs_center)
-        return self.ws.get("obs_center")
+        kobstacles.obstacle_centers(self.scenario, self.ws, self.t, self.ws.outputs.obs_center)
+        return self.ws.download(self.ws.outputs.obs_center)
 
     # -- the step -----------------------------------------------------------------------------
     def _estimate(self) -> None:
@@ -284,9 +279,10 @@ class Simulator:
         from .reference import linear_velocity
 
         ws = self.ws
-        for b in range(ws.batch):
-            ws.u[b] = linear_velocity(ws.human_pos[b].astype(float), ws.human_vel[b].astype(float),
-                                      self.scenario.grid)
+        for b in range(ws.info.dims.B):
+            ws.outputs.u[b] = linear_velocity(ws.state.human_pos[b].astype(float),
+                                              ws.state.human_vel[b].astype(float),
+                                              self.scenario.grid)
 
     def step(self, k: int = 1) -> None:
         """Advance every run by k iterations (never past T)."""
@@ -305,7 +301,7 @@ class Simulator:
     def fields(self) -> dict:
         """ρ (B, G, G) and u (B, G, G, 2) at the current time."""
         self._estimate()
-        return {"rho": self.ws.get("rho"), "u": self.ws.get("u")}
+        return {"rho": self.ws.download(self.ws.outputs.rho), "u": self.ws.download(self.ws.outputs.u)}
 
     def snapshot(self) -> dict:
         """Everything the report and the animations draw, at the current time (host copies)."""
@@ -313,60 +309,61 @@ class Simulator:
         ws = self.ws
         if self.scenario.estimator.velocity == "linear" and not self._needs_u:
             self._linear_velocity()
-        krobots.grid_navigation_force(self.scenario, ws, self._nav_buffer())
+        krobots.grid_navigation_force(self.scenario, ws, ws.outputs.nav_grid)
         snap = {
             "t": self.t,
-            "human_pos": ws.get("human_pos"), "human_vel": ws.get("human_vel"),
-            "robot_pos": ws.get("robot_pos"), "robot_theta": ws.get("robot_theta"),
-            "rho": ws.get("rho"), "u": ws.get("u"),
+            "human_pos": ws.download(ws.state.human_pos),
+            "human_vel": ws.download(ws.state.human_vel),
+            "robot_pos": ws.download(ws.state.robot_pos),
+            "robot_theta": ws.download(ws.state.robot_theta),
+            "rho": ws.download(ws.outputs.rho), "u": ws.download(ws.outputs.u),
             "obs_center": self.obstacle_centers(),
-            "obs_angle": np.ascontiguousarray(ws.get("obs_angle")[:, :, 0]),  # at t (obstacle_centers)
-            "nav_force": ws.get("nav_grid") if self.controller.navigation
-            else np.zeros_like(ws.get("nav_grid")),
+            # at t (obstacle_centers)
+            "obs_angle": np.ascontiguousarray(ws.download(ws.outputs.obs_angle)[:, :, 0]),
+            "nav_force": ws.download(ws.outputs.nav_grid) if self.controller.navigation
+            else np.zeros_like(ws.download(ws.outputs.nav_grid)),
         }
         return snap
-
-    def _nav_buffer(self):
-        if not hasattr(self.ws, "nav_grid"):
-            G = self.scenario.grid
-            self.ws.alloc("nav_grid", (self.ws.batch, G, G, 2))
-        return self.ws.nav_grid
 
     # -- outcome ------------------------------------------------------------------------------
     def evacuation_rate(self) -> np.ndarray:
         """(B,) fraction of humans within evac_radius of some safe location (SPEC §10)."""
-        pos = self.ws.get("human_pos").astype(np.float64)
-        safe = self.ws.layout.safe
+        pos = self.ws.download(self.ws.state.human_pos).astype(np.float64)
+        safe = self.ws.info.layout.safe
         d2 = ((pos[:, :, None, :] - safe[None, None, :, :]) ** 2).sum(-1)
         return (d2 < self._evac_radius[:, None, None] ** 2).any(-1).mean(-1)
 
     def nonfinite(self) -> np.ndarray:
         ws = self.ws
-        bad = np.zeros(ws.batch, bool)
-        for name in ("human_pos", "human_vel", "robot_pos", "robot_vel", "robot_theta", "w_hat"):
-            a = ws.get(name)
-            bad |= ~np.isfinite(a.reshape(ws.batch, -1)).all(-1)
-        l2 = ws.get("l2")[:, : self.iteration + 1]
+        bad = np.zeros(ws.info.dims.B, bool)
+        sa = ws.state
+        for arr in (sa.human_pos, sa.human_vel, sa.robot_pos, sa.robot_vel, sa.robot_theta,
+                    sa.w_hat):
+            a = ws.download(arr)
+            bad |= ~np.isfinite(a.reshape(ws.info.dims.B, -1)).all(-1)
+        l2 = ws.download(ws.outputs.l2)[:, : self.iteration + 1]
         bad |= ~np.isfinite(l2).all(-1)
         return bad
 
     def result(self, seconds: float = float("nan"), snapshots: Optional[dict] = None) -> SimResult:
         s, ws = self.scenario, self.ws
         self._estimate()
-        ev = ws.get("human_events").sum(-1) + ws.get("robot_events").sum(-1)
-        viol = ws.get("human_violations").sum(-1) + ws.get("robot_violations").sum(-1)
+        out = ws.outputs
+        ev = ws.download(out.human_events).sum(-1) + ws.download(out.robot_events).sum(-1)
+        viol = (ws.download(out.human_violations).sum(-1)
+                + ws.download(out.robot_violations).sum(-1))
         return SimResult(
             scenario=s, seed=self.seed, run_indices=self.run_indices.copy(),
             evacuation_rate=self.evacuation_rate(),
-            l2_error=ws.get("l2")[:, : self.iteration + 1].astype(np.float64),
+            l2_error=ws.download(ws.outputs.l2)[:, : self.iteration + 1].astype(np.float64),
             times=np.arange(self.iteration + 1) * s.dt,
             safeguard_events=ev.astype(np.int64), violations=viol.astype(np.int64),
-            eta_max_raw=ws.get("eta_max_raw").astype(np.float64),
+            eta_max_raw=ws.download(ws.outputs.eta_max_raw).astype(np.float64),
             nonfinite=self.nonfinite(),
-            peak_speed=ws.get("speed_peak").astype(np.float64),
-            kinetic_energy=ws.get("ke_sum").astype(np.float64) / max(self.iteration, 1),
+            peak_speed=ws.download(ws.outputs.speed_peak).astype(np.float64),
+            kinetic_energy=ws.download(ws.outputs.ke_sum).astype(np.float64) / max(self.iteration, 1),
             seconds=seconds, snapshots=snapshots or {},
-            rho_star=ws.rho_star_np.copy())
+            rho_star=ws.rho_star_host.copy())
 
     def warm_up(self, snapshot: bool = False) -> float:
         """Launch every kernel a run of this batch launches, once, then go back to t = 0

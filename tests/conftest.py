@@ -59,9 +59,9 @@ def obstacles(ws, centers, b, n, dtype=None):
     from taichi_evac import reference as ref
     from taichi_evac.model import MOTION
 
-    dt = ws.dtype if dtype is None else dtype
-    return ref.Obstacles(np.asarray(centers[b][:n], dt), np.asarray(ws.obs_edges[b][:n], dt),
-                         np.asarray(ws.obs_motion[b][:n, MOTION.edges]).astype(int))
+    dt = ws.info.dtype if dtype is None else dtype
+    return ref.Obstacles(np.asarray(centers[b][:n], dt), np.asarray(ws.model.obs_edges[b][:n], dt),
+                         np.asarray(ws.model.obs_motion[b][:n, MOTION.edges]).astype(int))
 
 
 def trajectory_probe(every):

@@ -117,11 +117,10 @@ def test_the_default_limit_is_a_share_of_available_memory(monkeypatch):
 
 def _workspace_bytes(sim) -> int:
     seen, total = set(), 0
-    for obj in [sim.ws, *(getattr(sim.ws, p) for p in sim.ws.PARTS)]:
-        for v in vars(obj).values():
-            if isinstance(v, np.ndarray) and id(v) not in seen:
-                seen.add(id(v))
-                total += v.nbytes
+    for v in [*sim.ws.arrays().values(), sim.ws.rho_star_host]:
+        if isinstance(v, np.ndarray) and id(v) not in seen:
+            seen.add(id(v))
+            total += v.nbytes
     return total
 
 

@@ -22,14 +22,14 @@ EPS = {"f32": 1e-5, "f64": 1e-9}
 
 
 def _move(ws, s, n_obs, dtype):
-    """One human move from ws.human_pos with ws.human_vel (no force) against the first n_obs
-    obstacles at ws.obs_center -> ws.obs_next and the walls: (events, violations) (B, N)."""
-    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    """One human move from ws.state.human_pos with ws.state.human_vel (no force) against the first n_obs
+    obstacles at ws.outputs.obs_center -> ws.outputs.obs_next and the walls: (events, violations) (B, N)."""
+    events = np.zeros(ws.state.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
-    B = ws.human_pos.shape[0]
-    ws.human_acc[:] = 0
-    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          ws.obs_angle, n_obs, ws.obs_motion, ws.obs_edges, ws.walls, s.dt,
+    B = ws.state.human_pos.shape[0]
+    ws.outputs.human_acc[:] = 0
+    ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center, ws.outputs.obs_next,
+                          ws.outputs.obs_angle, n_obs, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, s.dt,
                           events, viol,
                           np.zeros(B, dtype), np.zeros(B, dtype))
     return events, viol
@@ -69,26 +69,26 @@ def test_a_start_on_a_moving_face_moving_in_is_stopped():
     assert 5e-7 < offsets[3] < eps / 2
     for cx, px in cases:
         y = f(0.41429967)
-        ws.obs_center[0, 0] = [cx, f(0.4)]
-        ws.obs_next[0, 0] = [cx + f(0.0019), f(0.4)]  # the square's step, ~0.02 s⁻¹ × dt
-        ws.human_pos[0, :] = [px, y]
-        ws.human_vel[0, :] = [f(0.00277), f(-0.005)]  # in the square's frame: into the face
-        x0, v0 = ws.human_pos[0].copy(), ws.human_vel[0].copy()
+        ws.outputs.obs_center[0, 0] = [cx, f(0.4)]
+        ws.outputs.obs_next[0, 0] = [cx + f(0.0019), f(0.4)]  # the square's step, ~0.02 s⁻¹ × dt
+        ws.state.human_pos[0, :] = [px, y]
+        ws.state.human_vel[0, :] = [f(0.00277), f(-0.005)]  # in the square's frame: into the face
+        x0, v0 = ws.state.human_pos[0].copy(), ws.state.human_vel[0].copy()
         events, viol = _move(ws, s, 1, f)
         assert viol.sum() == 0, (cx, px)
         assert events[0].all(), "every move is stopped at the face"
-        gap = ws.human_pos[0, :, 0].astype(float) - ws.obs_next[0, 0, 0] - np.float64(f(HALF))
+        gap = ws.state.human_pos[0, :, 0].astype(float) - ws.outputs.obs_next[0, 0, 0] - np.float64(f(HALF))
         assert (gap > 0.9 * eps).all() and (gap < 1.1 * eps).all(), gap
         # the reference, the same rule on its own arithmetic
         x1 = x0 + f(s.dt) * v0
-        xr, vr, hit = ref.stop_at_obstacles(x0, x1, v0, obstacles(ws, ws.obs_center, 0, 1),
-                                            obstacles(ws, ws.obs_next, 0, 1))
+        xr, vr, hit = ref.stop_at_obstacles(x0, x1, v0, obstacles(ws, ws.outputs.obs_center, 0, 1),
+                                            obstacles(ws, ws.outputs.obs_next, 0, 1))
         assert hit.all()
-        gap_r = xr[:, 0].astype(float) - ws.obs_next[0, 0, 0] - np.float64(f(HALF))
+        gap_r = xr[:, 0].astype(float) - ws.outputs.obs_next[0, 0, 0] - np.float64(f(HALF))
         assert (gap_r > 0.9 * eps).all() and (gap_r < 1.1 * eps).all(), gap_r
-        close(ws.human_pos[0], xr, "f32", what=f"pos, centre {cx}, human {px}")
-        close(ws.human_vel[0], vr, "f32", what=f"vel, centre {cx}, human {px}")
-        assert not obstacles(ws, ws.obs_next, 0, 1).inside(xr.astype(float)).any()
+        close(ws.state.human_pos[0], xr, "f32", what=f"pos, centre {cx}, human {px}")
+        close(ws.state.human_vel[0], vr, "f32", what=f"vel, centre {cx}, human {px}")
+        assert not obstacles(ws, ws.outputs.obs_next, 0, 1).inside(xr.astype(float)).any()
 
 
 def test_a_start_on_a_wall_moving_out_is_stopped():
@@ -98,20 +98,20 @@ def test_a_start_on_a_wall_moving_out_is_stopped():
     sim = Simulator(s, runs=1, seed=0)
     ws, f = sim.ws, np.float32
     one = f(1.0)
-    ws.human_pos[0] = [[one, 0.3], [np.nextafter(one, f(2)), 0.5], [np.nextafter(one, f(0)), 0.7],
+    ws.state.human_pos[0] = [[one, 0.3], [np.nextafter(one, f(2)), 0.5], [np.nextafter(one, f(0)), 0.7],
                        [one - f(3e-6), 0.6]]
-    ws.human_vel[0] = [[0.01, 0.0], [0.02, 0.01], [0.01, -0.01], [0.003, 0.0]]
-    x0, v0 = ws.human_pos[0].copy(), ws.human_vel[0].copy()
+    ws.state.human_vel[0] = [[0.01, 0.0], [0.02, 0.01], [0.01, -0.01], [0.003, 0.0]]
+    x0, v0 = ws.state.human_pos[0].copy(), ws.state.human_vel[0].copy()
     _, viol = _move(ws, s, 0, f)
     assert viol.sum() == 0
-    x = ws.human_pos[0].astype(float)
+    x = ws.state.human_pos[0].astype(float)
     assert np.all(np.abs((1 - x[:, 0]) - 1e-5) < 1e-6), x[:, 0]
-    walls = ws.walls.astype(np.float32)
+    walls = ws.model.walls.astype(np.float32)
     xr, vr, hit = ref.stop_at_walls(x0, x0 + f(s.dt) * v0, v0, walls)
     assert hit.all()
     assert np.all(np.abs((1 - xr[:, 0].astype(float)) - 1e-5) < 1e-6), xr[:, 0]
-    close(ws.human_pos[0], xr, "f32", what="walls pos")
-    close(ws.human_vel[0], vr, "f32", what="walls vel")
+    close(ws.state.human_pos[0], xr, "f32", what="walls pos")
+    close(ws.state.human_vel[0], vr, "f32", what="walls vel")
     assert ref.inside_walkable(xr, walls).all()
 
 
@@ -129,16 +129,16 @@ MOVING = (
 
 
 def _on_faces(rng, ws, shapes, n_per, eps, dtype):
-    """Humans on the obstacles' faces at t = 0 (ws.obs_center), offsets in [0, 2 eps] along the
+    """Humans on the obstacles' faces at t = 0 (ws.outputs.obs_center), offsets in [0, 2 eps] along the
     outward normals, each kept only if it lies outside at its precision: (B, N, 2) positions,
     (B, N) obstacle index and (B, N, 2) outward normals."""
-    B = ws.human_pos.shape[0]
-    N = ws.human_pos.shape[1]
+    B = ws.state.human_pos.shape[0]
+    N = ws.state.human_pos.shape[1]
     pos = np.zeros((B, N, 2), dtype)
     own = np.zeros((B, N), int)
     nrm = np.zeros((B, N, 2))
     for b in range(B):
-        ob = obstacles(ws, ws.obs_center, b, len(shapes), float)
+        ob = obstacles(ws, ws.outputs.obs_center, b, len(shapes), float)
         j = 0
         while j < N:
             l = j // n_per % len(shapes)
@@ -146,7 +146,7 @@ def _on_faces(rng, ws, shapes, n_per, eps, dtype):
             k = rng.integers(len(v))
             a, e = v[k], v[(k + 1) % len(v)] - v[k]
             n = np.array([e[1], -e[0]]) / np.hypot(*e)  # counter-clockwise: outward on the right
-            x = ws.obs_center[b, l] + a + rng.uniform(0.1, 0.9) * e + rng.uniform(0, 2 * eps) * n
+            x = ws.outputs.obs_center[b, l] + a + rng.uniform(0.1, 0.9) * e + rng.uniform(0, 2 * eps) * n
             x = x.astype(dtype)
             if ob.inside(x[None].astype(float))[0]:
                 continue
@@ -168,9 +168,9 @@ def _carry(precision, steps, runs=2, n_per=25, seed=0):
     ws, L = sim.ws, s.n_obstacles
     shapes = obstacle_shapes(s)
     rng = np.random.default_rng(seed)
-    ko.obstacle_centers(s, ws, 0.0, ws.obs_center)
+    ko.obstacle_centers(s, ws, 0.0, ws.outputs.obs_center)
     pos, own, nrm = _on_faces(rng, ws, shapes, n_per, EPS[precision], dtype)
-    ws.human_pos[:] = pos
+    ws.state.human_pos[:] = pos
     # into the face, per human: speeds from 1e-6 to 0.02 (moves of 1e-7 to 2e-3 a step, every
     # scale from an ulp to the crossing test's band and beyond)
     push = np.exp(rng.uniform(np.log(1e-6), np.log(0.02), own.shape))[..., None]
@@ -179,22 +179,22 @@ def _carry(precision, steps, runs=2, n_per=25, seed=0):
     bi = np.arange(runs)[:, None]
     for it in range(steps):
         t = it * s.dt
-        ko.obstacle_centers(s, ws, t, ws.obs_center)
+        ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
         # as the step does: t + dt in the working precision, which need not round to the next
         # step's t (the carried point is then re-rounded against a slightly different centre)
-        ko.obstacle_centers(s, ws, float(dtype(t) + dtype(s.dt)), ws.obs_next)
-        v_obs = (ws.obs_next.astype(float) - ws.obs_center) / s.dt  # (B, L, 2)
-        ws.human_vel[:] = (v_obs[bi, own] - push * nrm).astype(dtype)
-        ws.human_acc[:] = 0
-        ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center,
-                              ws.obs_next, ws.obs_angle, L, ws.obs_motion, ws.obs_edges, ws.walls,
+        ko.obstacle_centers(s, ws, float(dtype(t) + dtype(s.dt)), ws.outputs.obs_next)
+        v_obs = (ws.outputs.obs_next.astype(float) - ws.outputs.obs_center) / s.dt  # (B, L, 2)
+        ws.state.human_vel[:] = (v_obs[bi, own] - push * nrm).astype(dtype)
+        ws.outputs.human_acc[:] = 0
+        ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center,
+                              ws.outputs.obs_next, ws.outputs.obs_angle, L, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls,
                               s.dt, events,
                               viol, np.zeros(runs, dtype), np.zeros(runs, dtype))
     # independently: shapely, the polygons where they stand at the end
     for b in range(runs):
-        x = ws.human_pos[b].astype(float)
+        x = ws.state.human_pos[b].astype(float)
         for l, v in enumerate(shapes):
-            poly = shapely.Polygon(v + ws.obs_next[b, l].astype(float))
+            poly = shapely.Polygon(v + ws.outputs.obs_next[b, l].astype(float))
             assert not shapely.contains_xy(poly, x[:, 0], x[:, 1]).any(), (b, l)
     return viol, events
 
@@ -237,22 +237,22 @@ def _pressed(precision, gap, steps=130):
     ws = Simulator(s, runs=1, seed=0).ws
     N = s.humans
     x = np.where(np.arange(N) % 2 == 0, 1 - EPS[precision], 0.8)
-    ws.human_pos[0] = np.stack([x, np.linspace(0.402, 0.448, N)], -1).astype(dtype)
+    ws.state.human_pos[0] = np.stack([x, np.linspace(0.402, 0.448, N)], -1).astype(dtype)
     viol = np.zeros((1, N), np.int32)
     events = np.zeros_like(viol)
     path, centre = [], []
     for it in range(steps):
         t = it * s.dt
-        ko.obstacle_centers(s, ws, t, ws.obs_center)
-        ko.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
-        ws.human_vel[0] = np.array([0.001, 0.0], dtype)
-        ws.human_acc[:] = 0
-        ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center,
-                              ws.obs_next, ws.obs_angle, 1, ws.obs_motion, ws.obs_edges, ws.walls,
+        ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
+        ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next)
+        ws.state.human_vel[0] = np.array([0.001, 0.0], dtype)
+        ws.outputs.human_acc[:] = 0
+        ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center,
+                              ws.outputs.obs_next, ws.outputs.obs_angle, 1, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls,
                               s.dt, events,
                               viol, np.zeros(1, dtype), np.zeros(1, dtype))
-        path.append(ws.human_pos[0].copy())
-        centre.append(ws.obs_next[0, 0].copy())
+        path.append(ws.state.human_pos[0].copy())
+        centre.append(ws.outputs.obs_next[0, 0].copy())
     return s, ws, np.asarray(path), np.asarray(centre), events[0], viol[0]
 
 
@@ -267,12 +267,12 @@ def test_a_human_pressed_against_a_wall_by_a_moving_obstacle(precision):
     eps = EPS[precision]
     for gap, room in ((3 * eps, True), (0.0, False)):
         _, ws, path, centre, events, viol = _pressed(precision, gap)
-        walls = np.asarray(ws.walls)
+        walls = np.asarray(ws.model.walls)
         assert all(ref.inside_walkable(p, walls).all() for p in path), f"gap {gap}"
         assert events.sum() > 0
         right = centre[:, 0].astype(float) + HALF
         assert abs(right.max() - (1 - gap)) < 1e-6, "the square reaches its closest approach"
-        inside = np.array([ref.Obstacles(c[None], ws.obs_edges[0, :1], np.array([4])).inside(p)
+        inside = np.array([ref.Obstacles(c[None], ws.model.obs_edges[0, :1], np.array([4])).inside(p)
                            for p, c in zip(path, centre)])  # (steps, N)
         if room:
             assert viol.sum() == 0 and not inside.any(), f"gap {gap}"

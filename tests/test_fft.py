@@ -54,12 +54,12 @@ def _conv_all(precision, grid, seed, B=3, scale=5.0):
     sim = Simulator(Scenario(precision=precision, humans=20, robots=2, grid=grid), runs=B, seed=0)
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(seed)
-    ws.rho[:] = (scale * rng.random(ws.rho.shape)).astype(ws.dtype)
-    fft_out = np.zeros(ws.rho.shape + (2,), ws.dtype)
+    ws.outputs.rho[:] = (scale * rng.random(ws.outputs.rho.shape)).astype(ws.info.dtype)
+    fft_out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
     direct = np.zeros_like(fft_out)
-    kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, fft_out)
-    kf.conv_gradU_kernel(ws.rho, ws.gradU_tab, direct)
-    refs = [ref.conv_gradU(ws.rho[b].astype(float), s.human, s.grid) for b in range(B)]
+    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, fft_out)
+    kf.conv_gradU_kernel(ws.outputs.rho, ws.model.gradU_tab, direct)
+    refs = [ref.conv_gradU(ws.outputs.rho[b].astype(float), s.human, s.grid) for b in range(B)]
     return fft_out, direct, refs
 
 
@@ -88,12 +88,12 @@ def test_fft_conv_realistic_density(precision):
     sim = Simulator(Scenario(precision=precision, humans=200, robots=4), runs=2, seed=1)
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(3)
-    ws.human_pos[:] = np.clip(0.2 + 0.05 * rng.standard_normal(ws.human_pos.shape), 0, 1).astype(ws.dtype)
+    ws.state.human_pos[:] = np.clip(0.2 + 0.05 * rng.standard_normal(ws.state.human_pos.shape), 0, 1).astype(ws.info.dtype)
     kf.estimate(s, ws)
-    out = np.zeros(ws.rho.shape + (2,), ws.dtype)
-    kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, out)
+    out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
+    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, out)
     for b in range(2):
-        want = ref.conv_gradU(ws.rho[b].astype(float), s.human, s.grid)
+        want = ref.conv_gradU(ws.outputs.rho[b].astype(float), s.human, s.grid)
         assert _rel(out[b], want) < FFT_TOL[precision]
 
 
@@ -102,14 +102,14 @@ def test_fft_conv_batch_independent(precision):
     fft_out, _, _ = _conv_all(precision, 30, seed=4, B=5)
     sim = Simulator(Scenario(precision=precision, humans=20, robots=2), runs=1, seed=0)
     ws = sim.ws
-    ws.rho[:] = (5.0 * np.random.default_rng(4).random((5, 30, 30))).astype(ws.dtype)[3:4]
-    one = np.zeros((1, 30, 30, 2), ws.dtype)
-    kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, one)
+    ws.outputs.rho[:] = (5.0 * np.random.default_rng(4).random((5, 30, 30))).astype(ws.info.dtype)[3:4]
+    one = np.zeros((1, 30, 30, 2), ws.info.dtype)
+    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, one)
     assert np.array_equal(one[0], fft_out[3])
 
 
 def test_fft_conv_per_run_spectrum(precision):
-    """Run b is convolved with its own spectrum (ws.conv_khat (B, P, P, 2)): runs of other
+    """Run b is convolved with its own spectrum (ws.paper.conv_khat (B, P, P, 2)): runs of other
     human–human forces, each against the reference with its own values, and bitwise the same as
     the run in a batch of its own."""
     from dataclasses import replace
@@ -119,29 +119,29 @@ def test_fft_conv_per_run_spectrum(precision):
     humans = [s.human, replace(s.human, C_r=0.05, sigma_r=0.03),
               replace(s.human, C_a=0.02, sigma_a=0.2)]
     tabs = [tables.gradU_table(replace(s, human=h)) for h in humans]
-    ws.put("conv_khat", kfft.gradU_spectra(tabs, s.grid))
-    assert ws.conv_khat.shape == (3, kfft.fft_size(s.grid), kfft.fft_size(s.grid), 2)
-    ws.rho[:] = (5.0 * np.random.default_rng(8).random(ws.rho.shape)).astype(ws.dtype)
-    out = np.zeros(ws.rho.shape + (2,), ws.dtype)
-    kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, out)
+    ws.upload(ws.paper.conv_khat, kfft.gradU_spectra(tabs, s.grid))
+    assert ws.paper.conv_khat.shape == (3, kfft.fft_size(s.grid), kfft.fft_size(s.grid), 2)
+    ws.outputs.rho[:] = (5.0 * np.random.default_rng(8).random(ws.outputs.rho.shape)).astype(ws.info.dtype)
+    out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
+    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, out)
     for b, h in enumerate(humans):
-        want = ref.conv_gradU(ws.rho[b].astype(float), h, s.grid)
+        want = ref.conv_gradU(ws.outputs.rho[b].astype(float), h, s.grid)
         assert _rel(out[b], want) < FFT_TOL[precision], f"run {b}"
         one = np.zeros_like(out[b:b + 1])
-        kfft.conv_gradU_fft(np.ascontiguousarray(ws.rho[b:b + 1]),
-                            np.ascontiguousarray(ws.conv_khat[b:b + 1]), ws.conv_tw,
-                            np.zeros_like(ws.conv_work[b:b + 1]), one)
+        kfft.conv_gradU_fft(np.ascontiguousarray(ws.outputs.rho[b:b + 1]),
+                            np.ascontiguousarray(ws.paper.conv_khat[b:b + 1]), ws.paper.conv_tw,
+                            np.zeros_like(ws.paper.conv_work[b:b + 1]), one)
         assert np.array_equal(one[0], out[b]), f"run {b}"
 
 
 def test_paper_controller_uses_fft(precision):
-    """Paper.update writes the FFT convolution into ws.conv."""
+    """Paper.update writes the FFT convolution into ws.paper.conv."""
     sim = Simulator(Scenario(precision=precision, humans=50, robots=4), runs=2, seed=2)
     sim.step(1)
     ws, s = sim.ws, sim.scenario
     for b in range(2):
-        want = ref.conv_gradU(ws.rho[b].astype(float), s.human, s.grid)
-        assert _rel(ws.conv[b], want) < FFT_TOL[precision]
+        want = ref.conv_gradU(ws.outputs.rho[b].astype(float), s.human, s.grid)
+        assert _rel(ws.paper.conv[b], want) < FFT_TOL[precision]
 
 
 # ----------------------------------------------------------------------------- exp_neg
@@ -171,9 +171,9 @@ def _random_sim(precision, seed, N=97, B=3):
     sim = Simulator(Scenario(precision=precision, humans=N, robots=3), runs=B, seed=0)
     ws = sim.ws
     rng = np.random.default_rng(seed)
-    ws.human_pos[:] = rng.random(ws.human_pos.shape).astype(ws.dtype)
-    ws.human_vel[:] = (0.1 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
-    ws.human_pos[0, 1] = ws.human_pos[0, 0]  # a coincident pair: no force between them
+    ws.state.human_pos[:] = rng.random(ws.state.human_pos.shape).astype(ws.info.dtype)
+    ws.state.human_vel[:] = (0.1 * rng.standard_normal(ws.state.human_vel.shape)).astype(ws.info.dtype)
+    ws.state.human_pos[0, 1] = ws.state.human_pos[0, 0]  # a coincident pair: no force between them
     return sim
 
 
@@ -181,14 +181,14 @@ def _random_sim(precision, seed, N=97, B=3):
 def test_fast_pair_gather(precision, seed):
     sim = _random_sim(precision, seed)
     ws, s = sim.ws, sim.scenario
-    fast = np.zeros_like(ws.human_pos)
-    plain = np.zeros_like(ws.human_pos)
+    fast = np.zeros_like(ws.state.human_pos)
+    plain = np.zeros_like(ws.state.human_pos)
     kh.pair_accel(s, ws, fast)
-    kh.pair_accel_kernel(ws.human_pos, s.human.C_r, s.human.sigma_r, s.human.C_a, s.human.sigma_a,
+    kh.pair_accel_kernel(ws.state.human_pos, s.human.C_r, s.human.sigma_r, s.human.C_a, s.human.sigma_a,
                          plain)
     tol = {"f64": 1e-13, "f32": 1e-5}[precision]
-    for b in range(ws.batch):
-        want = ref.pair_accel(ws.human_pos[b].astype(float), s.human)
+    for b in range(ws.info.dims.B):
+        want = ref.pair_accel(ws.state.human_pos[b].astype(float), s.human)
         assert _rel(fast[b], want) < tol, f"seed {seed} run {b}: vs reference"
         assert _rel(fast[b], plain[b]) < tol, f"seed {seed} run {b}: vs pair_accel_kernel"
     assert np.isfinite(fast).all()
@@ -205,15 +205,15 @@ def test_blocked_pair_loop_sizes_and_paths(precision, N, sigmas):
     sim = Simulator(Scenario(precision=precision, humans=N, robots=1, controller="none",
                              human=hp), runs=2, seed=0)
     ws = sim.ws
-    ws.human_pos[:] = np.random.default_rng(N).random(ws.human_pos.shape).astype(ws.dtype)
-    out = np.zeros_like(ws.human_pos)
+    ws.state.human_pos[:] = np.random.default_rng(N).random(ws.state.human_pos.shape).astype(ws.info.dtype)
+    out = np.zeros_like(ws.state.human_pos)
     kh.pair_accel(sim.scenario, ws, out)
     if N == 1:  # alone: no force at all
         assert np.all(out == 0)
         return
     tol = {"f64": 1e-12, "f32": 2e-5}[precision]
-    for b in range(ws.batch):
-        want = ref.pair_accel(ws.human_pos[b].astype(float), hp)
+    for b in range(ws.info.dims.B):
+        want = ref.pair_accel(ws.state.human_pos[b].astype(float), hp)
         assert _rel(out[b], want) < tol, f"N {N} sigmas {sigmas} run {b}"
 
 
@@ -224,20 +224,20 @@ def test_fast_kde(precision, seed):
     est = s.estimator
     kf.estimate(s, ws)
     N, G = s.humans, s.grid
-    Np = ws.human_x.shape[0] // ws.batch
+    Np = ws.scratch.human_x.shape[0] // ws.info.dims.B
     assert Np % kf.KDE_CHUNK == 0 and Np % kh.PAIR_BLOCK == 0 and Np >= N
     for name in ("kde_wx", "kde_wy"):
-        rows = getattr(ws, name).reshape(ws.batch, G, Np)
+        rows = getattr(ws.scratch, name).reshape(ws.info.dims.B, G, Np)
         assert np.all(rows[:, :, N:] == 0), f"{name}: padded tail not zero"
-    wx = np.zeros((ws.batch, N, G), ws.dtype)
+    wx = np.zeros((ws.info.dims.B, N, G), ws.info.dtype)
     wy = np.zeros_like(wx)
-    rho = np.zeros_like(ws.rho)
-    u = np.zeros_like(ws.u)
-    kf.kde_weights_kernel(ws.human_pos, est.bandwidth, wx, wy)
-    kf.kde_fields_kernel(wx, wy, ws.human_vel, est.bandwidth, est.velocity_eps, rho, u)
+    rho = np.zeros_like(ws.outputs.rho)
+    u = np.zeros_like(ws.outputs.u)
+    kf.kde_weights_kernel(ws.state.human_pos, est.bandwidth, wx, wy)
+    kf.kde_fields_kernel(wx, wy, ws.state.human_vel, est.bandwidth, est.velocity_eps, rho, u)
     tol = {"f64": 1e-13, "f32": 1e-5}[precision]
-    for b in range(ws.batch):
-        r_ref, u_ref = ref.kde(ws.human_pos[b].astype(float), ws.human_vel[b].astype(float), G,
+    for b in range(ws.info.dims.B):
+        r_ref, u_ref = ref.kde(ws.state.human_pos[b].astype(float), ws.state.human_vel[b].astype(float), G,
                                est.bandwidth, est.velocity_eps)
-        assert _rel(ws.rho[b], r_ref) < tol and _rel(ws.u[b], u_ref) < tol, f"seed {seed} run {b}"
-        assert _rel(ws.rho[b], rho[b]) < tol and _rel(ws.u[b], u[b]) < tol, f"seed {seed} run {b}"
+        assert _rel(ws.outputs.rho[b], r_ref) < tol and _rel(ws.outputs.u[b], u_ref) < tol, f"seed {seed} run {b}"
+        assert _rel(ws.outputs.rho[b], rho[b]) < tol and _rel(ws.outputs.u[b], u[b]) < tol, f"seed {seed} run {b}"

@@ -49,14 +49,14 @@ def _one_human_at_a_square(contact, speed=0.3):
     sim = Simulator(s, runs=1, seed=0)
     c = sim.obstacle_centers()[0, 0]
     ws = sim.ws
-    ws.human_pos[0, 0] = c - np.array([0.1, 0.0])  # left of the square, heading for its face
-    ws.human_vel[0, 0] = [speed, 0.0]
+    ws.state.human_pos[0, 0] = c - np.array([0.1, 0.0])  # left of the square, heading for its face
+    ws.state.human_vel[0, 0] = [speed, 0.0]
     peak = 0.0
     for _ in range(s.steps):
         sim.step()
-        peak = max(peak, float(np.linalg.norm(ws.human_vel[0, 0])))
-        assert not obstacles(ws, sim.obstacle_centers(), 0, 5).inside(ws.human_pos[0]).any()
-    return peak, float(np.linalg.norm(ws.human_vel[0, 0]))
+        peak = max(peak, float(np.linalg.norm(ws.state.human_vel[0, 0])))
+        assert not obstacles(ws, sim.obstacle_centers(), 0, 5).inside(ws.state.human_pos[0]).any()
+    return peak, float(np.linalg.norm(ws.state.human_vel[0, 0]))
 
 
 def test_stable_contact_injects_no_energy():
@@ -109,8 +109,8 @@ def test_user_position_law_plugs_in():
     class ToCentre(Controller):
         def update(self, sim, first):
             ws = sim.ws
-            ws.robot_cover[:] = 0.0  # no coverage repulsion
-            ws.robot_cmd[:] = 0.5 - ws.robot_pos  # a spring to the centre of the room
+            ws.control.robot_cover[:] = 0.0  # no coverage repulsion
+            ws.control.robot_cmd[:] = 0.5 - ws.state.robot_pos  # a spring to the centre of the room
 
     s = Scenario(humans=20, robots=3, controller="test-to-centre", T=30.0)
     sim = Simulator(s, runs=1, seed=0)

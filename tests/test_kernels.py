@@ -24,12 +24,12 @@ def _sim(precision, B=3, **kw):
 def _random_state(sim, seed):
     """Random positions/velocities/arrows in the workspace, returned as float64 copies."""
     rng = np.random.default_rng(seed)
-    ws, dt = sim.ws, sim.ws.dtype
-    ws.human_pos[:] = rng.random(ws.human_pos.shape).astype(dt)
-    ws.human_vel[:] = (0.1 * rng.standard_normal(ws.human_vel.shape)).astype(dt)
-    ws.robot_pos[:] = rng.random(ws.robot_pos.shape).astype(dt)
-    ws.robot_vel[:] = (0.05 * rng.standard_normal(ws.robot_vel.shape)).astype(dt)
-    ws.robot_theta[:] = (2 * np.pi * rng.random(ws.robot_theta.shape)).astype(dt)
+    ws, dt = sim.ws, sim.ws.info.dtype
+    ws.state.human_pos[:] = rng.random(ws.state.human_pos.shape).astype(dt)
+    ws.state.human_vel[:] = (0.1 * rng.standard_normal(ws.state.human_vel.shape)).astype(dt)
+    ws.state.robot_pos[:] = rng.random(ws.state.robot_pos.shape).astype(dt)
+    ws.state.robot_vel[:] = (0.05 * rng.standard_normal(ws.state.robot_vel.shape)).astype(dt)
+    ws.state.robot_theta[:] = (2 * np.pi * rng.random(ws.state.robot_theta.shape)).astype(dt)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -37,10 +37,10 @@ def test_pair_forces(precision, seed):
     sim = _sim(precision)
     _random_state(sim, seed)
     ws, hp = sim.ws, sim.scenario.human
-    out = np.zeros_like(ws.human_pos)
-    kh.pair_accel_kernel(ws.human_pos, hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a, out)
-    for b in range(ws.batch):
-        want = ref.pair_accel(ws.human_pos[b].astype(float), hp)
+    out = np.zeros_like(ws.state.human_pos)
+    kh.pair_accel_kernel(ws.state.human_pos, hp.C_r, hp.sigma_r, hp.C_a, hp.sigma_a, out)
+    for b in range(ws.info.dims.B):
+        want = ref.pair_accel(ws.state.human_pos[b].astype(float), hp)
         close(out[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed} run {b}")
 
 
@@ -54,19 +54,19 @@ def test_human_accel(precision, seed, setup):
     t = 3.7
     sim.obstacle_centers()
     from taichi_evac.kernels import obstacles as ko
-    ko.obstacle_centers(s, ws, t, ws.obs_center)
+    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
     kh.human_accel(s, ws, t, nav_on=True)
-    for b in range(ws.batch):
-        x, v = ws.human_pos[b].astype(float), ws.human_vel[b].astype(float)
-        st = {k: getattr(ws, k)[b].astype(float) for k in ("obs_center0", "obs_motion",
-                                                               "obs_edges")}
+    for b in range(ws.info.dims.B):
+        x, v = ws.state.human_pos[b].astype(float), ws.state.human_vel[b].astype(float)
+        st = {k: getattr(ws.model, k)[b].astype(float) for k in ("obs_center0", "obs_motion",
+                                                                     "obs_edges")}
         want = ref.pair_accel(x, s.human) + ref.g1(t, s.human)
         if setup != "none":
             want = want + ref.g2(x, ref.obstacles_at(st, t, s), s.obstacle)
-        want = want + ref.navigation_force(x, ws.robot_pos[b].astype(float),
-                                           ws.robot_theta[b].astype(float), s.robot)
+        want = want + ref.navigation_force(x, ws.state.robot_pos[b].astype(float),
+                                           ws.state.robot_theta[b].astype(float), s.robot)
         want = want - s.human.friction * v
-        close(ws.human_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
+        close(ws.outputs.human_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -76,10 +76,10 @@ def test_robot_accel(precision, seed):
     s, ws = sim.scenario, sim.ws
     sim.obstacle_centers()
     kr.robot_accel(s, ws)
-    for b in range(ws.batch):
-        want = ref.robot_accel(ws.robot_pos[b].astype(float), ws.robot_vel[b].astype(float),
-                               obstacles(ws, ws.obs_center, b, s.n_obstacles, float), s.robot)
-        close(ws.robot_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
+    for b in range(ws.info.dims.B):
+        want = ref.robot_accel(ws.state.robot_pos[b].astype(float), ws.state.robot_vel[b].astype(float),
+                               obstacles(ws, ws.outputs.obs_center, b, s.n_obstacles, float), s.robot)
+        close(ws.outputs.robot_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -88,11 +88,11 @@ def test_kde_and_velocity_field(precision, seed):
     _random_state(sim, seed)
     s, ws = sim.scenario, sim.ws
     kf.estimate(s, ws)
-    for b in range(ws.batch):
-        rho, u = ref.kde(ws.human_pos[b].astype(float), ws.human_vel[b].astype(float), s.grid,
+    for b in range(ws.info.dims.B):
+        rho, u = ref.kde(ws.state.human_pos[b].astype(float), ws.state.human_vel[b].astype(float), s.grid,
                          s.estimator.bandwidth, s.estimator.velocity_eps)
-        close(ws.rho[b], rho, precision, scale=rho.max(), what=f"rho seed {seed}")
-        close(ws.u[b], u, precision, scale=np.abs(u).max(), what=f"u seed {seed}")
+        close(ws.outputs.rho[b], rho, precision, scale=rho.max(), what=f"rho seed {seed}")
+        close(ws.outputs.u[b], u, precision, scale=np.abs(u).max(), what=f"u seed {seed}")
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -100,13 +100,13 @@ def test_grid_gradient_and_convolution(precision, seed):
     sim = _sim(precision)
     rng = np.random.default_rng(seed)
     ws, s = sim.ws, sim.scenario
-    ws.rho[:] = rng.random(ws.rho.shape).astype(ws.dtype) * 5
-    grad = np.zeros(ws.rho.shape + (2,), ws.dtype)
+    ws.outputs.rho[:] = rng.random(ws.outputs.rho.shape).astype(ws.info.dtype) * 5
+    grad = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
     conv = np.zeros_like(grad)
-    kf.gradient_kernel(ws.rho, grad)
-    kf.conv_gradU_kernel(ws.rho, ws.gradU_tab, conv)
-    for b in range(ws.batch):
-        r = ws.rho[b].astype(float)
+    kf.gradient_kernel(ws.outputs.rho, grad)
+    kf.conv_gradU_kernel(ws.outputs.rho, ws.model.gradU_tab, conv)
+    for b in range(ws.info.dims.B):
+        r = ws.outputs.rho[b].astype(float)
         g = ref.grid_gradient(r, 1.0 / s.grid)
         close(grad[b], g, precision, scale=np.abs(g).max(), what="gradient")
         c = ref.conv_gradU(r, s.human, s.grid)
@@ -133,7 +133,7 @@ def test_fused_controller_equals_stages(controller):
             kf.estimate(sim.scenario, sim.ws)
             (sim.controller.update_staged if staged else sim.controller.update)(sim, it == 0)
         for name in names:
-            a, b = getattr(sims[0].ws, name), getattr(sims[1].ws, name)
+            a, b = sims[0].ws.arrays()[name], sims[1].ws.arrays()[name]
             assert np.array_equal(a, b), f"{name} differs at iteration {it}"
 
 
@@ -159,29 +159,29 @@ def _check_direction_controller(precision, seed, controller, **kw):
     sim = _sim(precision, humans=150, robots=12, controller=controller, **kw)
     s, ws = sim.scenario, sim.ws
     M = s.gains.rbf_lattice ** 2
-    ctrl = [dict(w=np.zeros((2, M)), ud=None, Fd=None) for _ in range(ws.batch)]
+    ctrl = [dict(w=np.zeros((2, M)), ud=None, Fd=None) for _ in range(ws.info.dims.B)]
     for it in range(2):
         _random_state(sim, 100 * seed + it)
         kf.estimate(s, ws)
         sim.controller.update(sim, first=(it == 0))
-        for b in range(ws.batch):
+        for b in range(ws.info.dims.B):
             c = ctrl[b]
-            out = ref.paper_direction(ws.rho[b].astype(float), ws.u[b].astype(float),
-                                      ws.rho_star_np[b], ws.robot_pos[b].astype(float),
-                                      ws.robot_theta[b].astype(float), ws.robot_vel[b].astype(float),
+            out = ref.paper_direction(ws.outputs.rho[b].astype(float), ws.outputs.u[b].astype(float),
+                                      ws.rho_star_host[b], ws.state.robot_pos[b].astype(float),
+                                      ws.state.robot_theta[b].astype(float), ws.state.robot_vel[b].astype(float),
                                       c["w"], c["ud"], c["Fd"], s, adaptive=(controller == "paper"))
             c.update(w=out["w_hat"], ud=out["ud"], Fd=out["Fd"])
             what = f"seed {seed} it {it} run {b}"
-            close(ws.ud[b], out["ud"], precision, scale=np.abs(out["ud"]).max(), what="ud " + what)
-            close(ws.w_hat[b], out["w_hat"], precision, scale=max(np.abs(out["w_hat"]).max(), 1e-3),
+            close(ws.paper.ud[b], out["ud"], precision, scale=np.abs(out["ud"]).max(), what="ud " + what)
+            close(ws.state.w_hat[b], out["w_hat"], precision, scale=max(np.abs(out["w_hat"]).max(), 1e-3),
                   what="w " + what)
-            close(ws.Fd[b], out["Fd"], precision, scale=np.abs(out["Fd"]).max(), what="Fd " + what)
-            close(ws.robot_D[b], out["D"], precision, scale=np.abs(out["D"]).max(), what="D " + what)
+            close(ws.paper.Fd[b], out["Fd"], precision, scale=np.abs(out["Fd"]).max(), what="Fd " + what)
+            close(ws.paper.robot_D[b], out["D"], precision, scale=np.abs(out["D"]).max(), what="D " + what)
             # the active test and η are ill-conditioned where |D_i| is tiny: compare robots
             # that are clearly active in both
             clear = out["active"] & (np.abs(out["D"]) > 1e-3 * np.abs(out["D"]).max())
-            assert np.array_equal(ws.robot_active[b].astype(bool)[clear], out["active"][clear]), what
-            close(ws.robot_eta[b][clear], out["eta"][clear], precision,
+            assert np.array_equal(ws.paper.robot_active[b].astype(bool)[clear], out["active"][clear]), what
+            close(ws.control.robot_eta[b][clear], out["eta"][clear], precision,
                   scale=s.gains.eta_max * (1 if precision == "f64" else 10), what="eta " + what)
 
 
@@ -191,20 +191,20 @@ def test_naive_arrows(precision, seed):
                safe_locations=((0.8, 0.5), (0.2, 0.9)))
     _random_state(sim, seed)
     sim.controller.update(sim, first=True)
-    for b in range(sim.ws.batch):
-        want = ref.naive_theta(sim.ws.robot_pos[b].astype(float), sim.scenario.safe_locations)
-        d = np.angle(np.exp(1j * (sim.ws.robot_theta[b] - want)))  # compare on the circle
+    for b in range(sim.ws.info.dims.B):
+        want = ref.naive_theta(sim.ws.state.robot_pos[b].astype(float), sim.scenario.safe_locations)
+        d = np.angle(np.exp(1j * (sim.ws.state.robot_theta[b] - want)))  # compare on the circle
         close(d, np.zeros_like(d), precision, scale=10, what=f"seed {seed}")
 
 
 def _move_humans(ws, s, n_obs, dt):
     """The humans' move kernel; returns its events and violations (B, N)."""
-    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    events = np.zeros(ws.state.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
-    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          ws.obs_angle, n_obs, ws.obs_motion, ws.obs_edges, ws.walls, dt, events,
+    ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center, ws.outputs.obs_next,
+                          ws.outputs.obs_angle, n_obs, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, dt, events,
                           viol,
-                          np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
+                          np.zeros(ws.info.dims.B, ws.info.dtype), np.zeros(ws.info.dims.B, ws.info.dtype))
     return events, viol
 
 
@@ -216,19 +216,19 @@ def test_integrate_walls(precision, seed):
     _random_state(sim, seed)
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(seed + 50)
-    ws.human_acc[:] = (30 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
-    x0, v0 = ws.human_pos.astype(float), ws.human_vel.astype(float)
+    ws.outputs.human_acc[:] = (30 * rng.standard_normal(ws.outputs.human_acc.shape)).astype(ws.info.dtype)
+    x0, v0 = ws.state.human_pos.astype(float), ws.state.human_vel.astype(float)
     events, viol = _move_humans(ws, s, 0, s.dt)
     ft = dtype_of(precision)
     stopped = 0
-    for b in range(ws.batch):
-        v = (v0[b] + s.dt * ws.human_acc[b].astype(float)).astype(ft)
+    for b in range(ws.info.dims.B):
+        v = (v0[b] + s.dt * ws.outputs.human_acc[b].astype(float)).astype(ft)
         x = (x0[b] + s.dt * v).astype(ft)
-        x, v, hit = ref.stop_at_walls(x0[b].astype(ft), x, v, ws.walls.astype(ft))
+        x, v, hit = ref.stop_at_walls(x0[b].astype(ft), x, v, ws.model.walls.astype(ft))
         stopped += hit.sum()
-        close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
-        close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
-        assert ((ws.human_pos[b] > 0) & (ws.human_pos[b] < 1)).all()
+        close(ws.state.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
+        close(ws.state.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
+        assert ((ws.state.human_pos[b] > 0) & (ws.state.human_pos[b] < 1)).all()
     assert stopped > 0 and viol.sum() == 0
 
 
@@ -258,30 +258,30 @@ def test_squares_stop_moves_as_reference(precision, seed):
     rng = np.random.default_rng(seed)
     from taichi_evac.kernels import obstacles as ko
     t = 3.7
-    ko.obstacle_centers(s, ws, t, ws.obs_center)
-    ko.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
+    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
+    ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next)
     # humans around the squares (outside them) with velocities that carry many inside
-    c = ws.obs_center[:, rng.integers(0, 5, 400)]
+    c = ws.outputs.obs_center[:, rng.integers(0, 5, 400)]
     p = c + rng.uniform(-0.06, 0.06, c.shape)
-    for b in range(ws.batch):
-        inside = obstacles(ws, ws.obs_center, b, 5, float).inside(p[b])
-        p[b, inside] = ws.obs_center[b, 0] + 2 * s.obstacle.side
-    ws.human_pos[:] = np.clip(p, 0.01, 0.99).astype(ws.dtype)
-    ws.human_vel[:] = (0.3 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
-    ws.human_acc[:] = 0
-    x0, v0 = ws.human_pos.copy(), ws.human_vel.copy()
+    for b in range(ws.info.dims.B):
+        inside = obstacles(ws, ws.outputs.obs_center, b, 5, float).inside(p[b])
+        p[b, inside] = ws.outputs.obs_center[b, 0] + 2 * s.obstacle.side
+    ws.state.human_pos[:] = np.clip(p, 0.01, 0.99).astype(ws.info.dtype)
+    ws.state.human_vel[:] = (0.3 * rng.standard_normal(ws.state.human_vel.shape)).astype(ws.info.dtype)
+    ws.outputs.human_acc[:] = 0
+    x0, v0 = ws.state.human_pos.copy(), ws.state.human_vel.copy()
     events, viol = _move_humans(ws, s, 5, s.dt)
     total = 0
-    for b in range(ws.batch):
+    for b in range(ws.info.dims.B):
         x = x0[b] + s.dt * v0[b]
-        x, v, hit = ref.stop_at_obstacles(x0[b], x, v0[b], obstacles(ws, ws.obs_center, b, 5),
-                                          obstacles(ws, ws.obs_next, b, 5))
-        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.walls.astype(x.dtype))
+        x, v, hit = ref.stop_at_obstacles(x0[b], x, v0[b], obstacles(ws, ws.outputs.obs_center, b, 5),
+                                          obstacles(ws, ws.outputs.obs_next, b, 5))
+        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.model.walls.astype(x.dtype))
         assert hit.sum() == events[b].sum() and hit.sum() > 0
         total += hit.sum()
-        close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
-        close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
-        assert not obstacles(ws, ws.obs_next, b, 5).inside(ws.human_pos[b]).any()
+        close(ws.state.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
+        close(ws.state.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
+        assert not obstacles(ws, ws.outputs.obs_next, b, 5).inside(ws.state.human_pos[b]).any()
     assert viol.sum() == 0
 
 
@@ -292,31 +292,31 @@ def test_robot_accel_with_command(precision, seed):
     _random_state(sim, seed)
     s, ws = sim.scenario, sim.ws
     rng = np.random.default_rng(seed + 9)
-    ws.robot_cmd[:] = (0.2 * rng.standard_normal(ws.robot_cmd.shape)).astype(ws.dtype)
-    ws.robot_cover[:] = rng.random(ws.robot_cover.shape).astype(ws.dtype)
+    ws.control.robot_cmd[:] = (0.2 * rng.standard_normal(ws.control.robot_cmd.shape)).astype(ws.info.dtype)
+    ws.control.robot_cover[:] = rng.random(ws.control.robot_cover.shape).astype(ws.info.dtype)
     sim.obstacle_centers()
     kr.robot_accel(s, ws)
-    for b in range(ws.batch):
-        want = ref.robot_accel(ws.robot_pos[b].astype(float), ws.robot_vel[b].astype(float),
-                               obstacles(ws, ws.obs_center, b, s.n_obstacles, float), s.robot,
-                               cmd=ws.robot_cmd[b].astype(float),
-                               cover=ws.robot_cover[b].astype(float), walls=ws.walls)
-        close(ws.robot_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
+    for b in range(ws.info.dims.B):
+        want = ref.robot_accel(ws.state.robot_pos[b].astype(float), ws.state.robot_vel[b].astype(float),
+                               obstacles(ws, ws.outputs.obs_center, b, s.n_obstacles, float), s.robot,
+                               cmd=ws.control.robot_cmd[b].astype(float),
+                               cover=ws.control.robot_cover[b].astype(float), walls=ws.model.walls)
+        close(ws.outputs.robot_acc[b], want, precision, scale=np.abs(want).max(), what=f"seed {seed}")
 
 
 def _herd_state(sim, seed):
     """A crowd in clumps around the room, robots scattered, humans moving: every herding mode."""
     rng = np.random.default_rng(seed)
-    ws, dt = sim.ws, sim.ws.dtype
-    B, N, n = ws.human_pos.shape[0], ws.human_pos.shape[1], ws.robot_pos.shape[1]
+    ws, dt = sim.ws, sim.ws.info.dtype
+    B, N, n = ws.state.human_pos.shape[0], ws.state.human_pos.shape[1], ws.state.robot_pos.shape[1]
     centres = rng.random((B, 4, 2))
     spread = np.array([0.01, 0.03, 0.08, 0.2])
     k = rng.integers(0, 4, (B, N))
     pos = centres[np.arange(B)[:, None], k] + spread[k][..., None] * rng.standard_normal((B, N, 2))
-    ws.human_pos[:] = np.clip(pos, 0, 1).astype(dt)
-    ws.human_vel[:] = (0.05 * rng.standard_normal(ws.human_vel.shape)).astype(dt)
-    ws.robot_pos[:] = rng.random((B, n, 2)).astype(dt)
-    ws.robot_theta[:] = (2 * np.pi * rng.random((B, n))).astype(dt)
+    ws.state.human_pos[:] = np.clip(pos, 0, 1).astype(dt)
+    ws.state.human_vel[:] = (0.05 * rng.standard_normal(ws.state.human_vel.shape)).astype(dt)
+    ws.state.robot_pos[:] = rng.random((B, n, 2)).astype(dt)
+    ws.state.robot_theta[:] = (2 * np.pi * rng.random((B, n))).astype(dt)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -328,21 +328,21 @@ def test_herd_command(precision, seed, set_arrows, t):
     sim = _sim(precision, humans=150, robots=8, controller="herd", herd=h)
     _herd_state(sim, seed)
     s, ws = sim.scenario, sim.ws
-    th0 = ws.robot_theta.copy()
+    th0 = ws.state.robot_theta.copy()
     kherd.herd(HERD, ws, t, set_arrows=set_arrows)
     modes = set()
-    for b in range(ws.batch):
-        want = ref.herd_command(ws.human_pos[b].astype(float), ws.human_vel[b].astype(float),
-                                ws.robot_pos[b].astype(float), th0[b].astype(float), t, s,
+    for b in range(ws.info.dims.B):
+        want = ref.herd_command(ws.state.human_pos[b].astype(float), ws.state.human_vel[b].astype(float),
+                                ws.state.robot_pos[b].astype(float), th0[b].astype(float), t, s,
                                 set_arrows=set_arrows)
         what = f"seed {seed} run {b}"
-        np.testing.assert_array_equal(ws.robot_mode[b], want["mode"], err_msg=what)
-        np.testing.assert_array_equal(ws.human_reached[b].astype(bool), want["reached"],
+        np.testing.assert_array_equal(ws.herd.robot_mode[b], want["mode"], err_msg=what)
+        np.testing.assert_array_equal(ws.herd.human_reached[b].astype(bool), want["reached"],
                                       err_msg=what)
-        close(ws.robot_target[b], want["target"], precision, what=what)
-        close(ws.robot_cmd[b], want["cmd"], precision, scale=0.2, what=what)
-        close(ws.robot_cover[b], want["cover"], precision, what=what)
-        d = np.angle(np.exp(1j * (ws.robot_theta[b] - want["theta"])))
+        close(ws.herd.robot_target[b], want["target"], precision, what=what)
+        close(ws.control.robot_cmd[b], want["cmd"], precision, scale=0.2, what=what)
+        close(ws.control.robot_cover[b], want["cover"], precision, what=what)
+        d = np.angle(np.exp(1j * (ws.state.robot_theta[b] - want["theta"])))
         close(d, np.zeros_like(d), precision, scale=10, what=f"theta {what}")
         modes |= set(want["mode"].tolist())
     assert modes == ({0} if t < s.herd.spread_time else {1, 2, 3}), modes
@@ -356,34 +356,34 @@ def test_stable_contact_move(precision, seed):
     rng = np.random.default_rng(seed)
     t = 4.3
     from taichi_evac.kernels import obstacles as ko
-    ko.obstacle_centers(s, ws, t, ws.obs_center)
-    ko.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
-    c = ws.obs_center[:, rng.integers(0, 5, 300)]  # humans around the squares, and far away
+    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
+    ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next)
+    c = ws.outputs.obs_center[:, rng.integers(0, 5, 300)]  # humans around the squares, and far away
     near = c + rng.uniform(-0.07, 0.07, c.shape)
     far = rng.random(c.shape)
     p = np.clip(np.where(rng.random(c.shape[:2])[..., None] < 0.7, near, far), 0.01, 0.99)
-    ws.human_pos[:] = p.astype(ws.dtype)
-    for b in range(ws.batch):  # start outside the squares, as the simulator keeps them
-        inside = obstacles(ws, ws.obs_center, b, 5).inside(ws.human_pos[b])
-        ws.human_pos[b, inside] = ws.obs_center[b, 0] + s.obstacle.side
-    ws.human_vel[:] = (0.3 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
-    ws.human_acc[:] = (0.05 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
-    x0, v0, a0 = ws.human_pos.copy(), ws.human_vel.copy(), ws.human_acc.copy()
-    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    ws.state.human_pos[:] = p.astype(ws.info.dtype)
+    for b in range(ws.info.dims.B):  # start outside the squares, as the simulator keeps them
+        inside = obstacles(ws, ws.outputs.obs_center, b, 5).inside(ws.state.human_pos[b])
+        ws.state.human_pos[b, inside] = ws.outputs.obs_center[b, 0] + s.obstacle.side
+    ws.state.human_vel[:] = (0.3 * rng.standard_normal(ws.state.human_vel.shape)).astype(ws.info.dtype)
+    ws.outputs.human_acc[:] = (0.05 * rng.standard_normal(ws.outputs.human_acc.shape)).astype(ws.info.dtype)
+    x0, v0, a0 = ws.state.human_pos.copy(), ws.state.human_vel.copy(), ws.outputs.human_acc.copy()
+    events = np.zeros(ws.state.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
     ki.integrate_humans_stable_kernel(
-        ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_motion, ws.obs_edges,
-        ws.obs_center, ws.obs_next, ws.obs_angle, 5, ws.walls, t, s.dt, ws.obs_par, ws.human_par,
+        ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.model.obs_center0, ws.model.obs_motion, ws.model.obs_edges,
+        ws.outputs.obs_center, ws.outputs.obs_next, ws.outputs.obs_angle, 5, ws.model.walls, t, s.dt, ws.model.obs_par, ws.model.human_par,
         events, viol,
-        np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
+        np.zeros(ws.info.dims.B, ws.info.dtype), np.zeros(ws.info.dims.B, ws.info.dtype))
     assert viol.sum() == 0
-    for b in range(ws.batch):
-        st = {k: getattr(ws, k)[b].astype(x0.dtype) for k in ("obs_center0", "obs_motion",
-                                                                "obs_edges")}
+    for b in range(ws.info.dims.B):
+        st = {k: getattr(ws.model, k)[b].astype(x0.dtype) for k in ("obs_center0", "obs_motion",
+                                                                      "obs_edges")}
         x, v = ref.stable_contact(x0[b], v0[b], a0[b], st, t, s)
-        x, v, _ = ref.stop_at_obstacles(x0[b], x, v, obstacles(ws, ws.obs_center, b, 5),
-                                        obstacles(ws, ws.obs_next, b, 5))
-        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.walls.astype(x.dtype))
+        x, v, _ = ref.stop_at_obstacles(x0[b], x, v, obstacles(ws, ws.outputs.obs_center, b, 5),
+                                        obstacles(ws, ws.outputs.obs_next, b, 5))
+        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.model.walls.astype(x.dtype))
         # the sub-steps accumulate rounding near the stiff squares: a few more ulps in f32
-        close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
-        close(ws.human_vel[b], v, precision, scale=10 * np.abs(v).max(), what=f"vel seed {seed}")
+        close(ws.state.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
+        close(ws.state.human_vel[b], v, precision, scale=10 * np.abs(v).max(), what=f"vel seed {seed}")

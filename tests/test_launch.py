@@ -64,7 +64,7 @@ def test_views_and_stale_generations_fall_back_or_rebuild(taichi64):
 
 def _arrays(sim) -> dict:
     """Every array of a simulator's workspace (state, outputs, scratch, the controller's)."""
-    return {k: v for k, v in vars(sim.ws).items() if isinstance(v, np.ndarray)}
+    return sim.ws.arrays()
 
 
 def _assert_same(a, b):
@@ -181,4 +181,4 @@ def test_one_run_uses_the_serial_compilation_and_gets_the_same_numbers():
     if not runtime.SERIAL:  # several threads: both compilations exist
         assert True in kf.kde_kernel._variants and False in kf.kde_kernel._variants
     np.testing.assert_array_equal(one.state.human_pos[0], three.state.human_pos[2])
-    np.testing.assert_array_equal(one.ws.l2[0], three.ws.l2[2])
+    np.testing.assert_array_equal(one.ws.outputs.l2[0], three.ws.outputs.l2[2])

@@ -1,5 +1,7 @@
 """The typed model: every array of the workspace's parts has its declared shape, and the
 parameter rows hold each named value in its named column."""
+from dataclasses import replace
+
 import numpy as np
 
 from taichi_evac import ControllerGains, Scenario, Simulator
@@ -12,23 +14,26 @@ def test_parts_have_their_shapes():
     s = Scenario(humans=70, robots=5, setup="dynamic", grid=20, T=1.0, controller="herd")
     sim = Simulator(s, runs=3, seed=0)
     ws = sim.ws
-    parts = ((ws.model, ModelArrays), (ws.state, StateArrays), (ws.control, ControlArrays),
-             (ws.outputs, OutputArrays), (ws.scratch, ScratchArrays), (ws.herd, HerdArrays))
-    for part, cls in parts:
+    parts = (("model", ModelArrays), ("state", StateArrays), ("control", ControlArrays),
+             ("outputs", OutputArrays), ("scratch", ScratchArrays), ("herd", HerdArrays))
+    assert ws.parts == dict(parts)
+    for pname, cls in parts:
+        part = getattr(ws, pname)
         assert set(cls.SHAPES) == set(cls.names()), cls.__name__
         for name, spec in cls.SHAPES.items():
             arr = getattr(part, name)
-            assert tuple(arr.shape) == ws.dims.shape(spec), name
-            assert arr.dtype == (np.int32 if name in cls.INT else ws.dtype), name
-            assert getattr(ws, name) is arr  # the launchers' access by name
-    assert ws.dims.shape("B*Np") == (3 * 96,)
-    # every array of the workspace lives in one typed part (the host keeps its ρ* too; a
-    # controller adds its own arrays when it is set up)
+            assert tuple(arr.shape) == ws.info.dims.shape(spec), name
+            assert arr.dtype == (np.int32 if name in cls.INT else ws.info.dtype), name
+            assert ws.arrays()[name] is arr
+    assert ws.info.dims.shape("B*Np") == (3 * 96,)
+    # every array of the workspace lives in one typed part, the controller's too (the host
+    # keeps its ρ* beside them); none is the workspace's own attribute
     from taichi_evac.simulation import Workspace
 
-    bare = Workspace(s, 2)
-    arrays = {k for k, v in vars(bare).items() if isinstance(v, np.ndarray)}
-    assert {k for k in arrays if bare._part(k) is None} == {"rho_star_np"}
+    bare = Workspace(replace(s, controller="paper"), 2)
+    assert {k for k, v in vars(bare).items() if isinstance(v, np.ndarray)} == {"rho_star_host"}
+    assert set(bare.parts) == {"model", "state", "control", "outputs", "scratch", "paper"}
+    assert len(bare.arrays()) == len({id(a) for a in bare.arrays().values()})
 
 
 def test_rows_name_their_columns():

@@ -68,18 +68,18 @@ def test_shapes_and_tables():
     from taichi_evac.model import MOTION
 
     ws = sim.ws
-    assert ws.obs_edges.shape == (2, 7, 6, 8)
-    np.testing.assert_array_equal(ws.obs_motion[0, :, MOTION.edges], [3, 6, 6, 4, 4, 4, 4])
+    assert ws.model.obs_edges.shape == (2, 7, 6, 8)
+    np.testing.assert_array_equal(ws.model.obs_motion[0, :, MOTION.edges], [3, 6, 6, 4, 4, 4, 4])
     for l, v in enumerate(shapes):
-        lo = ws.obs_motion[0, l, [MOTION.x0, MOTION.y0]]
-        hi = ws.obs_motion[0, l, [MOTION.x1, MOTION.y1]]
+        lo = ws.model.obs_motion[0, l, [MOTION.x0, MOTION.y0]]
+        hi = ws.model.obs_motion[0, l, [MOTION.x1, MOTION.y1]]
         assert (v > lo).all() and (v < hi).all()
         np.testing.assert_allclose([lo, hi], [v.min(axis=0), v.max(axis=0)], atol=1e-5)
 
 
 def _around(ws, n, rng, count, spread):
     """Points near the first n obstacles' reference points (B, count, 2)."""
-    c = ws.obs_center[:, rng.integers(0, n, count)]
+    c = ws.outputs.obs_center[:, rng.integers(0, n, count)]
     return np.clip(c + rng.uniform(-spread, spread, c.shape), 0.005, 0.995)
 
 
@@ -89,21 +89,21 @@ def test_obstacle_queries_match_reference(precision, seed):
     sim = Simulator(s, runs=2, seed=seed)
     ws, L = sim.ws, s.n_obstacles
     rng = np.random.default_rng(seed)
-    ko.obstacle_centers(s, ws, 2.9, ws.obs_center)
-    p = _around(ws, L, rng, 300, 0.08).astype(ws.dtype)
-    near = np.zeros((2, 300, ws.obs_center.shape[1], 2), ws.dtype)
+    ko.obstacle_centers(s, ws, 2.9, ws.outputs.obs_center)
+    p = _around(ws, L, rng, 300, 0.08).astype(ws.info.dtype)
+    near = np.zeros((2, 300, ws.outputs.obs_center.shape[1], 2), ws.info.dtype)
     inside = np.zeros((2, 300), np.int32)
-    ko.obstacle_queries_kernel(p, ws.obs_center, ws.obs_angle, L, ws.obs_motion, ws.obs_edges,
+    ko.obstacle_queries_kernel(p, ws.outputs.obs_center, ws.outputs.obs_angle, L, ws.model.obs_motion, ws.model.obs_edges,
                                near, inside)
     for b in range(2):
-        ob = obstacles(ws, ws.obs_center, b, L)
+        ob = obstacles(ws, ws.outputs.obs_center, b, L)
         close(near[b, :, :L], ob.nearest(p[b]), precision, what=f"nearest, seed {seed}")
         want = ob.inside(p[b].astype(float))
         np.testing.assert_array_equal(inside[b] == 1, want)
         assert want.any() and not want.all()
         # and shapely agrees, on the polygons at these reference points
         sh = obstacle_shapes(s)
-        poly = shapely.union_all([shapely.Polygon(v + ws.obs_center[b, l].astype(float))
+        poly = shapely.union_all([shapely.Polygon(v + ws.outputs.obs_center[b, l].astype(float))
                                   for l, v in enumerate(sh)])
         inner = shapely.contains_xy(poly.buffer(-1e-5), p[b, :, 0], p[b, :, 1])
         outer = ~shapely.contains_xy(poly.buffer(1e-5), p[b, :, 0], p[b, :, 1])
@@ -120,36 +120,36 @@ def test_moves_stop_at_polygons_as_reference(precision, seed):
     ws, L = sim.ws, s.n_obstacles
     rng = np.random.default_rng(seed + 10)
     t = 3.3
-    ko.obstacle_centers(s, ws, t, ws.obs_center)
-    ko.obstacle_centers(s, ws, t + s.dt, ws.obs_next)
+    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
+    ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next)
     p = _around(ws, L, rng, 400, 0.09)
     for b in range(2):
-        bad = obstacles(ws, ws.obs_center, b, L, float).inside(p[b])
+        bad = obstacles(ws, ws.outputs.obs_center, b, L, float).inside(p[b])
         p[b, bad] = 0.05
-    ws.human_pos[:] = p.astype(ws.dtype)
-    ws.human_vel[:] = (0.6 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
-    ws.human_acc[:] = 0
-    x0, v0 = ws.human_pos.copy(), ws.human_vel.copy()
-    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    ws.state.human_pos[:] = p.astype(ws.info.dtype)
+    ws.state.human_vel[:] = (0.6 * rng.standard_normal(ws.state.human_vel.shape)).astype(ws.info.dtype)
+    ws.outputs.human_acc[:] = 0
+    x0, v0 = ws.state.human_pos.copy(), ws.state.human_vel.copy()
+    events = np.zeros(ws.state.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
-    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          ws.obs_angle, L, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events,
+    ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center, ws.outputs.obs_next,
+                          ws.outputs.obs_angle, L, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, s.dt, events,
                           viol,
-                          np.zeros(2, ws.dtype), np.zeros(2, ws.dtype))
+                          np.zeros(2, ws.info.dtype), np.zeros(2, ws.info.dtype))
     assert viol.sum() == 0
     shapes = obstacle_shapes(s)
     for b in range(2):
-        x = x0[b] + ws.dtype(s.dt) * v0[b]
-        x, v, hit = ref.stop_at_obstacles(x0[b], x, v0[b], obstacles(ws, ws.obs_center, b, L),
-                                          obstacles(ws, ws.obs_next, b, L))
-        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.walls.astype(x.dtype))
+        x = x0[b] + ws.info.dtype(s.dt) * v0[b]
+        x, v, hit = ref.stop_at_obstacles(x0[b], x, v0[b], obstacles(ws, ws.outputs.obs_center, b, L),
+                                          obstacles(ws, ws.outputs.obs_next, b, L))
+        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.model.walls.astype(x.dtype))
         assert hit.sum() == events[b].sum() and hit.sum() > 20
-        close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
-        close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
+        close(ws.state.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
+        close(ws.state.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
         # in each obstacle's frame the move is a segment that must miss the polygon
         for l, shape in enumerate(shapes):
-            q0 = x0[b].astype(float) - ws.obs_center[b, l]
-            q1 = ws.human_pos[b].astype(float) - ws.obs_next[b, l]
+            q0 = x0[b].astype(float) - ws.outputs.obs_center[b, l]
+            q1 = ws.state.human_pos[b].astype(float) - ws.outputs.obs_next[b, l]
             segs = shapely.linestrings(np.stack([q0, q1], axis=1))
             assert not shapely.intersects(shapely.Polygon(shape), segs).any(), (b, l)
 
@@ -173,26 +173,26 @@ def test_a_bar_thinner_than_a_step_is_never_jumped():
     ws = sim.ws
     rng = np.random.default_rng(4)
     for _ in range(10):
-        ko.obstacle_centers(s, ws, sim.t, ws.obs_center)
+        ko.obstacle_centers(s, ws, sim.t, ws.outputs.obs_center)
         p = np.stack([rng.uniform(0.45, 0.59, (2, 200)), rng.uniform(0.12, 0.38, (2, 200))], -1)
-        ws.human_pos[:] = p.astype(np.float32)
-        ws.human_vel[:] = np.array([2.0, 0.0], np.float32)
-        ws.human_acc[:] = 0
+        ws.state.human_pos[:] = p.astype(np.float32)
+        ws.state.human_vel[:] = np.array([2.0, 0.0], np.float32)
+        ws.outputs.human_acc[:] = 0
         events = np.zeros((2, 200), np.int32)
         viol = np.zeros_like(events)
-        ko.obstacle_centers(s, ws, sim.t + s.dt, ws.obs_next)
-        ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center,
-                              ws.obs_next, ws.obs_angle, 1, ws.obs_motion, ws.obs_edges, ws.walls,
+        ko.obstacle_centers(s, ws, sim.t + s.dt, ws.outputs.obs_next)
+        ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center,
+                              ws.outputs.obs_next, ws.outputs.obs_angle, 1, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls,
                               s.dt,
                               events, viol, np.zeros(2, np.float32), np.zeros(2, np.float32))
         assert viol.sum() == 0
         for b in range(2):
-            y0 = p[b, :, 1] - ws.obs_center[b, 0, 1]  # the bar's frame
-            y1 = ws.human_pos[b, :, 1] - ws.obs_next[b, 0, 1]
+            y0 = p[b, :, 1] - ws.outputs.obs_center[b, 0, 1]  # the bar's frame
+            y1 = ws.state.human_pos[b, :, 1] - ws.outputs.obs_next[b, 0, 1]
             on_bar = (np.abs(y0) < 0.145) & (np.abs(y1) < 0.145)  # the bar spans ±0.15
             assert on_bar.sum() > 50
             # left of the bar (x < 0.6 + its offset) they stay left
-            left = ws.human_pos[b, on_bar, 0] - ws.obs_next[b, 0, 0]
+            left = ws.state.human_pos[b, on_bar, 0] - ws.outputs.obs_next[b, 0, 0]
             assert (left < shapely.Polygon(obstacle_shapes(s)[0]).bounds[0]).all()
         sim.step()
 

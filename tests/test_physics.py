@@ -29,10 +29,10 @@ def test_pair_forces_third_law(seed):
     assert np.all(np.abs(total) <= 1e-12 * scale + 1e-16), f"net force {total}"
     # and the one-exp path used in the simulator equals the two-exp one
     sim = Simulator(Scenario(humans=200, robots=1, controller="none"), runs=4)
-    sim.ws.human_pos[:] = pos
-    sim.ws.human_vel[:] = 0
+    sim.ws.state.human_pos[:] = pos
+    sim.ws.state.human_vel[:] = 0
     kh.human_accel(sim.scenario, sim.ws, t=0.0, nav_on=False)  # G1(0) = 0
-    np.testing.assert_allclose(sim.ws.human_acc, out, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(sim.ws.outputs.human_acc, out, rtol=1e-12, atol=1e-15)
 
 
 def test_kde_mass_matches_analytic():
@@ -83,8 +83,8 @@ def test_target_density_integrates_to_one(safe):
 def test_navigation_kernel_analytic_values():
     """K̄(0) = 0.05 on the robot, 0.05 e^{-r²/0.03} inside the radius, 0 at and beyond 0.15."""
     sim = Simulator(Scenario(humans=4, robots=1, controller="paper", grid=30), runs=1)
-    sim.ws.robot_pos[:] = 0.5
-    sim.ws.robot_theta[:] = 0.0
+    sim.ws.state.robot_pos[:] = 0.5
+    sim.ws.state.robot_theta[:] = 0.0
     from taichi_evac.kernels import robots as kr
     F = np.zeros((1, 30, 30, 2))
     kr.grid_navigation_force(sim.scenario, sim.ws, F)
@@ -143,7 +143,7 @@ def test_user_controller_plugs_in():
     @register("test-spin")
     class Spin(Controller):
         def update(self, sim, first):
-            sim.ws.robot_eta[:] = 0.5  # rad/s
+            sim.ws.control.robot_eta[:] = 0.5  # rad/s
 
     s = Scenario(humans=20, robots=3, controller="test-spin", T=1.0)
     sim = Simulator(s, runs=2, seed=0)

@@ -64,8 +64,8 @@ def turn_kernel(
 class Turn(Controller):
     def update(self, sim, first):
         ws = sim.ws
-        turn_kernel(ws.robot_pos, ws.robot_theta, ws.safe, ws.turn.turn_par, ws.turn.turn_goal,
-                    ws.robot_eta)
+        turn_kernel(ws.state.robot_pos, ws.state.robot_theta, ws.model.safe, ws.turn.turn_par,
+                    ws.turn.turn_goal, ws.control.robot_eta)
 
 
 def turn_goal(robot_pos, safe):
@@ -143,18 +143,19 @@ def test_its_part_and_row(precision):
     nearest safe location (|φ - θ| shrinks), and φ is the reference's."""
     sim = Simulator(_scenario(precision), runs=2, seed=1)
     ws = sim.ws
-    assert ws.turn.turn_par is ws.turn_par and ws.turn_par.shape == (2, 1)
-    assert (ws.turn_par[:, TURN.rate] == 1.3).all()
-    gap0 = np.abs(np.angle(np.exp(1j * (turn_goal(ws.robot_pos[0], ws.safe)
-                                         - ws.robot_theta[0]))))
+    assert ws.parts["turn"] is TurnArrays and not hasattr(ws, "turn_par")
+    assert ws.turn.turn_par.shape == (2, 1)
+    assert (ws.turn.turn_par[:, TURN.rate] == 1.3).all()
+    gap0 = np.abs(np.angle(np.exp(1j * (turn_goal(ws.state.robot_pos[0], ws.model.safe)
+                                         - ws.state.robot_theta[0]))))
     sim.step(9)
-    before = ws.robot_pos[0].copy()  # the kernel reads the positions at the step's start
+    before = ws.state.robot_pos[0].copy()  # the kernel reads the positions at the step's start
     sim.step(1)
     tol = 1e-12 if precision == "f64" else 1e-5
-    want = turn_goal(before, ws.safe)
-    np.testing.assert_allclose(np.angle(np.exp(1j * (ws.turn_goal[0] - want))), 0, atol=tol)
-    phi = turn_goal(ws.robot_pos[0], ws.safe)
-    gap = np.abs(np.angle(np.exp(1j * (phi - ws.robot_theta[0]))))
+    want = turn_goal(before, ws.model.safe)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (ws.turn.turn_goal[0] - want))), 0, atol=tol)
+    phi = turn_goal(ws.state.robot_pos[0], ws.model.safe)
+    gap = np.abs(np.angle(np.exp(1j * (phi - ws.state.robot_theta[0]))))
     assert (gap[gap0 > 0.1] < gap0[gap0 > 0.1]).all(), (gap0, gap)
 
 

@@ -41,13 +41,13 @@ def _plan(precision="f64", moving=(BAR, DOOR, CROSS, SLIDER), **kw):
 
 def _obstacles(ws, b, n, col, dtype=None):
     """The reference's view of run b's first n obstacles, their poses from the kernels (the
-    centres of ws.obs_center (col 0) or ws.obs_next (col 1), the angles ws.obs_angle[..., col])."""
-    dt = ws.dtype if dtype is None else dtype
-    centers = (ws.obs_center, ws.obs_next)[col]
-    m = ws.obs_motion[b][:n]
-    return ref.Obstacles(np.asarray(centers[b][:n], dt), np.asarray(ws.obs_edges[b][:n], dt),
+    centres of ws.outputs.obs_center (col 0) or ws.outputs.obs_next (col 1), the angles ws.outputs.obs_angle[..., col])."""
+    dt = ws.info.dtype if dtype is None else dtype
+    centers = (ws.outputs.obs_center, ws.outputs.obs_next)[col]
+    m = ws.model.obs_motion[b][:n]
+    return ref.Obstacles(np.asarray(centers[b][:n], dt), np.asarray(ws.model.obs_edges[b][:n], dt),
                          np.asarray(m[:, MOTION.edges]).astype(int),
-                         np.asarray(ws.obs_angle[b, :n, col], dt),
+                         np.asarray(ws.outputs.obs_angle[b, :n, col], dt),
                          (m[:, MOTION.spin] != 0) | (m[:, MOTION.swing] != 0),
                          np.asarray(m[:, MOTION.radius], float))
 
@@ -83,7 +83,7 @@ def test_pose_law_and_tables():
             turn = np.angle(np.exp(1j * (np.arctan2(v[:, 1], v[:, 0]) - np.arctan2(v0[:, 1], v0[:, 0]))))
             np.testing.assert_allclose(turn, np.angle(np.exp(1j * (law(t) - law(0.0)))), atol=1e-9)
     sim = Simulator(s, runs=1, seed=0)
-    m = sim.ws.obs_motion[0]
+    m = sim.ws.model.obs_motion[0]
     assert m[3, MOTION.spin] == 0 and m[3, MOTION.swing] == 0  # the slider does not turn
     for l, v in enumerate(obstacle_shapes(s)):
         assert np.hypot(*v.T).max() < m[l, MOTION.radius] < np.hypot(*v.T).max() * (1 + 1e-4)
@@ -130,7 +130,7 @@ def test_a_turning_obstacle_is_checked_like_a_sliding_one():
 
 
 def _near_pivots(ws, rng, count, spread):
-    lay_c = ws.obs_center[:, rng.integers(0, 3, count)]  # the three turning ones
+    lay_c = ws.outputs.obs_center[:, rng.integers(0, 3, count)]  # the three turning ones
     return np.clip(lay_c + rng.uniform(-spread, spread, lay_c.shape), 0.005, 0.995)
 
 
@@ -141,11 +141,11 @@ def test_queries_match_reference(precision, seed):
     sim = Simulator(s, runs=2, seed=seed)
     ws, L = sim.ws, s.n_obstacles
     rng = np.random.default_rng(seed)
-    ko.obstacle_centers(s, ws, 1.3 + seed, ws.obs_center)
-    p = _near_pivots(ws, rng, 400, 0.1).astype(ws.dtype)
-    near = np.zeros((2, 400, L, 2), ws.dtype)
+    ko.obstacle_centers(s, ws, 1.3 + seed, ws.outputs.obs_center)
+    p = _near_pivots(ws, rng, 400, 0.1).astype(ws.info.dtype)
+    near = np.zeros((2, 400, L, 2), ws.info.dtype)
     inside = np.zeros((2, 400), np.int32)
-    ko.obstacle_queries_kernel(p, ws.obs_center, ws.obs_angle, L, ws.obs_motion, ws.obs_edges,
+    ko.obstacle_queries_kernel(p, ws.outputs.obs_center, ws.outputs.obs_angle, L, ws.model.obs_motion, ws.model.obs_edges,
                                near, inside)
     for b in range(2):
         ob = _obstacles(ws, b, L, 0)
@@ -153,7 +153,7 @@ def test_queries_match_reference(precision, seed):
         want = ob.inside(p[b].astype(float))
         np.testing.assert_array_equal(inside[b] == 1, want)
         assert want.sum() >= 3 and not want.all()
-        poly = shapely.union_all(_polygons(s, ws.obs_center[b], ws.obs_angle[b, :, 0]))
+        poly = shapely.union_all(_polygons(s, ws.outputs.obs_center[b], ws.outputs.obs_angle[b, :, 0]))
         inner = shapely.contains_xy(poly.buffer(-1e-5), p[b, :, 0], p[b, :, 1])
         outer = ~shapely.contains_xy(poly.buffer(1e-5), p[b, :, 0], p[b, :, 1])
         assert want[inner].all() and not want[outer].any()
@@ -169,33 +169,33 @@ def test_moves_stop_at_turning_obstacles_as_reference(precision, seed):
     ws, L = sim.ws, s.n_obstacles
     rng = np.random.default_rng(seed + 20)
     t = 0.9 + seed
-    ko.obstacle_centers(s, ws, t, ws.obs_center, 0)
-    ko.obstacle_centers(s, ws, t + s.dt, ws.obs_next, 1)
+    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center, 0)
+    ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next, 1)
     p = _near_pivots(ws, rng, 600, 0.2)
     for b in range(2):
         bad = _obstacles(ws, b, L, 0, float).inside(p[b])
         p[b, bad] = 0.02
-    ws.human_pos[:] = p.astype(ws.dtype)
-    ws.human_vel[:] = (0.3 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
-    ws.human_acc[:] = 0
-    x0, v0 = ws.human_pos.copy(), ws.human_vel.copy()
-    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    ws.state.human_pos[:] = p.astype(ws.info.dtype)
+    ws.state.human_vel[:] = (0.3 * rng.standard_normal(ws.state.human_vel.shape)).astype(ws.info.dtype)
+    ws.outputs.human_acc[:] = 0
+    x0, v0 = ws.state.human_pos.copy(), ws.state.human_vel.copy()
+    events = np.zeros(ws.state.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
-    ki.MOVE_HUMANS[True](ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                         ws.obs_angle, L, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events,
-                         viol, np.zeros(2, ws.dtype), np.zeros(2, ws.dtype))
+    ki.MOVE_HUMANS[True](ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center, ws.outputs.obs_next,
+                         ws.outputs.obs_angle, L, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, s.dt, events,
+                         viol, np.zeros(2, ws.info.dtype), np.zeros(2, ws.info.dtype))
     assert viol.sum() == 0
     for b in range(2):
-        x = x0[b] + ws.dtype(s.dt) * v0[b]
+        x = x0[b] + ws.info.dtype(s.dt) * v0[b]
         x, v, hit = ref.stop_at_obstacles(x0[b], x, v0[b], _obstacles(ws, b, L, 0),
                                           _obstacles(ws, b, L, 1))
-        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.walls.astype(x.dtype))
+        x, v, _ = ref.stop_at_walls(x0[b], x, v, ws.model.walls.astype(x.dtype))
         np.testing.assert_array_equal(events[b] == 1, hit, err_msg=f"seed {seed} run {b}")
         assert hit.sum() > 30
-        close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
-        close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
-        polys = _polygons(s, ws.obs_next[b], ws.obs_angle[b, :, 1])
-        end = ws.human_pos[b].astype(float)
+        close(ws.state.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
+        close(ws.state.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
+        polys = _polygons(s, ws.outputs.obs_next[b], ws.outputs.obs_angle[b, :, 1])
+        end = ws.state.human_pos[b].astype(float)
         for poly in polys:
             assert not shapely.contains_xy(poly, end[:, 0], end[:, 1]).any()
 

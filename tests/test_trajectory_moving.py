@@ -101,7 +101,8 @@ class StandIn:
                                      robot_theta=np.zeros((1, s.robots)))
         self.squares = np.asarray(squares, float).reshape(-1, 2)
         self.obs_angle = np.zeros((1, s.n_obstacles, 2))
-        self.ws = SimpleNamespace(get=lambda name: getattr(self, name).copy())
+        self.ws = SimpleNamespace(outputs=SimpleNamespace(obs_angle=self.obs_angle),
+                                  download=lambda arr: arr.copy())
 
     def obstacle_centers(self):
         t = self.iteration * self.scenario.dt
@@ -309,7 +310,8 @@ def test_animation_frame_draws_the_bar_and_the_door_turned():
     snap = {"t": t, "human_pos": st.human_pos, "human_vel": st.human_vel,
             "robot_pos": st.robot_pos, "robot_theta": st.robot_theta,
             "rho": np.ones((1, G, G)), "u": np.zeros((1, G, G, 2)),
-            "obs_center": sim.obstacle_centers(), "obs_angle": sim.ws.get("obs_angle")[:, :, 0],
+            "obs_center": sim.obstacle_centers(),
+            "obs_angle": sim.ws.download(sim.ws.outputs.obs_angle)[:, :, 0],
             "nav_force": np.zeros((1, G, G, 2))}
     frame = an.frame_from_snapshot(snap, 0, s)
     np.testing.assert_array_equal(frame.obstacle_angles, snap["obs_angle"][0])
@@ -386,7 +388,7 @@ class PoseProbe(TrajectoryWriter):
         if sim.iteration % self.every == 0:
             c = sim.obstacle_centers()
             self.frames.append(dict(iteration=sim.iteration, obs_center=c,
-                                    obs_angle=sim.ws.get("obs_angle")[:, :, 0]))
+                                    obs_angle=sim.ws.download(sim.ws.outputs.obs_angle)[:, :, 0]))
 
 
 @pytest.fixture(scope="module")

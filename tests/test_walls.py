@@ -45,7 +45,7 @@ def test_nearest_edge_point_and_inside(precision, seed):
     near = np.zeros_like(p)
     dist = np.zeros(len(p), ft)
     inside = np.zeros(len(p), np.int32)
-    kw.wall_queries_kernel(p, sim.ws.walls, near, dist, inside)
+    kw.wall_queries_kernel(p, sim.ws.model.walls, near, dist, inside)
     cand = ref.nearest_on_segments(p, lay.walls.astype(ft))
     d = np.sqrt(np.sum((p[:, None] - cand) ** 2, axis=-1))
     want = cand[np.arange(len(p)), np.argmin(d, axis=1)]
@@ -65,27 +65,27 @@ def test_crossing_check_under_forces_that_jump_walls(precision, seed):
     sim = _sim(precision, humans=300)
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(seed)
-    ws.human_vel[:] = (rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
-    ws.human_acc[:] = (30 * rng.standard_normal(ws.human_acc.shape)).astype(ws.dtype)
-    x0, v0 = ws.human_pos.copy(), ws.human_vel.copy()
-    events = np.zeros(ws.human_pos.shape[:2], np.int32)
+    ws.state.human_vel[:] = (rng.standard_normal(ws.state.human_vel.shape)).astype(ws.info.dtype)
+    ws.outputs.human_acc[:] = (30 * rng.standard_normal(ws.outputs.human_acc.shape)).astype(ws.info.dtype)
+    x0, v0 = ws.state.human_pos.copy(), ws.state.human_vel.copy()
+    events = np.zeros(ws.state.human_pos.shape[:2], np.int32)
     viol = np.zeros_like(events)
-    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          ws.obs_angle, 0, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events,
+    ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center, ws.outputs.obs_next,
+                          ws.outputs.obs_angle, 0, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, s.dt, events,
                           viol,
-                          np.zeros(ws.batch, ws.dtype), np.zeros(ws.batch, ws.dtype))
+                          np.zeros(ws.info.dims.B, ws.info.dtype), np.zeros(ws.info.dims.B, ws.info.dtype))
     lay = layout(s)
-    walls = lay.walls.astype(ws.dtype)
+    walls = lay.walls.astype(ws.info.dtype)
     stopped = 0
-    for b in range(ws.batch):
-        v = v0[b] + ws.dtype(s.dt) * ws.human_acc[b]
-        x = x0[b] + ws.dtype(s.dt) * v
+    for b in range(ws.info.dims.B):
+        v = v0[b] + ws.info.dtype(s.dt) * ws.outputs.human_acc[b]
+        x = x0[b] + ws.info.dtype(s.dt) * v
         assert (~lay.contains(x)).sum() > 30  # the step would take many through a wall
         x, v, hit = ref.stop_at_walls(x0[b], x, v, walls)
         stopped += hit.sum()
-        close(ws.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
-        close(ws.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
-        assert lay.contains(ws.human_pos[b].astype(float)).all()
+        close(ws.state.human_pos[b], x, precision, scale=10, what=f"pos seed {seed}")
+        close(ws.state.human_vel[b], v, precision, scale=np.abs(v).max(), what=f"vel seed {seed}")
+        assert lay.contains(ws.state.human_pos[b].astype(float)).all()
     assert stopped > 0 and viol.sum() == 0
 
 
@@ -108,18 +108,18 @@ def test_masked_kde_matches_reference_and_keeps_mass(precision, seed):
     sim = _sim(precision, humans=200)
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(seed)
-    ws.human_vel[:] = (0.1 * rng.standard_normal(ws.human_vel.shape)).astype(ws.dtype)
+    ws.state.human_vel[:] = (0.1 * rng.standard_normal(ws.state.human_vel.shape)).astype(ws.info.dtype)
     kf.estimate(s, ws)
     lay = layout(s)
     G = s.grid
-    for b in range(ws.batch):
-        rho, u = ref.kde(ws.human_pos[b], ws.human_vel[b], G, s.estimator.bandwidth,
+    for b in range(ws.info.dims.B):
+        rho, u = ref.kde(ws.state.human_pos[b], ws.state.human_vel[b], G, s.estimator.bandwidth,
                          s.estimator.velocity_eps, lay.mask)
-        close(ws.rho[b], rho, precision, scale=np.abs(rho).max(), what=f"rho seed {seed}")
-        close(ws.u[b], u, precision, scale=max(np.abs(u).max(), 1e-3), what=f"u seed {seed}")
+        close(ws.outputs.rho[b], rho, precision, scale=np.abs(rho).max(), what=f"rho seed {seed}")
+        close(ws.outputs.u[b], u, precision, scale=max(np.abs(u).max(), 1e-3), what=f"u seed {seed}")
         # each human's kernel keeps its mass on the walkable cells
-        assert abs(float(ws.rho[b].astype(float).sum()) / G**2 - 1.0) < 10 * np.finfo(ws.dtype).eps * G
-        assert np.all(ws.rho[b][lay.mask == 0] == 0)
+        assert abs(float(ws.outputs.rho[b].astype(float).sum()) / G**2 - 1.0) < 10 * np.finfo(ws.info.dtype).eps * G
+        assert np.all(ws.outputs.rho[b][lay.mask == 0] == 0)
 
 
 def _grid_dijkstra(lay, k: int, n: int = 240) -> np.ndarray:
@@ -219,15 +219,15 @@ def test_fused_controller_equals_stages_on_a_plan():
                       runs=2, seed=7) for _ in range(2)]
     for it in range(3):
         for sim, staged in zip(sims, (False, True)):
-            sim.ws.human_vel[:] = 0.05 * np.random.default_rng(it).standard_normal(
-                sim.ws.human_vel.shape)
+            sim.ws.state.human_vel[:] = 0.05 * np.random.default_rng(it).standard_normal(
+                sim.ws.state.human_vel.shape)
             kf.estimate(sim.scenario, sim.ws)
             (sim.controller.update_staged if staged else sim.controller.update)(sim, it == 0)
         for name in ("ud", "w_hat", "Fd", "Ft", "robot_D", "robot_eta", "eta_max_raw"):
-            assert np.array_equal(getattr(sims[0].ws, name), getattr(sims[1].ws, name)), name
+            assert np.array_equal(sims[0].ws.arrays()[name], sims[1].ws.arrays()[name]), name
     lay = layout(sims[0].scenario)
     off = lay.mask == 0
-    assert np.all(sims[0].ws.ud[:, off] == 0) and np.all(sims[0].ws.Fd[:, off] == 0)
+    assert np.all(sims[0].ws.paper.ud[:, off] == 0) and np.all(sims[0].ws.paper.Fd[:, off] == 0)
 
 
 def test_a_move_that_rounds_onto_a_wall_is_stopped():
@@ -236,18 +236,18 @@ def test_a_move_that_rounds_onto_a_wall_is_stopped():
     sim = Simulator(Scenario(humans=4, robots=1, precision="f32", controller="none"), runs=1)
     ws, s = sim.ws, sim.scenario
     x0 = np.float32(1 - 1e-5)
-    ws.human_pos[:] = [[[x0, 0.3], [x0, 0.5], [0.5, 1 - np.float32(1e-5)], [0.5, 0.5]]]
+    ws.state.human_pos[:] = [[[x0, 0.3], [x0, 0.5], [0.5, 1 - np.float32(1e-5)], [0.5, 0.5]]]
     dx = np.float32(1.0) - x0  # lands on 1.0 exactly
-    ws.human_vel[:] = [[[dx / s.dt, 0.1], [dx / s.dt * 0.9999, 0.0], [0.0, dx / s.dt], [0.0, 0.0]]]
-    ws.human_acc[:] = 0
+    ws.state.human_vel[:] = [[[dx / s.dt, 0.1], [dx / s.dt * 0.9999, 0.0], [0.0, dx / s.dt], [0.0, 0.0]]]
+    ws.outputs.human_acc[:] = 0
     events = np.zeros((1, 4), np.int32)
     viol = np.zeros_like(events)
-    ki.move_humans_kernel(ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          ws.obs_angle, 0, ws.obs_motion, ws.obs_edges, ws.walls, s.dt, events,
-                          viol, np.zeros(1, ws.dtype),
-                          np.zeros(1, ws.dtype))
+    ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center, ws.outputs.obs_next,
+                          ws.outputs.obs_angle, 0, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, s.dt, events,
+                          viol, np.zeros(1, ws.info.dtype),
+                          np.zeros(1, ws.info.dtype))
     assert viol.sum() == 0
-    p = ws.human_pos[0].astype(float)
+    p = ws.state.human_pos[0].astype(float)
     assert (p < 1).all() and (p > 0).all()
     assert layout(s).contains(p).all()
 

@@ -1,12 +1,12 @@
 """Controllers behind one small interface: the robots' arrows and, optionally, how they move.
 
-Every iteration the simulator first estimates ρ and u on the grid (``sim.ws.rho (B, G, G)``,
-``sim.ws.u (B, G, G, 2)``), then calls ``controller.update(sim, first)``, which
+Every iteration the simulator first estimates ρ and u on the grid (``sim.ws.outputs.rho (B, G, G)``,
+``sim.ws.outputs.u (B, G, G, 2)``), then calls ``controller.update(sim, first)``, which
 
-* must write ``sim.ws.robot_eta (B, n)`` (angular rates, integrated as θ += dt·η) and may overwrite
-  ``sim.ws.robot_theta (B, n)`` (arrows used from this iteration on);
-* may write ``sim.ws.robot_cmd (B, n, 2)``, a force added to each robot's dynamics, and
-  ``sim.ws.robot_cover (B, n)``, the weight of the coverage repulsion f_i (robots, walls,
+* must write ``sim.ws.control.robot_eta (B, n)`` (angular rates, integrated as θ += dt·η) and may overwrite
+  ``sim.ws.state.robot_theta (B, n)`` (arrows used from this iteration on);
+* may write ``sim.ws.control.robot_cmd (B, n, 2)``, a force added to each robot's dynamics, and
+  ``sim.ws.control.robot_cover (B, n)``, the weight of the coverage repulsion f_i (robots, walls,
   obstacles): the robots then move by τ_i = (c_i f_i + u_i - ν ṙ_i)/m. Left alone they stay 0
   and 1: the paper's coverage law (eq:position controller).
 
@@ -17,7 +17,7 @@ Add your own with :func:`register`::
     @register("spin")
     class Spin(Controller):
         def update(self, sim, first):
-            sim.ws.robot_eta[:] = 0.5      # every arrow turns at 0.5 rad/s
+            sim.ws.control.robot_eta[:] = 0.5      # every arrow turns at 0.5 rad/s
 
 and run it with ``Scenario(controller="spin")`` or ``taichi-evac run --controller spin``. A
 controller written in NumPy works on the CPU (the workspace arrays are NumPy arrays there); for

@@ -34,8 +34,8 @@ class Controller:
         """Called at t = 0 after the initial state is loaded."""
 
     def update(self, sim, first: bool) -> None:
-        """Write sim.ws.robot_eta (and optionally sim.ws.robot_theta, sim.ws.robot_cmd,
-        sim.ws.robot_cover) for the coming move."""
+        """Write sim.ws.control.robot_eta (and optionally sim.ws.state.robot_theta, sim.ws.control.robot_cmd,
+        sim.ws.control.robot_cover) for the coming move."""
 
 
 _REGISTRY: Dict[str, Type[Controller]] = {}

@@ -12,8 +12,8 @@ class Naive(Controller):
 
     def update(self, sim, first):
         ws = sim.ws
-        naive_theta_kernel(ws.robot_pos, ws.safe, ws.route, ws.route_on, ws.robot_theta,
-                           ws.robot_eta)
+        naive_theta_kernel(ws.state.robot_pos, ws.model.safe, ws.model.route, ws.info.route_on, ws.state.robot_theta,
+                           ws.control.robot_eta)
 
 
 @register("none", order=10)

@@ -103,12 +103,14 @@ class HerdArrays(Arrays):
 
 
 _PARTS = {"herd": HerdArrays}
+#: the paper's controller under the herding position law: both parts
+_PAPER_PARTS = {**Paper.parts, **_PARTS}
 
 
 def _reset(sim) -> None:
     ws = sim.ws
-    for name in ("robot_mode", "human_reached"):
-        ws.put(name, ws.get(name) * 0)
+    for arr in (ws.herd.robot_mode, ws.herd.human_reached):
+        ws.upload(arr, ws.download(arr) * 0)
 
 
 @register("herd", params=(HerdParams,), parts=_PARTS, order=40)
@@ -123,7 +125,7 @@ class Herd(Controller):
         kherd.herd(HERD, sim.ws, sim.t, set_arrows=True)
 
 
-@register("paper-herd", params=(HerdParams,), parts=_PARTS, order=50)
+@register("paper-herd", params=(HerdParams,), parts=_PAPER_PARTS, order=50)
 class PaperHerd(Paper):
     """The paper's direction controller (eq:direction controller) on robots that move by the
     herding position law: the paper's conjecture that covering the crowd suffices."""

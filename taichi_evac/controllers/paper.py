@@ -1,14 +1,55 @@
 """The paper's direction controller (SPEC §8) and its non-adaptive variant (Theorem 2)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from .. import tables
-from ..model import GAINS
+from ..model import GAINS, Arrays
 from ..kernels import control as K
 from ..kernels import fft as kfft
 from .base import Controller, register
 
 
-@register("paper", order=30)
+@dataclass
+class PaperArrays(Arrays):
+    """The paper controller's arrays (``ws.paper``): its per-run gains, RBF factors, FFT tables
+    and the stages' grid fields. Flat rows (kernels/control.py reads them so): ũ and φᵀŵ at
+    [(b 2 + c) G² + i G + k]; φ is separable, R factors a run at [(b R + p) G + i]."""
+
+    ctrl_gains: object  # each run's gains (model.GAINS)
+    rbf_e: object  # each run's RBF factors (gains.rbf_width is per run)
+    grad_rt: object  # ∇ρ̃
+    ud: object  # u_d, kept for ∂t u_d
+    dt_ud: object  # ∂t u_d [S-3]
+    Fd: object  # F_d, kept for ∂t F_d
+    Ft: object  # F̃ = F - F_d
+    conv: object  # ∇U∗ρ [S-17]
+    nav_F: object  # F on the grid
+    nav_S: object  # Σ_k (∇K̄(x - r_k)·ṙ_k) e_k
+    a_row: object  # row sums of the integrand of A
+    b_row: object  # ... and of B
+    ut_flat: object  # ũ
+    g_est: object  # φᵀŵ (stays 0 without adaptation: ŵ ≡ 0)
+    rbf_t: object  # Σ_k e[q,k] ũ_c[i,k]
+    rbf_v: object  # Σ_q ŵ_c[p,q] e[q,k]
+    robot_D: object  # D_i = ∫_{Ω_i} F̃·F_θ^i
+    robot_active: object  # whether robot i's D_i counts
+    conv_khat: object  # each run's spectrum of ∇U (kernels/fft.py)
+    conv_tw: object  # the FFT's twiddles
+    conv_work: object  # the FFT's scratch
+
+    SHAPES = {"ctrl_gains": f"B, {len(GAINS)}", "rbf_e": "B*R*G",
+              **dict.fromkeys(("grad_rt", "ud", "dt_ud", "Fd", "Ft", "conv", "nav_F", "nav_S"),
+                              "B, G, G, 2"),
+              "a_row": "B, G", "b_row": "B, G", "ut_flat": "B*2*G*G", "g_est": "B*2*G*G",
+              "rbf_t": "B, 2, G, R", "rbf_v": "B, 2, R, G", "robot_D": "B, n",
+              "robot_active": "B, n",
+              "conv_khat": "B, F, F, 2", "conv_tw": "F, 2", "conv_work": "B, G, F, 2"}
+    INT = ("robot_active",)
+    ROWS = (GAINS,)
+
+
+@register("paper", parts={"paper": PaperArrays}, order=30)
 class Paper(Controller):
     """Density feedback, adaptive compensation of G, backstepping: per iteration (order [S-18])
     ρ̃ → u_d (eq:ud) → ũ → ŵ (eq:update law) → F_d (eq:Fd) → A, B, D_i, β_i → η (eq:direction
@@ -18,64 +59,54 @@ class Paper(Controller):
     needs_velocity = True
 
     def setup(self, sim):
-        ws = sim.ws
-        B, G = ws.batch, self.scenario.grid
-        # on a plan the grid work covers the walkable cells (walls: one-sided derivatives)
-        self.masked = bool(self.scenario.geometry.is_plan)
-        for name in ("grad_rt", "ud", "dt_ud", "Fd", "Ft", "conv", "nav_F", "nav_S"):
-            ws.alloc(name, (B, G, G, 2))
-        for name in ("a_row", "b_row"):
-            ws.alloc(name, (B, G))
-        # flat rows (kernels/control.py reads them so): ũ and φᵀŵ at [(b 2 + c) G² + i G + k]
-        ws.alloc("ut_flat", (B * 2 * G * G,))
-        L = self.scenario.gains.rbf_lattice
-        ws.alloc("g_est", (B * 2 * G * G,))  # stays 0 without adaptation (ŵ ≡ 0)
-        # (B, L, G) flat: φ is separable; one table per run (gains.rbf_width is per run)
-        ws.put("rbf_e", tables.per_run(tables.rbf_factors, sim.run_scenarios).reshape(-1))
-        ws.alloc("rbf_t", (B, 2, G, L))
-        ws.alloc("rbf_v", (B, 2, L, G))
-        ws.alloc("robot_D", (B, self.scenario.robots))
-        ws.alloc("robot_active", (B, self.scenario.robots), int_=True)
-        # ∇U∗ρ by FFT (kernels/fft.py): each run's spectrum of ∇U and scratch, once per simulator
-        kfft.alloc(ws, tables.per_run(tables.gradU_table, sim.run_scenarios), G)
-        ws.put(GAINS.name, GAINS.table(sim.run_scenarios))  # per-run gains, named columns
+        ws, pa = sim.ws, sim.ws.paper
+        ws.upload(pa.rbf_e, tables.per_run(tables.rbf_factors, sim.run_scenarios).reshape(-1))
+        # ∇U∗ρ by FFT (kernels/fft.py): each run's spectrum of ∇U, once per simulator
+        G = ws.info.dims.G
+        ws.upload(pa.conv_khat, kfft.gradU_spectra(
+            tables.per_run(tables.gradU_table, sim.run_scenarios), G))
+        ws.upload(pa.conv_tw, kfft.twiddles(ws.info.dims.F))
 
     def update(self, sim, first):
-        s, ws = self.scenario, sim.ws
-        g = s.gains  # rbf_lattice is the batch's; gains and K̄ are per run (ws.ctrl_gains, nav_par)
-        kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, ws.conv)  # [S-17]
+        ws = sim.ws
+        bt, m, st, c, out, sc, pa = (ws.info, ws.model, ws.state, ws.control, ws.outputs,
+                                     ws.scratch, ws.paper)
+        # rbf_lattice is the batch's; gains and K̄ are per run (pa.ctrl_gains, m.nav_par)
+        kfft.conv_gradU_fft(out.rho, pa.conv_khat, pa.conv_tw, pa.conv_work, pa.conv)  # [S-17]
         # the rest in one launch (kernels/control.py: paper_controller_kernel); the stage kernels
         # it fuses (desired_velocity_kernel, ...) stay for tests and benchmarks
         K.paper_controller_kernel(
-            ws.rho, ws.u, ws.grad_rho_star, ws.rbf_e, ws.conv,
-            ws.robot_pos, ws.robot_vel, ws.robot_theta, self.adaptive, g.rbf_lattice,
-            ws.ctrl_gains, ws.nav_par, s.dt, int(first),
-            ws.ud, ws.w_hat, ws.Fd, ws.eta_max_raw,
-            ws.grad_rt, ws.dt_ud, ws.ut_flat, ws.rbf_t, ws.rbf_v, ws.g_est, ws.robot_e, ws.nav_F,
-            ws.nav_S, ws.Ft, ws.a_row, ws.b_row, ws.robot_D, ws.robot_active, ws.robot_eta,
-            self.masked, ws.cell_mask)
+            out.rho, out.u, m.grad_rho_star, pa.rbf_e, pa.conv,
+            st.robot_pos, st.robot_vel, st.robot_theta, self.adaptive, bt.dims.R,
+            pa.ctrl_gains, m.nav_par, bt.dt, int(first),
+            pa.ud, st.w_hat, pa.Fd, out.eta_max_raw,
+            pa.grad_rt, pa.dt_ud, pa.ut_flat, pa.rbf_t, pa.rbf_v, pa.g_est, sc.robot_e,
+            pa.nav_F, pa.nav_S, pa.Ft, pa.a_row, pa.b_row, pa.robot_D, pa.robot_active,
+            c.robot_eta, bt.masked, m.cell_mask)
 
     def update_staged(self, sim, first):
         """The same update as five launches, one per stage (for tests and benchmarks)."""
         s, ws = self.scenario, sim.ws
+        bt, m, st, c, out, sc, pa = (ws.info, ws.model, ws.state, ws.control, ws.outputs,
+                                     ws.scratch, ws.paper)
         g, rp = s.gains, s.robot
         f = int(first)
-        K.desired_velocity_kernel(ws.rho, ws.u, ws.grad_rho_star, g.k_rho, g.grad_floor, s.dt, f,
-                                  ws.grad_rt, ws.ud, ws.dt_ud, ws.ut_flat, self.masked,
-                                  ws.cell_mask)
+        K.desired_velocity_kernel(out.rho, out.u, m.grad_rho_star, g.k_rho, g.grad_floor, bt.dt,
+                                  f, pa.grad_rt, pa.ud, pa.dt_ud, pa.ut_flat, bt.masked,
+                                  m.cell_mask)
         if self.adaptive:
-            K.update_weights_kernel(ws.ut_flat, ws.rbf_e, g.rbf_lattice, g.Gamma, g.k_w, s.dt,
-                                    ws.rbf_t, ws.rbf_v, ws.w_hat, ws.g_est)
-        kfft.conv_gradU_fft(ws.rho, ws.conv_khat, ws.conv_tw, ws.conv_work, ws.conv)  # [S-17]
-        K.desired_force_kernel(ws.rho, ws.u, ws.ut_flat, ws.grad_rt, ws.dt_ud, ws.g_est,
-                               ws.conv, ws.robot_pos, ws.robot_vel, ws.robot_theta,
-                               g.k_u, rp.K_amplitude, rp.K_width, rp.K_radius, s.dt, f,
-                               ws.robot_e, ws.nav_F, ws.nav_S, ws.Fd, ws.Ft,
-                               ws.a_row, ws.b_row, self.masked, ws.cell_mask)
-        K.direction_rates_kernel(ws.Ft, ws.a_row, ws.b_row, ws.robot_pos, ws.robot_theta,
+            K.update_weights_kernel(pa.ut_flat, pa.rbf_e, bt.dims.R, g.Gamma, g.k_w, bt.dt,
+                                    pa.rbf_t, pa.rbf_v, st.w_hat, pa.g_est)
+        kfft.conv_gradU_fft(out.rho, pa.conv_khat, pa.conv_tw, pa.conv_work, pa.conv)  # [S-17]
+        K.desired_force_kernel(out.rho, out.u, pa.ut_flat, pa.grad_rt, pa.dt_ud, pa.g_est,
+                               pa.conv, st.robot_pos, st.robot_vel, st.robot_theta,
+                               g.k_u, rp.K_amplitude, rp.K_width, rp.K_radius, bt.dt, f,
+                               sc.robot_e, pa.nav_F, pa.nav_S, pa.Fd, pa.Ft,
+                               pa.a_row, pa.b_row, bt.masked, m.cell_mask)
+        K.direction_rates_kernel(pa.Ft, pa.a_row, pa.b_row, st.robot_pos, st.robot_theta,
                                  rp.K_amplitude, rp.K_width, rp.K_radius, g.k_eta, g.active_tol,
-                                 g.eta_max, ws.robot_D, ws.robot_active, ws.robot_eta,
-                                 ws.eta_max_raw, self.masked, ws.cell_mask)
+                                 g.eta_max, pa.robot_D, pa.robot_active, c.robot_eta,
+                                 out.eta_max_raw, bt.masked, m.cell_mask)
 
 
 @register("paper-nonadaptive", order=31)

@@ -394,7 +394,7 @@ def obstacle_pose(sim, run: int, L: int) -> tuple:
     if not L:
         return np.zeros((0, 2)), np.zeros(0)
     centers = np.asarray(sim.obstacle_centers()[run, :L], dtype=np.float64)
-    angles = np.asarray(sim.ws.get("obs_angle")[run, :L, 0], dtype=np.float64)
+    angles = np.asarray(sim.ws.download(sim.ws.outputs.obs_angle)[run, :L, 0], dtype=np.float64)
     return centers, angles
 
 

@@ -254,12 +254,3 @@ def conv_gradU_fft(rho, khat, tw, work, out) -> None:
     R1, R2 = fft_split(P)
     conv_gradU_fft_kernel(rho, khat, tw, G, P, R1, R2, work, out)
 
-
-def alloc(ws, gradU_tabs, G: int) -> None:
-    """Put the FFT tables into workspace `ws` and allocate its scratch (once per Simulator):
-    ws.conv_khat (B, P, P, 2) from each run's ∇U table gradU_tabs[b] (2G-1, 2G-1, 2),
-    ws.conv_tw (P, 2), ws.conv_work (B, G, P, 2)."""
-    P = fft_size(G)
-    ws.put("conv_khat", gradU_spectra(gradU_tabs, G))
-    ws.put("conv_tw", twiddles(P))
-    ws.alloc("conv_work", (ws.batch, G, P, 2))

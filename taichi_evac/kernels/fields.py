@@ -387,11 +387,11 @@ def l2_error_run(rho: ti.template(), rho_star: ti.template(), b, it, l2: ti.temp
 
 
 def estimate(scenario, ws, it: int = -1) -> None:
-    """ρ and u of the current human state into ws.rho, ws.u (eq:KDE, [S-15]); with it >= 0,
-    also ‖ρ - ρ*‖_{L²} into ws.l2[:, it]. On a plan, ρ and u live on the walkable cells and each
+    """ρ and u of the current human state into ws.outputs.rho, ws.outputs.u (eq:KDE, [S-15]); with it >= 0,
+    also ‖ρ - ρ*‖_{L²} into ws.outputs.l2[:, it]. On a plan, ρ and u live on the walkable cells and each
     human's kernel keeps its mass there (walkable_mass)."""
     _kde_kernels[bool(scenario.geometry.is_plan)](
-               ws.human_pos, ws.human_vel, ws.kde_par, ws.rho_star_flat, ws.cell_mask,
-               ws.mask_rows, int(it),
-               ws.human_x, ws.human_y, ws.human_vx, ws.human_vy, ws.kde_wx, ws.kde_wy,
-               ws.rho, ws.u, ws.l2)
+               ws.state.human_pos, ws.state.human_vel, ws.model.kde_par, ws.model.rho_star_flat, ws.model.cell_mask,
+               ws.model.mask_rows, int(it),
+               ws.scratch.human_x, ws.scratch.human_y, ws.scratch.human_vx, ws.scratch.human_vy, ws.scratch.kde_wx, ws.scratch.kde_wy,
+               ws.outputs.rho, ws.outputs.u, ws.outputs.l2)

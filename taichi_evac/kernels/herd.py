@@ -219,9 +219,9 @@ def _herd_kernel(HERD, set_arrows: bool):
 
 def herd(rows, ws, t: float, set_arrows: bool) -> None:
     """Launcher: the herding command (and, with set_arrows, the arrows) of every robot at time t.
-    ``rows``: the layout of ``ws.herd_par`` (controllers/herd.py HERD)."""
+    ``rows``: the layout of ``ws.herd.herd_par`` (controllers/herd.py HERD)."""
     _herd_kernel(rows.col, bool(set_arrows))(
-        ws.human_pos, ws.human_vel, ws.robot_pos, ws.safe, ws.route, ws.route_on, ws.herd_par, t,
-        ws.nav_par,
-        ws.herd_acc, ws.robot_cmd, ws.robot_cover, ws.robot_mode, ws.robot_target,
-        ws.robot_theta, ws.robot_eta, ws.human_reached)
+        ws.state.human_pos, ws.state.human_vel, ws.state.robot_pos, ws.model.safe, ws.model.route, ws.info.route_on, ws.herd.herd_par, t,
+        ws.model.nav_par,
+        ws.herd.herd_acc, ws.control.robot_cmd, ws.control.robot_cover, ws.herd.robot_mode, ws.herd.robot_target,
+        ws.state.robot_theta, ws.control.robot_eta, ws.herd.human_reached)

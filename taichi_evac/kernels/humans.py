@@ -259,23 +259,23 @@ _accel_kernels = {(e, t): _make_accel_kernel(e, t) for e in (False, True) for t 
 
 
 def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
-    """Launcher: ws.human_acc (B, N, 2) at time t, without G2 under contact = "stable"; and, in the
-    same launch, the moving obstacles at t and t + dt into ws.obs_center and ws.obs_next."""
+    """Launcher: ws.outputs.human_acc (B, N, 2) at time t, without G2 under contact = "stable"; and, in the
+    same launch, the moving obstacles at t and t + dt into ws.outputs.obs_center and ws.outputs.obs_next."""
     # contact = "stable" integrates G2 in the move (kernels/integrate.py)
-    n_g2 = 0 if scenario.contact == "stable" else ws.n_obstacles
+    n_g2 = 0 if scenario.contact == "stable" else ws.info.n_obstacles
     _accel_kernels[scenario.human.one_exponential, turning(scenario)][0](
-        ws.human_pos, ws.human_vel, ws.robot_pos, ws.robot_theta, ws.obs_center0, ws.obs_motion,
-        ws.obs_edges, n_g2, t, scenario.dt, ws.pair_par, ws.human_par, ws.walls, ws.g2_first,
-        int(nav_on), ws.nav_par,
-        ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, ws.robot_e, ws.obs_center, ws.obs_next,
-        ws.obs_angle, ws.human_acc)
+        ws.state.human_pos, ws.state.human_vel, ws.state.robot_pos, ws.state.robot_theta, ws.model.obs_center0, ws.model.obs_motion,
+        ws.model.obs_edges, n_g2, t, scenario.dt, ws.model.pair_par, ws.model.human_par, ws.model.walls, ws.info.g2_first,
+        int(nav_on), ws.model.nav_par,
+        ws.scratch.human_x, ws.scratch.human_y, ws.scratch.pair_x, ws.scratch.pair_y, ws.scratch.robot_e, ws.outputs.obs_center, ws.outputs.obs_next,
+        ws.outputs.obs_angle, ws.outputs.human_acc)
 
 
 def pair_accel(scenario, ws, out) -> None:
     """Launcher: the pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), into out (B, N, 2), by the same
     blocked loop as :func:`human_accel` (for tests and benchmarks)."""
     _accel_kernels[scenario.human.one_exponential, False][1](
-        ws.human_pos, ws.pair_par, ws.human_x, ws.human_y, ws.pair_x, ws.pair_y, out)
+        ws.state.human_pos, ws.model.pair_par, ws.scratch.human_x, ws.scratch.human_y, ws.scratch.pair_x, ws.scratch.pair_y, out)
 
 
 @kernel

@@ -277,22 +277,22 @@ integrate_humans_stable_kernel = INTEGRATE_HUMANS_STABLE[False]
 
 
 def integrate(scenario, ws, t: float) -> None:
-    """Move humans and robots from t to t + dt (ws.obs_center, ws.obs_next hold the obstacles at
+    """Move humans and robots from t to t + dt (ws.outputs.obs_center, ws.outputs.obs_next hold the obstacles at
     t and t + dt; the robots' accelerations at t are computed here) and update the kinetic
-    diagnostics. Under contact = "stable", ws.human_acc holds every force but G2
+    diagnostics. Under contact = "stable", ws.outputs.human_acc holds every force but G2
     (:func:`humans.human_accel`), which is integrated here."""
     dt = scenario.dt
     turn = turning(scenario)
     if scenario.contact == "stable":
         INTEGRATE_HUMANS_STABLE[turn](
-            ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center0, ws.obs_motion, ws.obs_edges,
-            ws.obs_center, ws.obs_next, ws.obs_angle, ws.n_obstacles, ws.walls, t, dt, ws.obs_par,
-            ws.human_par, ws.human_events, ws.human_violations, ws.speed_peak, ws.ke_sum)
+            ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.model.obs_center0, ws.model.obs_motion, ws.model.obs_edges,
+            ws.outputs.obs_center, ws.outputs.obs_next, ws.outputs.obs_angle, ws.info.n_obstacles, ws.model.walls, t, dt, ws.model.obs_par,
+            ws.model.human_par, ws.outputs.human_events, ws.outputs.human_violations, ws.outputs.speed_peak, ws.outputs.ke_sum)
     else:
-        MOVE_HUMANS[turn](ws.human_pos, ws.human_vel, ws.human_acc, ws.obs_center, ws.obs_next,
-                          ws.obs_angle, ws.n_obstacles, ws.obs_motion, ws.obs_edges, ws.walls, dt,
-                          ws.human_events, ws.human_violations, ws.speed_peak, ws.ke_sum)
-    MOVE_ROBOTS[turn](ws.robot_pos, ws.robot_vel, ws.obs_center, ws.obs_next, ws.obs_angle,
-                      ws.n_obstacles, ws.obs_motion, ws.obs_edges, ws.robot_par, ws.robot_cmd,
-                      ws.robot_cover, ws.robot_eta, ws.walls, dt, ws.robot_acc, ws.robot_events,
-                      ws.robot_violations, ws.robot_theta)
+        MOVE_HUMANS[turn](ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center, ws.outputs.obs_next,
+                          ws.outputs.obs_angle, ws.info.n_obstacles, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, dt,
+                          ws.outputs.human_events, ws.outputs.human_violations, ws.outputs.speed_peak, ws.outputs.ke_sum)
+    MOVE_ROBOTS[turn](ws.state.robot_pos, ws.state.robot_vel, ws.outputs.obs_center, ws.outputs.obs_next, ws.outputs.obs_angle,
+                      ws.info.n_obstacles, ws.model.obs_motion, ws.model.obs_edges, ws.model.robot_par, ws.control.robot_cmd,
+                      ws.control.robot_cover, ws.control.robot_eta, ws.model.walls, dt, ws.outputs.robot_acc, ws.outputs.robot_events,
+                      ws.outputs.robot_violations, ws.state.robot_theta)

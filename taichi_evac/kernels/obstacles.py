@@ -483,6 +483,6 @@ def obstacle_queries_kernel(
 
 def obstacle_centers(scenario, ws, t: float, out, col: int = 0) -> None:
     """Launcher: the obstacles' reference points at t into `out` (B, L, 2) and their angles into
-    ws.obs_angle[..., col], for snapshots and tests (the step computes both at t and t + dt
+    ws.outputs.obs_angle[..., col], for snapshots and tests (the step computes both at t and t + dt
     inside humans.human_accel_kernel)."""
-    obstacle_centers_kernel(ws.obs_center0, ws.obs_motion, t, int(col), out, ws.obs_angle)
+    obstacle_centers_kernel(ws.model.obs_center0, ws.model.obs_motion, t, int(col), out, ws.outputs.obs_angle)

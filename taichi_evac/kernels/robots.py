@@ -130,11 +130,11 @@ def robot_accel_kernel(
 
 
 def robot_accel(scenario, ws) -> None:
-    """Launcher: ws.robot_acc at time t (the step itself does this inside
+    """Launcher: ws.outputs.robot_acc at time t (the step itself does this inside
     integrate.move_robots_kernel)."""
-    robot_accel_kernel(ws.robot_pos, ws.robot_vel, ws.obs_center, ws.obs_angle, ws.n_obstacles,
-                       ws.obs_motion, ws.obs_edges, ws.walls, ws.robot_par, ws.robot_cmd,
-                       ws.robot_cover, ws.robot_acc)
+    robot_accel_kernel(ws.state.robot_pos, ws.state.robot_vel, ws.outputs.obs_center, ws.outputs.obs_angle, ws.info.n_obstacles,
+                       ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, ws.model.robot_par, ws.control.robot_cmd,
+                       ws.control.robot_cover, ws.outputs.robot_acc)
 
 
 @kernel
@@ -156,4 +156,4 @@ def grid_navigation_force_kernel(
 
 
 def grid_navigation_force(scenario, ws, out) -> None:
-    grid_navigation_force_kernel(ws.robot_pos, ws.robot_theta, ws.nav_par, out)
+    grid_navigation_force_kernel(ws.state.robot_pos, ws.state.robot_theta, ws.model.nav_par, out)

@@ -242,7 +242,7 @@ def _run_timed(sim: Any, snapshot_times: tuple, threads: Optional[int]) -> tuple
     up first, and its compile time is the warm-up less one step of the timed run."""
     from ..params import batch_key
 
-    key = (batch_key(sim.scenario), sim.ws.batch == 1, threads, bool(snapshot_times))
+    key = (batch_key(sim.scenario), sim.ws.info.dims.B == 1, threads, bool(snapshot_times))
     warm = None
     if key not in _WARMED:
         warm = sim.warm_up(snapshot=bool(snapshot_times))
