@@ -21,9 +21,11 @@ do not use), so ``length_unit`` and ``safe_locations`` are in those units too.
 Entities on those four layers: LWPOLYLINE and 2D/3D POLYLINE (closed: the closed flag, or a last
 vertex on the first), CIRCLE, and INSERT (its block's entities; those on layer ``0`` take the
 INSERT's layer). Arcs, the bulges of polyline segments and circles, become chords that stray from
-the arc by at most CHORD_TOLERANCE times the walkable layer's larger extent. Annotation
-(text, dimensions, images, points) is ignored; any other entity there is refused in one line
-that names the layer, the entity and its handle. Entities on other layers are ignored.
+the arc by at most CHORD_TOLERANCE times the larger extent of the walkable layer's vertices.
+Annotation (text, dimensions, images, points) is ignored; any other entity there is refused in
+one line that names the layer, the entity and its handle. Entities on other layers are ignored.
+Pieces of the walkable area smaller than the chord tolerance squared (slivers that rounding
+leaves where an obstacle is drawn along a wall) are dropped.
 """
 from __future__ import annotations
 

@@ -223,6 +223,38 @@ def test_blocks_are_expanded_and_hidden_layers_left_out(tmp_path):
     assert plan.exits == ((0.25, 4.5),)
 
 
+def test_old_polylines_and_mirrored_drawings(tmp_path):
+    doc = _doc()
+    msp = doc.modelspace()
+    # a POLYLINE (the pre-2000 entity) room, a bulge on its last segment: a half circle
+    msp.add_polyline2d([(0, 0, 0, 0, 0), (8, 0, 0, 0, 0), (8, 4, 0, 0, 0), (0, 4, 0, 0, 1.0)],
+                       format="xyseb", close=True, dxfattribs={"layer": "walkablearea"})
+    # a pillar drawn mirrored (extrusion -z): its object x runs the other way in the world
+    msp.add_lwpolyline([(-3, 1), (-2, 1), (-2, 2), (-3, 2)], close=True,
+                       dxfattribs={"layer": "jps-obstacles", "extrusion": (0, 0, -1)})
+    _rect(msp, 7, 1, 8, 3, "jps-exits")
+    plan = cad.read(_save(doc, tmp_path))
+    walk = shapely.from_wkt(plan.walkable)
+    hole = Polygon(walk.interiors[0])
+    np.testing.assert_allclose(hole.bounds, (2, 1, 3, 2), atol=1e-12)
+    assert walk.bounds[0] < -1.99 and abs(walk.bounds[0] + 2) < 1e-12  # the half circle, r = 2
+    tol = cad.CHORD_TOLERANCE * 10.0
+    assert abs(walk.area - (32 + 2 * math.pi - 1)) <= tol * 2 * math.pi
+
+
+def test_a_sweep_of_a_drawing_takes_its_exits(tmp_path):
+    from taichi_evac.study.grid import load_sweep
+
+    p = tmp_path / "sweep.toml"
+    p.write_text(f'name = "dxf"\nseeds = 1\n[base]\nhumans = 20\n[base.geometry]\n'
+                 f'file = "{DXF / "ISO-Bottleneck.dxf"}"\n[axes]\nrobots = [1, 2]\n')
+    sw = load_sweep(p)
+    assert [c.scenario.robots for c in sw.cells] == [1, 2]
+    assert all(c.scenario.safe_locations == cad.read(DXF / "ISO-Bottleneck.dxf").exits
+               for c in sw.cells)
+    assert all(len(c.scenario.geometry.start) == 1 for c in sw.cells)
+
+
 def test_overlapping_walkable_polygons_are_united(tmp_path):
     doc = _doc()
     msp = doc.modelspace()
