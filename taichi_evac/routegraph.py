@@ -203,7 +203,8 @@ def route_graph(source, safe_locations: Optional[Sequence] = None, *, ratio: flo
     chords = []  # (kind, chord (2, 2), group)
     for group, (kind, nodes) in enumerate(cands):
         for v in nodes:
-            ch = _chord(tree, samples, boundary, vertices, xy[v], c[v], spacing)
+            ch = _chord(tree, samples, boundary, vertices, xy[v], c[v], spacing,
+                        kind == "corridor-end")
             chords.append((kind, ch, group))
     pieces, doors = _cut(filled, chords, extent)
 
@@ -258,7 +259,8 @@ def route_graph(source, safe_locations: Optional[Sequence] = None, *, ratio: flo
     routes = []
     for r in range(len(rooms)):
         for s in range(len(exits)):
-            routes.append(_route(graph, r, s, starts[r], K0[s, r], D0[s, r], points, corner_of))
+            routes.append(_route(graph, r, s, starts[r], K0[s, r], D0[s, r], points, corner_of,
+                                 1e-9 * extent))
     edges = sorted({(room, p.id) for p in points for room in p.rooms if room >= 0})
     return RouteGraph(rooms=tuple(rooms), points=tuple(points), edges=tuple(edges),
                       routes=tuple(routes), exits=exits.copy(),
@@ -417,10 +419,11 @@ def _dijkstra(src, P, adj) -> dict:
     return dist
 
 
-def _chord(tree, samples, boundary, vertices, p, c, spacing) -> np.ndarray:
+def _chord(tree, samples, boundary, vertices, p, c, spacing, jambs: bool) -> np.ndarray:
     """The chord (2, 2) through p between the walls on its two sides: from the sample nearest p
-    and the nearest on the other side, each moved to the nearest wall point near it, then onto a
-    ring's vertex within 2 spacings (a jamb)."""
+    and the nearest on the other side, each moved to the nearest wall point near it. With
+    `jambs` (a corridor's end) both ends go onto ring vertices within 2 spacings when both have
+    one: the corners of the corridor's mouth."""
     import shapely
 
     idx = tree.query_ball_point(p, c + 2 * spacing)
@@ -429,17 +432,18 @@ def _chord(tree, samples, boundary, vertices, p, c, spacing) -> np.ndarray:
     a = q[np.argmin(d)]
     u = (q - p) / np.maximum(d, 1e-300)[:, None]
     ua = (a - p) / max(float(np.linalg.norm(a - p)), 1e-300)
-    cos = u @ ua
-    opposite = cos < 0
+    opposite = u @ ua < 0
     if not opposite.any():
         return np.stack([a, a])
     b = q[np.argmin(np.where(opposite, d, np.inf))]
     out = []
     for e in (a, b):
         near = boundary.intersection(shapely.Point(e).buffer(2 * spacing))
-        e = np.asarray(shapely.ops.nearest_points(near, shapely.Point(p))[0].coords)[0]
-        dv = np.linalg.norm(vertices - e, axis=1)
-        out.append(vertices[np.argmin(dv)] if dv.min() <= 2 * spacing else e)
+        out.append(np.asarray(shapely.ops.nearest_points(near, shapely.Point(p))[0].coords)[0])
+    if jambs:
+        dv = [np.linalg.norm(vertices - e, axis=1) for e in out]
+        if all(x.min() <= 2 * spacing for x in dv):
+            out = [vertices[np.argmin(x)] for x in dv]
     return np.stack(out)
 
 
@@ -474,10 +478,11 @@ def _split(poly, chords, extent):
 
     eps = 1e-7 * extent
     if chords:
-        lines = []
-        for ch in chords:  # a little past the walls, so that each chord crosses the boundary
-            t = (ch[1] - ch[0]) / np.linalg.norm(ch[1] - ch[0])
-            lines.append([ch[0] - eps * t, ch[1] + eps * t])
+        out = _outward(poly, eps)
+        # each chord a little into the walls at both ends (along the walls' outward normal, so
+        # that a chord between two corners crosses the boundary too)
+        lines = [[ch[0] + 10 * eps * out(ch[0]), ch[0], ch[1], ch[1] + 10 * eps * out(ch[1])]
+                 for ch in chords]
         cut = shapely.ops.split(poly, shapely.MultiLineString(lines))
     else:
         cut = poly
@@ -495,6 +500,25 @@ def _split(poly, chords, extent):
         if sides[0] != sides[1]:
             doors[k] = tuple(sides)
     return pieces, doors
+
+
+def _outward(poly, tol: float):
+    """e (2,) on the boundary -> the unit vector out of the walkable area there: the mean of the
+    outward normals of the edges within `tol` of e (the walkable area lies left of each edge)."""
+    a = np.concatenate([np.asarray(r.coords)[:-1] for r in [poly.exterior] + list(poly.interiors)])
+    b = np.concatenate([np.roll(np.asarray(r.coords)[:-1], -1, axis=0)
+                        for r in [poly.exterior] + list(poly.interiors)])
+    t = b - a
+    n2 = np.maximum(np.sum(t * t, axis=1), 1e-300)
+    right = np.stack([t[:, 1], -t[:, 0]], 1) / np.sqrt(n2)[:, None]
+
+    def out(e) -> np.ndarray:
+        s = np.clip(np.sum((e - a) * t, axis=1) / n2, 0.0, 1.0)
+        d = np.linalg.norm(a + s[:, None] * t - e, axis=1)
+        m = right[d <= max(tol, float(d.min()) * (1 + 1e-9))].sum(axis=0)
+        return m / max(float(np.linalg.norm(m)), 1e-300)
+
+    return out
 
 
 def _segment_distance(q, seg) -> float:
@@ -603,8 +627,11 @@ def _locator(rooms):
     return room_of
 
 
-def _route(graph, r, s, start, first, length, points, corner_of) -> Route:
+def _route(graph, r, s, start, first, length, points, corner_of, tol) -> Route:
+    """Room r's route to exit s; a chord counts as crossed when the path comes within `tol` of
+    it (a path through a doorway may run along its jamb, touching the chord's end)."""
     import shapely
+    import shapely.ops
 
     nodes = graph.chain(first, s) if math.isfinite(length) else []
     path = np.concatenate([start[None], graph.allv[nodes], graph.allv[graph.V + s][None]])
@@ -615,9 +642,9 @@ def _route(graph, r, s, start, first, length, points, corner_of) -> Route:
         a, b = path[i], path[i + 1]
         seg = shapely.LineString([a, b])
         for d in doors:
-            x = seg.intersection(shapely.LineString(d.chord))
-            if not x.is_empty:
-                q = np.asarray(shapely.get_coordinates(x))[0]
+            chord = shapely.LineString(d.chord)
+            if seg.distance(chord) <= tol:
+                q = np.asarray(shapely.ops.nearest_points(seg, chord)[0].coords)[0]
                 events.append((along + float(np.linalg.norm(q - a)), d.id))
         along += float(np.linalg.norm(b - a))
         if i < len(nodes) and nodes[i] in corner_of:

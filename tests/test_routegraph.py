@@ -57,6 +57,22 @@ def test_building_has_five_rooms_and_four_doors():
     assert g.route(order[0], 0).points == () and g.route(order[0], 0).rooms == (order[0],)
 
 
+@pytest.mark.parametrize("angle", [13.0, 137.0])
+def test_the_building_turned(angle):
+    """The same rooms and doors with the building turned about 0 (no wall along an axis)."""
+    import shapely.affinity
+
+    th = np.radians(angle)
+    turn = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    plan = shapely.affinity.rotate(shapely.from_wkt(_wkt("building.wkt")), angle, origin=(0, 0))
+    g = route_graph(plan, [turn @ e for e in BUILDING_EXITS])
+    assert len(g.rooms) == 5 and [r.kind for r in g.rooms].count("corridor") == 1
+    doors = sorted(g.doors(), key=lambda d: (turn.T @ d.position)[0])
+    assert [d.kind for d in doors] == ["door", "corridor-end", "corridor-end", "door"]
+    for d, pos, width in zip(doors, ((8.5, 12), (16, 6.5), (24, 6.5), (31.5, 2)), (4, 3, 3, 4)):
+        assert np.linalg.norm(turn.T @ d.position - pos) < 0.5 and abs(d.width - width) < 0.1
+
+
 def test_l_room_is_one_room_with_its_corner():
     """configs/plans/l-room.wkt, the exit at the end of the far arm: one room, no door, and the
     inner corner (10, 10) that routes from the near arm bend round."""
