@@ -17,7 +17,8 @@ Method (docs/model.md, "Route graph"):
    c >= ``ratio`` c0 without falling back below c0 (1 + ``plateau``): the space opens up on both
    sides. A plateau longer than ``corridor`` times its width 2 c0 is a corridor: a door at each end
    (kind ``"corridor-end"``) and the corridor itself a room; a shorter one is one door (``"door"``)
-   at its middle. A door's chord joins the two nearest wall points of its node (the jambs).
+   at its middle. A door's chord joins its node's nearest wall points on its two sides (a
+   corridor's end: the corners of its mouth).
 4. **Rooms.** The walkable area (pillars filled) is cut along every chord; the pieces are the rooms
    (pillars restored). A chord with the same piece on both sides separates nothing and is dropped.
 5. **Routes.** Shortest walkable paths by Dijkstra on the visibility graph of the reflex corners
