@@ -330,7 +330,8 @@ def test_sweep_geometry_option_replaces_the_walkable_area(tmp_path):
 
 
 @pytest.mark.parametrize("name, cells, plan_file", [
-    ("building", 36, "building.wkt"), ("l-room", 8, "l-room.wkt"), ("moving", 6, "l-room.wkt")])
+    ("building", 36, "building.wkt"), ("l-room", 8, "l-room.wkt"), ("moving", 6, "l-room.wkt"),
+    ("door", 6, "door.wkt")])
 def test_shipped_configs_load_and_validate(name, cells, plan_file):
     from taichi_evac.controllers import builtin
     from taichi_evac.study.grid import load_sweep
@@ -367,6 +368,18 @@ def test_shipped_configs_load_and_validate(name, cells, plan_file):
         assert [len(v) for v in lay.moving_shapes] == [4, 6, 6]  # a cart, a hexagon, an L
         # every path keeps 1 m (0.05 model units) from the walls
         assert lay.moving_swept.distance(lay.polygon.boundary) * lay.unit >= 0.99
+    if name == "door":
+        import shapely
+
+        (door,) = sw.cells[0].scenario.geometry.moving
+        assert door.motion == "rotate" and door.amplitude == 0 and door.turn() == (1.0, 0.0)
+        lay = layout(sw.cells[0].scenario)
+        pivot = (np.asarray(door.pivot) - lay.origin) / lay.unit
+        # the only way from the room to the exit is through the drum the cross turns in
+        drum = shapely.Point(*pivot).buffer(1.5 / lay.unit)
+        assert lay.polygon.difference(drum).geom_type == "MultiPolygon"
+        assert drum.buffer(-0.01 / lay.unit).contains(lay.moving_swept)
+        assert lay.moving_swept.distance(lay.polygon.boundary) * lay.unit >= 0.03
 
 
 def test_cli_run_options_build_the_plan():
