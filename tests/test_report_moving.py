@@ -169,8 +169,7 @@ def test_stored_snapshot_of_a_simulation_draws_it_turned(turning_view):
         drawn = moving_patches(fig.axes[j])
         assert len(drawn) == 3
         for l in range(3):
-            np.testing.assert_allclose(drawn[l].get_xy()[:-1],
-                                       placed_plan(s, l, a["obs_center"][j, l], a["obs_angle"][j, l]),
-                                       atol=1e-9)
+            pose = a["obs_center"][j, l], a["obs_angle"][j, l]
+            np.testing.assert_allclose(drawn[l].get_xy()[:-1], placed_plan(s, l, *pose), atol=1e-9)
             np.testing.assert_allclose(drawn[l].get_xy()[:-1], law_at(s, l, float(t)), atol=1e-4)
     figures.to_png_base64(fig, dpi=40)

@@ -244,7 +244,8 @@ def test_polygons_and_domain_wkt_at_an_angle():
     small = bar / 40.0  # on Ω, inside and apart: holes written directly
     omega = shapely.from_wkt(domain_wkt(c / 20.0, [small, small], angles=a))
     assert omega.is_valid and len(omega.interiors) == 2
-    assert same_polygon(hole_of(omega, c[0] / 20.0), shapely.Polygon(turned(small, c[0] / 20, a[0])))
+    assert same_polygon(hole_of(omega, c[0] / 20.0),
+                        shapely.Polygon(turned(small, c[0] / 20, a[0])))
     with pytest.raises(ValueError, match="angles"):
         obstacle_polygons(c, [bar, bar], [0.1])
 

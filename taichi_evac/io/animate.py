@@ -52,7 +52,7 @@ class Frame:
     nav_points: np.ndarray  # (K, 2) cell centres where F ≠ 0
     nav_force: np.ndarray  # (K, 2) F at those cells (the model's force, drawn to the scene's scale)
     obstacle_centers: np.ndarray  # (L, 2) the moving obstacles' reference points (L = 0: none)
-    obstacles: tuple  # ((K_l, 2), ...) the moving obstacles' polygons at their poses, counter-clockwise
+    obstacles: tuple  # ((K_l, 2), ...) the moving obstacles' polygons at their poses, ccw
     evacuated: float  # fraction of humans within evac_radius of a safe location
     obstacle_angles: Optional[np.ndarray] = None  # (L,) their angles θ, rad (None: 0, none turns)
 
@@ -64,7 +64,7 @@ class Scene:
 
     safe_locations: np.ndarray  # (S, 2)
     evac_radius: float
-    obstacle_shapes: tuple  # ((K_l, 2), ...) each moving obstacle about its reference point, at angle 0
+    obstacle_shapes: tuple  # ((K_l, 2), ...) each moving obstacle about its reference point, angle 0
     grid: int
     rho_star: np.ndarray  # (G, G), NaN off the walkable cells
     rho_max: float  # colour scale of ρ: the largest ρ over the frames
