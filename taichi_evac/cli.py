@@ -40,6 +40,11 @@ def _add_run(sub) -> None:
     p.add_argument("--runs", type=int, default=1, help="B, runs in the batch (default 1)")
     p.add_argument("--seed", type=int, default=0, help="base seed S; run k uses (S, k)")
     p.add_argument("--friction", type=float, default=None, help="human friction γ (default 0)")
+    p.add_argument("--human-model", dest="human_model", default=None,
+                   help="paper (the paper's humans, default) | sfm (social force) | cfsm "
+                        "(collision-free speed): walking pedestrians in metres")
+    p.add_argument("--room-size", dest="room_size", type=float, default=None,
+                   help="walking models without a plan: the room's side in metres (default 20)")
     p.add_argument("--T", type=float, default=None, help="horizon (default 80)")
     p.add_argument("--dt", type=float, default=None, help="time step (default 0.1)")
     p.add_argument("--grid", type=int, default=None, help="G cells a side (default 30)")
@@ -92,6 +97,8 @@ def _scenario_from_args(args):
         v = getattr(args, key)
         if v is not None:
             d[key] = v
+    if getattr(args, "human_model", None) is not None:
+        d["human"] = {**d.get("human", {}), "model": args.human_model}
     for name, cls in plugins.tables().items():  # d["herd"]: the options over the config's table
         given = {f.name: getattr(args, f"{name}_{f.name}") for f in fields(cls)
                  if getattr(args, f"{name}_{f.name}", None) is not None}
@@ -102,7 +109,7 @@ def _scenario_from_args(args):
     geometry = {}
     if getattr(args, "geometry", None) is not None:
         geometry["file"] = args.geometry  # relative to the working directory
-    for key in ("length_unit", "robot_start"):
+    for key in ("length_unit", "robot_start", "room_size"):
         if getattr(args, key, None) is not None:
             geometry[key] = getattr(args, key)
     if geometry and isinstance(d.get("geometry", {}), dict):
@@ -139,6 +146,9 @@ def cmd_run(args) -> int:
     batches = run_batches(s, args.runs)
     keys = ("evacuation_rate", "safeguard_events", "violations", "eta_max_raw", "nonfinite",
             "peak_speed", "kinetic_energy")
+    walking = s.human.model != "paper"
+    if walking:  # a walking human model: who left by an exit, and when
+        keys += ("evacuated", "exit_times")
     parts = {k: [] for k in keys + ("l2_final",)}
     traced = getattr(args, "trajectory_run", None) or 0  # the run the io hook records
     if len(batches) > 1:
@@ -174,6 +184,9 @@ def cmd_run(args) -> int:
             "nonfinite": [bool(x) for x in res.nonfinite],
             "peak_speed": [float(x) for x in res.peak_speed],
             "kinetic_energy": [float(x) for x in res.kinetic_energy],
+            **({"evacuated": [float(x) for x in res.evacuated],
+                **{f"t{p}": [float(x) for x in res.exit_times[:, k]]
+                   for k, p in enumerate((50, 90, 95))}} if walking else {}),
             "seed": args.seed,
             "runs": args.runs,
             "seconds": seconds,
@@ -191,6 +204,11 @@ def cmd_run(args) -> int:
               f"energy {res.kinetic_energy.mean():.4f}")
         print(f"wall/obstacle violations: {int(res.violations.sum())} (moves stopped at a moving obstacle: "
               f"{int(res.safeguard_events.sum())})")
+        if walking:
+            t = np.nanmedian(res.exit_times, axis=0) if np.isfinite(res.exit_times).any() \
+                else [float("nan")] * 3
+            print(f"{s.human.model}: evacuated mean {res.evacuated.mean():.3f}; median t50 "
+                  f"{t[0]:.2f} s, t90 {t[1]:.2f} s, t95 {t[2]:.2f} s")
         if res.nonfinite.any():
             print(f"warning: {int(res.nonfinite.sum())} run(s) saw NaN/inf")
         print(f"seconds: {seconds:.2f} ({seconds / (args.runs * s.steps) * 1e3:.3f} ms per "

@@ -32,7 +32,7 @@ SCENARIO_KEYS = plugins.LiveKeys(
 #: DXF drawing (``.dxf``: taichi_evac.cad, its layers named by the ``[geometry.dxf]`` table,
 #: cad.LAYERS); ``moving`` is an array of tables (``[[geometry.moving]]``, MOVING_KEYS).
 GEOMETRY_KEYS = ("walkable", "file", "obstacles", "length_unit", "safe_weights", "robot_start",
-                 "wall_force", "clearance", "moving", "start", "dxf")
+                 "wall_force", "clearance", "moving", "start", "dxf", "room_size")
 #: Keys of a ``[[geometry.moving]]`` table (:class:`taichi_evac.geometry.MovingObstacle`):
 #: ``polygon`` (WKT) or ``file`` (a WKT file, relative to the TOML file, read into ``polygon``).
 MOVING_KEYS = ("polygon", "file", "motion", "direction", "amplitude", "omega", "phase", "pivot")
@@ -246,6 +246,11 @@ def _geometry(value: Any, base: Geometry, root: Path | None = None) -> Geometry:
         kw["wall_force"] = v
     if "clearance" in value:
         kw["clearance"] = _non_negative(f"{name}.clearance", value["clearance"])
+    if "room_size" in value:
+        v = _number(f"{name}.room_size", value["room_size"])
+        if not v > 0:
+            raise ConfigError(f"{name}.room_size: must be > 0, got {value['room_size']!r}")
+        kw["room_size"] = v
     if "moving" in value:  # replaces base's moving obstacles, all of them
         kw["moving"] = _moving(value["moving"], root)
     return replace(base, **kw)
@@ -368,6 +373,8 @@ def geometry_to_dict(g: Geometry) -> dict:
         d["moving"] = [moving_to_dict(m) for m in g.moving]
     if g.start:  # as with moving: the plans without start areas keep their dicts
         d["start"] = list(g.start)
+    if g.room_size != Geometry().room_size:
+        d["room_size"] = g.room_size
     return d
 
 
@@ -385,9 +392,15 @@ def scenario_to_dict(s: Scenario) -> dict:
         # a table registered from outside the package is there only when it differs from its
         # defaults: importing a plugin leaves the dicts (and the results' hashes) of scenarios
         # that do not use it as they were, in processes with and without it
-        if not type(t).__module__.startswith(_PACKAGE) and t == type(t)():
+        # so is a table that says so (OMIT_AT_DEFAULT: the walking models'), and a key of
+        # OMIT_AT_DEFAULT_KEYS at its default (human.model, ...): the paper's dicts stay as
+        # they were
+        if ((not type(t).__module__.startswith(_PACKAGE)
+             or getattr(type(t), "OMIT_AT_DEFAULT", False)) and t == type(t)()):
             continue
-        d[name] = {f.name: getattr(t, f.name) for f in fields(t)}
+        quiet = getattr(type(t), "OMIT_AT_DEFAULT_KEYS", ())
+        d[name] = {f.name: getattr(t, f.name) for f in fields(t)
+                   if not (f.name in quiet and getattr(t, f.name) == f.default)}
     if s.geometry != Geometry():
         d["geometry"] = geometry_to_dict(s.geometry)
     return d

@@ -100,6 +100,7 @@ class Geometry:
     clearance: float = 0.02  # model units: route waypoints sit this far from the corners
     moving: Tuple[MovingObstacle, ...] = ()  # obstacles that move (plan units, at t = 0)
     start: Tuple[str, ...] = ()  # WKT POLYGONs: the humans start over their union; () = anywhere
+    room_size: float = 20.0  # walking human models without a plan: the room's side [m]
 
     @property
     def is_plan(self) -> bool:

@@ -84,6 +84,7 @@ class Dims:
     K: int  # iterations; the error curve holds K + 1 values
     R: int = 0  # the RBF lattice's side (M = R²)
     F: int = 0  # the FFT's length (kernels/fft.py fft_size(G))
+    C: int = 0  # a walking human model's neighbour cells (human_models.WalkInfo.grid)
 
     def shape(self, spec: str) -> tuple:
         """A shape written with these names, e.g. "B, N, 2" or "B*Np"."""
@@ -132,6 +133,7 @@ class Batch:
     masked: bool  # a plan: the grid work covers the walkable cells
     one_exp: bool  # σ_a = 2σ_r: the pair loop's one-exponential path
     stable: bool  # contact = "stable": G2 sub-stepped in the move
+    walk: object = None  # a walking human model's human_models.WalkInfo (None: the paper's)
 
 
 @dataclass

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from .plugins import param
 
 VELOCITY_ESTIMATORS = ("kernel", "linear")
+#: taichi_evac.human_models' entries (checked there against its registry)
+HUMAN_MODELS = ("paper", "sfm", "cfsm")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -37,6 +39,24 @@ class HumanParams:
     # G1(x,t) = -a sin(ω t) [1, 1]
     g1_amplitude: float = param(0.01, min=0, row="human_par")
     g1_omega: float = param(math.pi / 5, min=0, row="human_par")
+    # which model moves the humans (taichi_evac.human_models): "paper" (SPEC §2), or a walking
+    # model in metres and seconds, "sfm" (social force) or "cfsm" (collision-free speed)
+    model: str = param("paper", choices=HUMAN_MODELS, per_run=False, row=None,
+                       option="--human-model")
+    # walking models, per person and drawn per run: v0 ~ normal(desired_speed,
+    # desired_speed_sd) truncated to ± 3 sd [m/s] (Weidmann), radius ~ uniform(radius ±
+    # radius_spread) [m] (Helbing et al. 2000: 2r in [0.5, 0.7] m)
+    desired_speed: float = param(1.34, gt=0, row=None)
+    desired_speed_sd: float = param(0.26, min=0, row=None)
+    radius: float = param(0.3, gt=0, row=None, option="--human-radius")
+    radius_spread: float = param(0.05, min=0, row=None)
+    # walking models: the humans' time step [s] (JuPedSim's 0.01), whole sub-steps of dt
+    walk_dt: float = param(0.01, gt=0, per_run=False, row=None)
+
+    #: left out of scenario dicts at their defaults (config.scenario_to_dict): the paper
+    #: model's dicts, and the study hashes made from them, are those they were
+    OMIT_AT_DEFAULT_KEYS = ("model", "desired_speed", "desired_speed_sd", "radius",
+                            "radius_spread", "walk_dt")
 
     @property
     def one_exponential(self) -> bool:

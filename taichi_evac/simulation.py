@@ -19,7 +19,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from . import budget, controllers, geometry, runtime, tables
+from . import budget, controllers, geometry, human_models, runtime, tables
 from .kernels import fields as kfields
 from .kernels import humans as khumans
 from .kernels import integrate as kintegrate
@@ -29,7 +29,7 @@ from .kernels import fft as kfft
 from .model import (BATCH_ROWS, Batch, ControlArrays, Dims, ModelArrays, OutputArrays,
                     ScratchArrays, StateArrays)
 from .params import Scenario, batch_key
-from .state import State, edge_slots, initial_state
+from .state import State, draw_people, edge_slots, initial_state, place_people
 
 
 class Workspace:
@@ -53,19 +53,25 @@ class Workspace:
         run_scenarios = tuple(run_scenarios) if run_scenarios is not None else (scenario,) * batch
         lay = geometry.layout(scenario)
         G = scenario.grid
+        hmodel = human_models.get(scenario.human.model)
+        # a walking human model: its metres, sub-steps and neighbour grid (human_models)
+        walk = human_models.walk_info(scenario, lay, run_scenarios) if hmodel.walking else None
         dims = Dims(B=batch, N=scenario.humans, Np=kfields.kde_padded(scenario.humans),
                     n=scenario.robots, L=max(1, scenario.n_obstacles), P=edge_slots(scenario),
                     G=G, M=scenario.gains.rbf_lattice ** 2, E=len(lay.walls), S=len(lay.safe),
-                    K=scenario.steps, R=scenario.gains.rbf_lattice, F=kfft.fft_size(G))
+                    K=scenario.steps, R=scenario.gains.rbf_lattice, F=kfft.fft_size(G),
+                    C=walk.grid.cells if walk is not None else 0)
         #: the batch's dims, float type, plan and compiled options, for the launchers
         self.info = Batch(dims=dims, dtype=runtime.numpy_dtype(scenario.precision),
                           device=scenario.arch != "cpu", layout=lay, dt=scenario.dt,
                           n_obstacles=scenario.n_obstacles, g2_first=int(lay.g2_first),
                           route_on=int(lay.routes), masked=bool(scenario.geometry.is_plan),
                           one_exp=bool(scenario.human.one_exponential),
-                          stable=scenario.contact == "stable")
+                          stable=scenario.contact == "stable", walk=walk)
         #: part name -> its Arrays class (the workspace's own, then the controller's)
         self.parts = {**self.PARTS, **controllers.get(scenario.controller).parts}
+        if walk is not None:  # the walking model's part: ws.walk
+            self.parts["walk"] = hmodel.part
         taken: dict = {}
         for part, cls in self.parts.items():
             if (part in self.PARTS and cls is not self.PARTS[part]
@@ -95,6 +101,9 @@ class Workspace:
             rows_of = BATCH_ROWS if part == "model" else cls.ROWS
             for rows in rows_of:
                 self.upload(getattr(getattr(self, part), rows.name), rows.table(run_scenarios))
+        if walk is not None:
+            self.upload(self.walk.walk_walls,
+                        human_models.walls_in_metres(lay.walls, walk.unit, walk.origin))
         #: each run's ρ* as the host keeps it (float64), for results and reports
         self.rho_star_host = rho_star
 
@@ -157,6 +166,10 @@ class SimResult:
     seconds: float  # wall time of the batch (compilation included on a cold process)
     snapshots: dict = field(default_factory=dict)  # see Simulator.snapshot; leading axis S
     rho_star: Optional[np.ndarray] = None  # (B, G, G) each run's ρ*
+    # walking human models (human.model = sfm | cfsm): the fraction of people out by an exit
+    # at T, and the times [s] at which 50 %, 90 %, 95 % were out (NaN: never); None otherwise
+    evacuated: Optional[np.ndarray] = None  # (B,)
+    exit_times: Optional[np.ndarray] = None  # (B, 3) t50, t90, t95
 
     @property
     def n_obstacles(self) -> int:
@@ -205,6 +218,7 @@ class Simulator:
                                  f"{name!r}, which is not a per-run value (see PER_RUN_KEYS)")
         ctrl_cls = controllers.get(scenario.controller)
         geometry.check(scenario)  # a bad plan: a one-line error before any kernel runs
+        human_models.check(scenario)  # what a walking model does not support
         runtime.ensure(scenario.arch, scenario.precision, threads)
         self.scenario = scenario
         #: each run's scenario: the batch's, up to the PER_RUN_KEYS values
@@ -238,9 +252,30 @@ class Simulator:
         for arr in (out.human_events, out.robot_events, out.human_violations,
                     out.robot_violations):
             ws.upload(arr, np.zeros(tuple(arr.shape), np.int32))
+        if ws.info.walk is not None:
+            self._reset_walk(st)
         self.iteration = 0
         self._estimated_at = -1
         self.controller.reset(self)
+
+    def _reset_walk(self, st: State) -> None:
+        """The walking part at t = 0: the initial positions in metres, at rest, each person's
+        v0 and radius drawn for its run (state.draw_people), nobody out yet."""
+        ws, wi, w = self.ws, self.ws.info.walk, self.ws.walk
+        v0, radius = draw_people(self.scenario, self.seed, self.run_indices, self.run_scenarios)
+        # placed apart from the walls and from each other (state.place_people)
+        x = place_people(self.scenario, self.seed, self.run_indices, radius, wi.unit)
+        ws.upload(ws.state.human_pos, x)
+        ws.upload(w.walk_pos, np.asarray(wi.origin) + wi.unit * ws.download(ws.state.human_pos))
+        ws.upload(w.walk_v0, v0)
+        ws.upload(w.walk_radius, radius)
+        for arr in (w.walk_vel, w.walk_orient, w.walk_e0, w.walk_v0_now, w.walk_acc, w.walk_pair,
+                    w.walk_dir, w.walk_speed, w.walk_cvel):
+            ws.upload(arr, np.zeros(tuple(arr.shape)))
+        for arr in (w.walk_gone, w.walk_exit):
+            ws.upload(arr, np.zeros(tuple(arr.shape), np.int32))
+        ws.upload(w.walk_t_out, np.full(tuple(w.walk_t_out.shape), np.inf))
+        ws.upload(ws.state.human_vel, np.zeros(tuple(ws.state.human_vel.shape)))
 
     @property
     def t(self) -> float:
@@ -293,6 +328,11 @@ class Simulator:
             t = self.t
             self._estimate()  # 1. ρ, u, ‖ρ̃‖ at t
             self.controller.update(self, self.iteration == 0)  # 2. arrows
+            if ws.info.walk is not None:  # 3-4. a walking human model's sub-steps, the robots
+                human_models.get(s.human.model).step(ws.info, ws.model, ws.state, ws.control,
+                                                     ws.outputs, ws.walk, t)
+                self.iteration += 1
+                continue
             # 3. the moving obstacles at t and t + dt, the humans' forces at t
             khumans.human_accel(s, ws, t, self.controller.navigation)
             kintegrate.integrate(s, ws, t)  # the robots' forces at t, then 4. move
@@ -327,7 +367,10 @@ class Simulator:
 
     # -- outcome ------------------------------------------------------------------------------
     def evacuation_rate(self) -> np.ndarray:
-        """(B,) fraction of humans within evac_radius of some safe location (SPEC §10)."""
+        """(B,) fraction of humans within evac_radius of some safe location (SPEC §10); with a
+        walking human model, the fraction out by an exit (they leave on reaching its disc)."""
+        if self.ws.info.walk is not None:
+            return self.ws.download(self.ws.walk.walk_gone).astype(np.float64).mean(-1)
         pos = self.ws.download(self.ws.state.human_pos).astype(np.float64)
         safe = self.ws.info.layout.safe
         d2 = ((pos[:, :, None, :] - safe[None, None, :, :]) ** 2).sum(-1)
@@ -363,7 +406,16 @@ class Simulator:
             peak_speed=ws.download(ws.outputs.speed_peak).astype(np.float64),
             kinetic_energy=ws.download(ws.outputs.ke_sum).astype(np.float64) / max(self.iteration, 1),
             seconds=seconds, snapshots=snapshots or {},
-            rho_star=ws.rho_star_host.copy())
+            rho_star=ws.rho_star_host.copy(), **self._exits())
+
+    def _exits(self) -> dict:
+        """evacuated and exit_times of a walking human model's result (none for the paper's)."""
+        ws = self.ws
+        if ws.info.walk is None:
+            return {}
+        t_out = ws.download(ws.walk.walk_t_out).astype(np.float64)
+        return dict(evacuated=np.isfinite(t_out).mean(-1),
+                    exit_times=human_models.fraction_times(t_out))
 
     def warm_up(self, snapshot: bool = False) -> float:
         """Launch every kernel a run of this batch launches, once, then go back to t = 0

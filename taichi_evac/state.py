@@ -240,6 +240,79 @@ def initial_run(s: Scenario, seed: int, run: int, P: int | None = None) -> dict:
     )
 
 
+def draw_people(s: Scenario, seed: int, runs: int | Sequence[int] = 1,
+                run_scenarios: Sequence[Scenario] | None = None):
+    """A walking human model's people (human_models): each person's desired speed v0 [m/s] and
+    radius [m], (B, N) float64 each. v0 is a normal (human.desired_speed, desired_speed_sd)
+    truncated to mean ± 3 sd (redrawn outside, in a fixed order); the radius is uniform in
+    human.radius ± radius_spread. Run k draws from SeedSequence(seed, spawn_key=(k,))'s fourth
+    and fifth children (the first three are initial_run's streams), alone: a run draws the same
+    people in any batch."""
+    idx = tuple(range(runs)) if isinstance(runs, (int, np.integer)) else tuple(int(r) for r in runs)
+    scen = run_scenarios if run_scenarios is not None else (s,) * len(idx)
+    v0 = np.empty((len(idx), s.humans))
+    r = np.empty((len(idx), s.humans))
+    for b, (rs, k) in enumerate(zip(scen, idx)):
+        s_speed, s_radius = run_seed_sequence(seed, k).spawn(5)[3:]
+        hp = rs.human
+        g = np.random.default_rng(s_speed)
+        z = g.standard_normal(s.humans)
+        bad = np.abs(z) > 3.0
+        while bad.any():  # rejection: the truncated normal
+            z[bad] = g.standard_normal(int(bad.sum()))
+            bad = np.abs(z) > 3.0
+        v0[b] = hp.desired_speed + hp.desired_speed_sd * z
+        r[b] = np.random.default_rng(s_radius).uniform(hp.radius - hp.radius_spread,
+                                                        hp.radius + hp.radius_spread, s.humans)
+    return np.maximum(v0, 0.0), r
+
+
+def place_people(s: Scenario, seed: int, runs: int | Sequence[int], radius: np.ndarray,
+                 unit: float, origin=(0.0, 0.0), max_tries: int = 200_000) -> np.ndarray:
+    """A walking human model's initial positions (B, N, 2), model units: people placed one by
+    one, uniformly over the walkable area (its start areas when given), each at least its radius
+    from every wall and r_i + r_j from everyone placed before it (JuPedSim refuses overlapping
+    agents; the SFM's contact forces would launch them). ``radius`` (B, N) [m]; metres = origin
+    + unit · model. Run k draws from SeedSequence(seed, spawn_key=(k,))'s sixth child alone."""
+    import shapely
+
+    idx = tuple(range(runs)) if isinstance(runs, (int, np.integer)) else tuple(int(r) for r in runs)
+    lay = layout(s)
+    boundary = lay.polygon.boundary
+    shapely.prepare(boundary)
+    area = lay.polygon
+    if lay.start_area is not None:
+        corner, size = lay.start_box()
+    else:
+        corner, size = np.zeros(2), np.asarray(lay.polygon.bounds[2:], float)
+    out = np.empty((len(idx), s.humans, 2))
+    for b, k in enumerate(idx):
+        rng = np.random.default_rng(run_seed_sequence(seed, k).spawn(6)[5])
+        r = radius[b] / unit
+        placed_pts = np.empty((0, 2))
+        tries = 0
+        for i in range(s.humans):
+            while True:
+                tries += 1
+                if tries > max_tries:
+                    raise PlanError(f"humans: could not place {s.humans} people of radius "
+                                    f"{radius[b].max():.3g} m apart in the walkable area (fewer "
+                                    "humans, or a smaller human.radius)")
+                p = corner + rng.random(2) * size
+                if not (area.contains(shapely.Point(p)) and lay.in_start(p[None])[0]):
+                    continue
+                if boundary.distance(shapely.Point(p)) <= r[i]:
+                    continue
+                if len(placed_pts):
+                    d2 = np.sum((placed_pts - p) ** 2, axis=1)
+                    if np.any(d2 <= (r[:len(placed_pts)] + r[i]) ** 2):
+                        continue
+                placed_pts = np.concatenate([placed_pts, p[None]])
+                break
+        out[b] = placed_pts
+    return out
+
+
 def initial_state(s: Scenario, seed: int, runs: int | Sequence[int] = 1,
                   dtype=np.float64, run_scenarios: Sequence[Scenario] | None = None) -> State:
     """The batch of initial states for runs ``range(runs)`` (or the given run indices); run b

@@ -13,63 +13,14 @@ outside it go to its border cells (the cell index is clamped, which keeps neighb
 cell of each other: correct, only slower).
 """
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
 import taichi as ti
 
 from .. import runtime as rt
+# the grid is host arithmetic (the model layer's, for the simulator's batch): re-exported here
+from ..reference.pedestrians_params import (CELL_SLACK, CellGrid, cell_grid,  # noqa: F401
+                                            grid_for_walls)
 from .launch import kernel
-
-#: a grid's cells are this much (relative) wider than the cutoff: a pair at the cutoff, with
-#: its coordinates rounded (f32 at 1 km: 6e-5 m), still lies in adjacent cells
-CELL_SLACK = 1e-4
-
-
-@dataclass(frozen=True)
-class CellGrid:
-    """nx × ny square cells of side `cell` [m] from (x0, y0); cell (gx, gy) is number
-    gx·ny + gy."""
-
-    x0: float
-    y0: float
-    cell: float
-    nx: int
-    ny: int
-
-    @property
-    def cells(self) -> int:
-        return self.nx * self.ny
-
-    def covers(self, cutoff: float) -> bool:
-        """Whether neighbours within `cutoff` always lie in adjacent cells."""
-        return self.cell >= cutoff * (1 + 0.5 * CELL_SLACK)
-
-
-def cell_grid(lo, hi, cutoff: float, max_cells: int = 1 << 22) -> CellGrid:
-    """The grid over the box [lo, hi] (metres) with cells CELL_SLACK wider than `cutoff` (the
-    largest cutoff of the batch's runs); widened when the box would need more than max_cells."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    if not (cutoff > 0 and math.isfinite(cutoff)):
-        raise ValueError(f"cutoff: must be a finite positive number, got {cutoff!r}")
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi >= lo)):
-        raise ValueError(f"box: needs finite lo <= hi, got {lo.tolist()}, {hi.tolist()}")
-    cell = cutoff * (1 + CELL_SLACK)
-    span = hi - lo
-    while np.prod(np.maximum(np.ceil(span / cell), 1)) > max_cells:
-        cell *= 2
-    nx, ny = (int(max(math.ceil(s / cell), 1)) for s in span)
-    return CellGrid(float(lo[0]), float(lo[1]), float(cell), nx, ny)
-
-
-def grid_for_walls(walls: np.ndarray, cutoff: float) -> CellGrid:
-    """The grid over a plan's edge table (E, 8): its bounding box."""
-    w = np.asarray(walls, float)
-    if w.ndim != 2 or w.shape[1] != 8 or len(w) == 0:
-        raise ValueError(f"walls: expected an (E, 8) edge table with E >= 1, got shape {w.shape}")
-    pts = np.concatenate([w[:, 0:2], w[:, 2:4]])
-    return cell_grid(pts.min(0), pts.max(0), cutoff)
 
 
 @ti.func
@@ -109,6 +60,42 @@ def build_cells_kernel(
             h = cell_home[b, i]
             cell_items[b, cell_fill[b, h]] = i
             cell_fill[b, h] += 1
+
+
+@kernel
+def build_active_cells_kernel(
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    gone: ti.types.ndarray(ndim=2),  # (B, N) int32: 1 for a person left out of the lists
+    x0: float, y0: float, inv_cell: float, nx: int, ny: int,
+    # outputs
+    cell_home: ti.types.ndarray(ndim=2),  # (B, N) int32
+    cell_start: ti.types.ndarray(ndim=2),  # (B, C + 1) int32
+    cell_items: ti.types.ndarray(ndim=2),  # (B, N) int32 (the first start[C] used)
+    cell_fill: ti.types.ndarray(ndim=2),  # (B, C) int32 scratch
+):
+    """build_cells_kernel for the people with gone = 0 only: one who has left is in no cell's
+    list (nobody gathers it); its own home cell is still set (its gathers find nobody near: it
+    is parked far away)."""
+    B, N = pos.shape[0], pos.shape[1]
+    C = nx * ny
+    ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
+    for b in range(B):
+        for c in range(C + 1):
+            cell_start[b, c] = 0
+        for i in range(N):
+            gx, gy = cell_coords(pos[b, i, 0], pos[b, i, 1], x0, y0, inv_cell, nx, ny)
+            h = gx * ny + gy
+            cell_home[b, i] = h
+            if gone[b, i] == 0:
+                cell_start[b, h + 1] += 1
+        for c in range(C):
+            cell_start[b, c + 1] += cell_start[b, c]
+            cell_fill[b, c] = cell_start[b, c]
+        for i in range(N):
+            if gone[b, i] == 0:
+                h = cell_home[b, i]
+                cell_items[b, cell_fill[b, h]] = i
+                cell_fill[b, h] += 1
 
 
 class CellLists:

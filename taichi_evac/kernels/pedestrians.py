@@ -19,10 +19,12 @@ import numpy as np
 import taichi as ti
 
 from .. import runtime as rt
+from ..human_models import CFSM_ROWS, SFM_ROWS
 from ..reference.pedestrians_params import CFSM, NORM_EPS, SFM
+from .integrate import MOVE_ROBOTS, kinetics_run
 from .launch import kernel
-from .neighbours import CellGrid, CellLists
-from .walls import edge, nearest_on_segment
+from .neighbours import CellGrid, CellLists, build_active_cells_kernel
+from .walls import edge, inside_walkable, nearest_on_segment, route_target, stop_at_walls
 
 vec2 = ti.math.vec2
 NO_GAP = 1e30  # the headway with nobody ahead (JuPedSim: numeric_limits<double>::max())
@@ -389,3 +391,179 @@ def cfsm_step(ws: PedestrianWorkspace, pos, orientation, v0, radius, e0, walls, 
     (x' = x + v dt, every velocity from the old state); the velocity stays in ws.vel."""
     cfsm_velocity(ws, pos, orientation, v0, radius, e0, walls, cfsm_par)
     cfsm_integrate_kernel(ws.vel, ws.direction, float(dt), pos, orientation)
+
+
+# ----------------------------------------------------------------------------- in the simulator
+# The walking models as a human model of the Simulator (taichi_evac.human_models): the launcher
+# walk_step takes the batch (bt = ws.info, its WalkInfo bt.walk) and the parts it reads and
+# writes: m (the plan: safe locations, routes, walls in model units), st (humans in model
+# units, robots), c (the robots' commands), out (diagnostics), w (the walking part, metres).
+PARKED = -1.0e6  # [m] where a person who has left waits: beyond every cutoff of everyone
+
+
+@kernel
+def walk_prepare_kernel(
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2) [m]
+    gone: ti.types.ndarray(ndim=2),  # (B, N) int32
+    v0: ti.types.ndarray(ndim=2),  # (B, N) drawn desired speeds
+    safe: ti.types.ndarray(ndim=2),  # (S, 2) model units
+    route: ti.types.ndarray(ndim=3),  # (G, G, 4) geometry.Layout.route
+    route_on: int,
+    ox: float, oy: float, inv_unit: float,
+    stand: int,  # guidance.unguided = "stand": v0 = 0
+    # outputs
+    e0: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    v0_now: ti.types.ndarray(ndim=2),  # (B, N)
+):
+    """Each person's desired direction: toward the next waypoint of the shortest walkable route
+    from its cell to the nearest safe location (walls.route_target, in model units: the plan's
+    scaling keeps directions), and the desired speed in use (0 standing or gone)."""
+    ti.loop_config(serialize=rt.SERIAL)
+    for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
+        e = vec2(0.0, 0.0)
+        v = 0.0
+        if gone[b, i] == 0 and stand == 0:
+            x = vec2((pos[b, i, 0] - ox) * inv_unit, (pos[b, i, 1] - oy) * inv_unit)
+            wp, _d, _mu = route_target(x, safe, route, route_on)
+            d = wp - x
+            n = ti.sqrt(d.dot(d))
+            if n > ti.static(NORM_EPS):
+                e = d / n
+            v = v0[b, i]
+        e0[b, i, 0] = e[0]
+        e0[b, i, 1] = e[1]
+        v0_now[b, i] = v
+
+
+@kernel
+def walk_move_kernel(
+    first_order: int,  # 1: cfsm (x' = x + v dt with v the model's); 0: sfm (v' = v + a dt)
+    acc: ti.types.ndarray(ndim=3),  # (B, N, 2) sfm: dv/dt
+    cvel: ti.types.ndarray(ndim=3),  # (B, N, 2) cfsm: v e
+    direction: ti.types.ndarray(ndim=3),  # (B, N, 2) cfsm: e
+    walls: ti.types.ndarray(ndim=2),  # (E, 8) model units (the move check's)
+    n_walls: int,
+    safe: ti.types.ndarray(ndim=2),  # (S, 2) model units
+    row: ti.types.ndarray(ndim=2),  # (B, K) the model's row (its exit_radius column)
+    exit_col: int,
+    ox: float, oy: float, unit: float, h: float, t_end: float,
+    # outputs
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2) [m]
+    vel: ti.types.ndarray(ndim=3),  # (B, N, 2) [m/s]
+    orientation: ti.types.ndarray(ndim=3),  # (B, N, 2)
+    gone: ti.types.ndarray(ndim=2),  # (B, N) int32
+    exit_of: ti.types.ndarray(ndim=2),  # (B, N) int32
+    t_out: ti.types.ndarray(ndim=2),  # (B, N)
+    violations: ti.types.ndarray(ndim=2),  # (B, N) int32
+):
+    """One sub-step's move of every person still in: the model's update, the move kept inside
+    the walls (walls.stop_at_walls, in model units, where WALL_EPS is meant), and a person who
+    ends within the run's evacuation radius (model units) of a safe location leaves: parked at
+    PARKED, gone, its exit and time t_end kept."""
+    inv_unit = 1.0 / unit
+    ti.loop_config(serialize=rt.SERIAL)
+    for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
+        if gone[b, i] == 0:
+            p0 = _vec(pos, b, i)
+            v = vec2(0.0, 0.0)
+            if first_order != 0:
+                v = _vec(cvel, b, i)
+                orientation[b, i, 0] = direction[b, i, 0]
+                orientation[b, i, 1] = direction[b, i, 1]
+            else:
+                v = _vec(vel, b, i) + _vec(acc, b, i) * h
+            p = p0 + v * h
+            o = vec2(ox, oy)
+            q0 = (p0 - o) * inv_unit
+            q, v, hit = stop_at_walls(q0, (p - o) * inv_unit, v, walls, n_walls)
+            if hit != 0:
+                p = o + q * unit
+            if not inside_walkable(q, walls, n_walls):
+                violations[b, i] += 1
+            r = row[b, exit_col]
+            left = -1
+            for s in range(safe.shape[0]):
+                d = q - vec2(safe[s, 0], safe[s, 1])
+                if left < 0 and d.dot(d) < r * r:
+                    left = s
+            if left >= 0:
+                gone[b, i] = 1
+                exit_of[b, i] = left
+                t_out[b, i] = t_end
+                p = vec2(ti.static(PARKED), ti.static(PARKED))
+                v = vec2(0.0, 0.0)
+            for k in ti.static(range(2)):
+                pos[b, i, k] = p[k]
+                vel[b, i, k] = v[k]
+
+
+@kernel
+def walk_sync_kernel(
+    pos: ti.types.ndarray(ndim=3),  # (B, N, 2) [m]
+    vel: ti.types.ndarray(ndim=3),  # (B, N, 2) [m/s]
+    gone: ti.types.ndarray(ndim=2),
+    exit_of: ti.types.ndarray(ndim=2),
+    safe: ti.types.ndarray(ndim=2),  # (S, 2) model units
+    ox: float, oy: float, unit: float,
+    # outputs
+    human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2) model units
+    human_vel: ti.types.ndarray(ndim=3),
+    speed_peak: ti.types.ndarray(ndim=1),
+    ke_sum: ti.types.ndarray(ndim=1),
+):
+    """The humans in model units for the rest of the step (estimates, controllers, results): a
+    person who has left sits at its safe location, at rest; then the kinetic diagnostics (model
+    units, as for the paper's humans)."""
+    inv_unit = 1.0 / unit
+    ti.loop_config(serialize=rt.SERIAL)
+    for b, i in ti.ndrange(pos.shape[0], pos.shape[1]):
+        if gone[b, i] != 0:
+            s = exit_of[b, i]
+            for k in ti.static(range(2)):
+                human_pos[b, i, k] = safe[s, k]
+                human_vel[b, i, k] = 0.0
+        else:
+            human_pos[b, i, 0] = (pos[b, i, 0] - ox) * inv_unit
+            human_pos[b, i, 1] = (pos[b, i, 1] - oy) * inv_unit
+            for k in ti.static(range(2)):
+                human_vel[b, i, k] = vel[b, i, k] * inv_unit
+    ti.loop_config(serialize=rt.SERIAL_SMALL)
+    for b in range(pos.shape[0]):
+        kinetics_run(human_vel, speed_peak, ke_sum, b)
+
+
+def walk_step(bt, m, st, c, out, w, t: float) -> None:
+    """Launcher: one control step (t to t + dt) of a walking human model (bt.walk: sfm or
+    cfsm), in bt.walk.substeps sub-steps of h, then the humans' image in model units and the
+    robots' move (integrate's, which reads no human)."""
+    wi = bt.walk
+    ox, oy = wi.origin
+    g = wi.grid
+    E = bt.dims.E
+    sfm = wi.model == "sfm"
+    row = w.sfm_par if sfm else w.cfsm_par
+    exit_col = (SFM_ROWS if sfm else CFSM_ROWS).exit_radius
+    stand = int(wi.unguided == "stand")
+    for k in range(wi.substeps):
+        walk_prepare_kernel(w.walk_pos, w.walk_gone, w.walk_v0, m.safe, m.route, bt.route_on,
+                            ox, oy, 1.0 / wi.unit, stand, w.walk_e0, w.walk_v0_now)
+        build_active_cells_kernel(w.walk_pos, w.walk_gone, g.x0, g.y0, 1.0 / g.cell, g.nx, g.ny,
+                                  w.cell_home, w.cell_start, w.cell_items, w.cell_fill)
+        if sfm:
+            sfm_accel_kernel(w.walk_pos, w.walk_vel, w.walk_v0_now, w.walk_radius, w.walk_e0,
+                             w.walk_walls, E, row, w.cell_home, w.cell_start, w.cell_items,
+                             g.nx, g.ny, w.walk_acc, w.walk_pair)
+        else:
+            cfsm_velocity_kernel(w.walk_pos, w.walk_orient, w.walk_v0_now, w.walk_radius,
+                                 w.walk_e0, w.walk_walls, E, row, w.cell_home, w.cell_start,
+                                 w.cell_items, g.nx, g.ny, w.walk_dir, w.walk_speed, w.walk_cvel)
+        walk_move_kernel(int(not sfm), w.walk_acc, w.walk_cvel, w.walk_dir, m.walls, E, m.safe,
+                         row, exit_col, ox, oy, wi.unit, wi.h, t + (k + 1) * wi.h, w.walk_pos,
+                         w.walk_vel, w.walk_orient, w.walk_gone, w.walk_exit, w.walk_t_out,
+                         out.human_violations)
+    walk_sync_kernel(w.walk_pos, w.walk_vel, w.walk_gone, w.walk_exit, m.safe, ox, oy, wi.unit,
+                     st.human_pos, st.human_vel, out.speed_peak, out.ke_sum)
+    MOVE_ROBOTS[False](st.robot_pos, st.robot_vel, out.obs_center, out.obs_next, out.obs_angle,
+                       bt.n_obstacles, m.obs_motion, m.obs_edges, m.robot_par, c.robot_cmd,
+                       c.robot_cover, c.robot_eta, m.walls, bt.dt, out.robot_acc,
+                       out.robot_events, out.robot_violations, st.robot_theta)

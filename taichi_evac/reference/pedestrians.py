@@ -186,3 +186,80 @@ def cfsm_step(pos, orientation, v0, radius, e0, walls, p: CollisionFreeSpeedPara
     state). Returns (x', orientation', velocity)."""
     direction, _, v = cfsm_velocity(pos, orientation, v0, radius, e0, walls, p, cutoff)
     return np.asarray(pos) + v * dt, direction, v
+
+
+# ----------------------------------------------------------------------------- in the simulator
+def walk_step(scenario, walk, pos, vel, orient, v0, radius, gone, exit_of, t_out, t: float,
+              layout, evac_radius: float):
+    """One control step of a walking human model for one run, as kernels/pedestrians.walk_step
+    computes it (all pairs among the people still in, instead of cell lists): ``walk``
+    (human_models.WalkInfo) gives the model, metres per model unit, origin and sub-steps;
+    ``pos``, ``vel``, ``orient`` (N, 2) in metres, ``v0``, ``radius`` (N,), ``gone``,
+    ``exit_of`` (N,) int, ``t_out`` (N,) are advanced in place (copies returned as a dict with
+    the humans' image in model units: ``human_pos``, ``human_vel``, and ``violations`` (N,))."""
+    from . import walls as rw
+    from .pedestrians_params import CollisionFreeSpeedParams, SocialForceParams
+
+    ft = pos.dtype.type
+    pos, vel, orient = pos.copy(), vel.copy(), orient.copy()
+    gone, exit_of, t_out = gone.copy(), exit_of.copy(), t_out.copy()
+    o = np.asarray(walk.origin, pos.dtype)
+    unit = ft(walk.unit)
+    inv_unit = ft(1.0) / unit
+    safe = np.asarray(layout.safe, pos.dtype)
+    walls_model = np.asarray(layout.walls, pos.dtype)
+    from ..human_models import walls_in_metres
+    walls_m = np.asarray(walls_in_metres(layout.walls, walk.unit, walk.origin), pos.dtype)
+    table = getattr(scenario, walk.model)
+    if walk.model == "sfm":
+        p = SocialForceParams(**{f: getattr(table, f) for f in table.__dataclass_fields__})
+    else:
+        p = CollisionFreeSpeedParams(**{f: getattr(table, f)
+                                        for f in table.__dataclass_fields__})
+    viol = np.zeros(len(pos), np.int64)
+    r2 = ft(evac_radius) ** 2
+    for k in range(walk.substeps):
+        act = np.nonzero(gone == 0)[0]
+        x = (pos[act] - o) * inv_unit
+        e0 = np.zeros_like(pos[act])
+        v0_now = np.zeros_like(v0[act])
+        if walk.unguided != "stand" and len(act):
+            wp, _, _ = rw.route_target(x, safe, layout.route, bool(layout.routes))
+            d = wp - x
+            n = np.sqrt(np.sum(d * d, -1))
+            ok = n > NORM_EPS
+            e0 = np.where(ok[:, None], d / np.where(ok, n, 1)[:, None], 0).astype(pos.dtype)
+            v0_now = v0[act]
+        h = ft(walk.h)
+        if walk.model == "sfm":
+            a = sfm_forces(pos[act], vel[act], v0_now, radius[act], e0, walls_m, p)["acc"]
+            v = vel[act] + a * h
+        else:
+            direction, _, v = cfsm_velocity(pos[act], orient[act], v0_now, radius[act], e0,
+                                            walls_m, p)
+            orient[act] = direction
+        p0 = pos[act]
+        p1 = p0 + v * h
+        q0 = (p0 - o) * inv_unit
+        q, v, hit = rw.stop_at_walls(q0, (p1 - o) * inv_unit, v, walls_model)
+        p1 = np.where(hit[:, None], o + q * unit, p1)
+        viol[act] += ~rw.inside_walkable(q, walls_model)
+        d2 = np.sum((q[:, None, :] - safe[None]) ** 2, -1)
+        inside = d2 < r2
+        leave = inside.any(1)
+        first = np.argmax(inside, 1)
+        li = act[leave]
+        gone[li] = 1
+        exit_of[li] = first[leave]
+        t_out[li] = ft(t + (k + 1) * walk.h)
+        p1[leave] = PARKED_M
+        v[leave] = 0
+        pos[act], vel[act] = p1, v
+    human_pos = np.where((gone != 0)[:, None], safe[exit_of], (pos - o) * inv_unit)
+    human_vel = np.where((gone != 0)[:, None], 0, vel * inv_unit).astype(pos.dtype)
+    return dict(pos=pos, vel=vel, orient=orient, gone=gone, exit_of=exit_of, t_out=t_out,
+                human_pos=human_pos.astype(pos.dtype), human_vel=human_vel, violations=viol)
+
+
+#: where a person who has left waits (kernels/pedestrians.PARKED)
+PARKED_M = -1.0e6

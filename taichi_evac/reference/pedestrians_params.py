@@ -207,3 +207,54 @@ def walls_table(rings) -> np.ndarray:
         n = np.stack([-(w[:, 3] - w[:, 1]), w[:, 2] - w[:, 0]], 1) / length[:, None]
         out.append(np.concatenate([w, n, np.sum(n * w[:, 0:2], axis=1)[:, None]], 1))
     return np.ascontiguousarray(np.concatenate(out), np.float64)
+
+
+# ----------------------------------------------------------------------------- cell grid
+#: a grid's cells are this much (relative) wider than the cutoff: a pair at the cutoff, with
+#: its coordinates rounded (f32 at 1 km: 6e-5 m), still lies in adjacent cells
+CELL_SLACK = 1e-4
+
+
+@dataclass(frozen=True)
+class CellGrid:
+    """nx × ny square cells of side `cell` [m] from (x0, y0); cell (gx, gy) is number
+    gx·ny + gy."""
+
+    x0: float
+    y0: float
+    cell: float
+    nx: int
+    ny: int
+
+    @property
+    def cells(self) -> int:
+        return self.nx * self.ny
+
+    def covers(self, cutoff: float) -> bool:
+        """Whether neighbours within `cutoff` always lie in adjacent cells."""
+        return self.cell >= cutoff * (1 + 0.5 * CELL_SLACK)
+
+
+def cell_grid(lo, hi, cutoff: float, max_cells: int = 1 << 22) -> CellGrid:
+    """The grid over the box [lo, hi] (metres) with cells CELL_SLACK wider than `cutoff` (the
+    largest cutoff of the batch's runs); widened when the box would need more than max_cells."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    if not (cutoff > 0 and math.isfinite(cutoff)):
+        raise ValueError(f"cutoff: must be a finite positive number, got {cutoff!r}")
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi >= lo)):
+        raise ValueError(f"box: needs finite lo <= hi, got {lo.tolist()}, {hi.tolist()}")
+    cell = cutoff * (1 + CELL_SLACK)
+    span = hi - lo
+    while np.prod(np.maximum(np.ceil(span / cell), 1)) > max_cells:
+        cell *= 2
+    nx, ny = (int(max(math.ceil(s / cell), 1)) for s in span)
+    return CellGrid(float(lo[0]), float(lo[1]), float(cell), nx, ny)
+
+
+def grid_for_walls(walls: np.ndarray, cutoff: float) -> CellGrid:
+    """The grid over a plan's edge table (E, 8): its bounding box."""
+    w = np.asarray(walls, float)
+    if w.ndim != 2 or w.shape[1] != 8 or len(w) == 0:
+        raise ValueError(f"walls: expected an (E, 8) edge table with E >= 1, got shape {w.shape}")
+    pts = np.concatenate([w[:, 0:2], w[:, 2:4]])
+    return cell_grid(pts.min(0), pts.max(0), cutoff)
