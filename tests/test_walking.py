@@ -175,3 +175,24 @@ def test_bad_input():
     with pytest.raises(ValueError, match="human.walk_dt: must divide"):
         Simulator(s)
 
+
+
+def test_sweep_records_exits(tmp_path):
+    """runs.parquet of a walking model holds evacuated, t50, t90 and t95, run by run, equal to
+    the simulator's own."""
+    import pandas as pd
+
+    from taichi_evac.study.runner import run_sweep
+
+    runtime.ensure("cpu", "f64")
+    cfg = {"name": "walk", "seeds": 2, "chunk": 2,
+           "base": {"humans": 20, "robots": 1, "T": 20.0, "controller": "none",
+                    "human": {"model": "cfsm"}},
+           "axes": {"evac_radius": [0.15]}}
+    run_sweep(cfg, tmp_path, workers=1, progress=False)
+    runs = pd.read_parquet(tmp_path / "runs.parquet").sort_values("seed_index")
+    s = scenario_from_dict(cfg["base"])
+    r = Simulator(s, runs=2, seed=int(runs["seed"].iloc[0]) if "seed" in runs else 0).run()
+    assert np.array_equal(runs["evacuated"].to_numpy(), r.evacuated)
+    for k, name in enumerate(("t50", "t90", "t95")):
+        np.testing.assert_array_equal(runs[name].to_numpy(), r.exit_times[:, k])

@@ -128,6 +128,10 @@ class ChunkResult:
     violations: Optional[np.ndarray] = None  # (B,) (agent, step) pairs outside the walkable area or
     # in a square, by the simulator's own check (expected 0); None: not recorded
     compile_seconds: float = 0.0  # the worker's kernel compilation before this chunk, s (0: none)
+    # walking human models (SimResult.evacuated, exit_times): the fraction out by an exit at T
+    # and the times t50, t90, t95 [s] (NaN: never); None for the paper's humans
+    evacuated: Optional[np.ndarray] = None  # (B,)
+    exit_times: Optional[np.ndarray] = None  # (B, 3)
 
 
 def curve_steps(steps: int, every: int = CURVE_EVERY) -> np.ndarray:
@@ -229,6 +233,8 @@ def from_simulation(task: ChunkTask, res: Any, started_at: float, finished_at: f
         finished_at=finished_at,
         snapshot=snapshot,
         compile_seconds=float(compile_seconds),
+        **{k: np.asarray(getattr(res, k), dtype=np.float64) for k in ("evacuated", "exit_times")
+           if getattr(res, k, None) is not None},
     )
 
 
@@ -314,6 +320,7 @@ def _slice_result(res: Any, positions: np.ndarray, part: ChunkTask) -> Any:
 
     per_run = ("run_indices", "evacuation_rate", "l2_error", "safeguard_events", "eta_max_raw",
                "nonfinite", "peak_speed", "kinetic_energy", "violations", "rho_star")
+    per_run += tuple(k for k in ("evacuated", "exit_times") if getattr(res, k, None) is not None)
     kw = {name: np.asarray(getattr(res, name))[positions] for name in per_run}
     snaps = {}
     if part.has_representative and part.snapshot_times:

@@ -379,6 +379,10 @@ def runs_frame(result: ChunkResult, cell: Cell, session: str) -> pd.DataFrame:
         "finished_at": np.full(B, result.finished_at),
         "session": [session] * B,
     })
+    if getattr(result, "evacuated", None) is not None:  # a walking human model's exits
+        cols["evacuated"] = np.asarray(result.evacuated, dtype=np.float64)
+        for k, name in enumerate(("t50", "t90", "t95")):
+            cols[name] = np.asarray(result.exit_times, dtype=np.float64)[:, k]
     return pd.DataFrame(cols)
 
 
