@@ -415,6 +415,8 @@ def measure(cfg: dict) -> List[dict]:
             nb = max(1, min(B, cfg["numpy_runs"]))  # NumPy runs timed per repeat, times B / nb
             pair_out = ws.new((B, N, 2))
             conv_out = ws.new((B, G, G, 2))
+            bt, m, st, ctl, wo, sc = (ws.info, ws.model, ws.state, ws.control, ws.outputs,
+                                      ws.scratch)
 
             def numpy_line(kernel, fn_b, **extra):
                 """fn_b(b) = one run's reference call; per-run median times B."""
@@ -431,20 +433,20 @@ def measure(cfg: dict) -> List[dict]:
             ks = cfg["kernels"]
             np_ok = cfg["numpy"]
             if "pair_forces" in ks:
-                r = rec("pair_forces", "taichi", N, B, _time(lambda: kh.pair_accel(s, ws, pair_out),
+                r = rec("pair_forces", "taichi", N, B, _time(lambda: kh.pair_accel(bt, m, st, sc, pair_out),
                                                                cfg["repeats"], sync))
                 pair(r)
                 if np_ok and N <= NUMPY_MAX_PAIRS_N:
                     numpy_line("pair_forces", lambda b: ref.pair_accel(host["human_pos"][b], hp))
             if "kde_velocity" in ks:
-                rec("kde_velocity", "taichi", N, B, _time(lambda: kf.estimate(s, ws),
+                rec("kde_velocity", "taichi", N, B, _time(lambda: kf.estimate(bt, m, st, sc, wo),
                                                           cfg["repeats"], sync))
                 est = s.estimator
                 if np_ok:
                     numpy_line("kde_velocity", lambda b: ref.kde(
                         host["human_pos"][b], host["human_vel"][b], G, est.bandwidth,
                         est.velocity_eps))
-            kf.estimate(s, ws)
+            kf.estimate(bt, m, st, sc, wo)
             rho, u = ws.download(ws.outputs.rho), ws.download(ws.outputs.u)
             if "conv_gradU" in ks:
                 rec("conv_gradU", "taichi", N, B, _time(
@@ -466,7 +468,7 @@ def measure(cfg: dict) -> List[dict]:
                         rho[b], u[b], rs[b], host["robot_pos"][b], host["robot_theta"][b],
                         host["robot_vel"][b], host["w_hat"][b], ud_prev[b], Fd_prev[b], s))
             if "robot_controller" in ks:
-                rec("robot_controller", "taichi", N, B, _time(lambda: kr.robot_accel(s, ws),
+                rec("robot_controller", "taichi", N, B, _time(lambda: kr.robot_accel(bt, m, st, ctl, wo),
                                                               cfg["repeats"], sync))
                 if np_ok:
                     numpy_line("robot_controller", lambda b: ref.robot_accel(

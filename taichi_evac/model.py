@@ -133,6 +133,7 @@ class Batch:
     masked: bool  # a plan: the grid work covers the walkable cells
     one_exp: bool  # σ_a = 2σ_r: the pair loop's one-exponential path
     stable: bool  # contact = "stable": G2 sub-stepped in the move
+    turning: bool  # some moving obstacle turns (geometry.turning): its arithmetic compiled in
     walk: object = None  # a walking human model's human_models.WalkInfo (None: the paper's)
 
 

@@ -67,7 +67,8 @@ class Workspace:
                           n_obstacles=scenario.n_obstacles, g2_first=int(lay.g2_first),
                           route_on=int(lay.routes), masked=bool(scenario.geometry.is_plan),
                           one_exp=bool(scenario.human.one_exponential),
-                          stable=scenario.contact == "stable", walk=walk)
+                          stable=scenario.contact == "stable",
+                          turning=geometry.turning(scenario), walk=walk)
         #: part name -> its Arrays class (the workspace's own, then the controller's)
         self.parts = {**self.PARTS, **controllers.get(scenario.controller).parts}
         if walk is not None:  # the walking model's part: ws.walk
@@ -296,7 +297,8 @@ class Simulator:
     def obstacle_centers(self) -> np.ndarray:
         """(B, L, 2) the moving obstacles' reference points (geometry.obstacle_shapes) at the
         current time."""
-        kobstacles.obstacle_centers(self.scenario, self.ws, self.t, self.ws.outputs.obs_center)
+        ws = self.ws
+        kobstacles.obstacle_centers(ws.model, ws.outputs, self.t, ws.outputs.obs_center)
         return self.ws.download(self.ws.outputs.obs_center)
 
     # -- the step -----------------------------------------------------------------------------
@@ -304,7 +306,8 @@ class Simulator:
         if self._estimated_at == self.iteration:
             return
         s, ws = self.scenario, self.ws
-        kfields.estimate(s, ws, self.iteration)  # ρ, u and ‖ρ̃‖_{L²} at this iteration
+        # ρ, u and ‖ρ̃‖_{L²} at this iteration
+        kfields.estimate(ws.info, ws.model, ws.state, ws.scratch, ws.outputs, self.iteration)
         if s.estimator.velocity == "linear" and self._needs_u:
             self._linear_velocity()
         self._estimated_at = self.iteration
@@ -334,8 +337,10 @@ class Simulator:
                 self.iteration += 1
                 continue
             # 3. the moving obstacles at t and t + dt, the humans' forces at t
-            khumans.human_accel(s, ws, t, self.controller.navigation)
-            kintegrate.integrate(s, ws, t)  # the robots' forces at t, then 4. move
+            khumans.human_accel(ws.info, ws.model, ws.state, ws.scratch, ws.outputs, t,
+                                self.controller.navigation)
+            # the robots' forces at t, then 4. move
+            kintegrate.integrate(ws.info, ws.model, ws.state, ws.control, ws.outputs, t)
             self.iteration += 1
 
     def fields(self) -> dict:
@@ -349,7 +354,7 @@ class Simulator:
         ws = self.ws
         if self.scenario.estimator.velocity == "linear" and not self._needs_u:
             self._linear_velocity()
-        krobots.grid_navigation_force(self.scenario, ws, ws.outputs.nav_grid)
+        krobots.grid_navigation_force(ws.model, ws.state, ws.outputs.nav_grid)
         snap = {
             "t": self.t,
             "human_pos": ws.download(ws.state.human_pos),

@@ -168,7 +168,7 @@ def _carry(precision, steps, runs=2, n_per=25, seed=0):
     ws, L = sim.ws, s.n_obstacles
     shapes = obstacle_shapes(s)
     rng = np.random.default_rng(seed)
-    ko.obstacle_centers(s, ws, 0.0, ws.outputs.obs_center)
+    ko.obstacle_centers(ws.model, ws.outputs, 0.0, ws.outputs.obs_center)
     pos, own, nrm = _on_faces(rng, ws, shapes, n_per, EPS[precision], dtype)
     ws.state.human_pos[:] = pos
     # into the face, per human: speeds from 1e-6 to 0.02 (moves of 1e-7 to 2e-3 a step, every
@@ -179,10 +179,10 @@ def _carry(precision, steps, runs=2, n_per=25, seed=0):
     bi = np.arange(runs)[:, None]
     for it in range(steps):
         t = it * s.dt
-        ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
+        ko.obstacle_centers(ws.model, ws.outputs, t, ws.outputs.obs_center)
         # as the step does: t + dt in the working precision, which need not round to the next
         # step's t (the carried point is then re-rounded against a slightly different centre)
-        ko.obstacle_centers(s, ws, float(dtype(t) + dtype(s.dt)), ws.outputs.obs_next)
+        ko.obstacle_centers(ws.model, ws.outputs, float(dtype(t) + dtype(s.dt)), ws.outputs.obs_next)
         v_obs = (ws.outputs.obs_next.astype(float) - ws.outputs.obs_center) / s.dt  # (B, L, 2)
         ws.state.human_vel[:] = (v_obs[bi, own] - push * nrm).astype(dtype)
         ws.outputs.human_acc[:] = 0
@@ -243,8 +243,8 @@ def _pressed(precision, gap, steps=130):
     path, centre = [], []
     for it in range(steps):
         t = it * s.dt
-        ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
-        ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next)
+        ko.obstacle_centers(ws.model, ws.outputs, t, ws.outputs.obs_center)
+        ko.obstacle_centers(ws.model, ws.outputs, t + s.dt, ws.outputs.obs_next)
         ws.state.human_vel[0] = np.array([0.001, 0.0], dtype)
         ws.outputs.human_acc[:] = 0
         ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center,

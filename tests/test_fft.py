@@ -89,7 +89,7 @@ def test_fft_conv_realistic_density(precision):
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(3)
     ws.state.human_pos[:] = np.clip(0.2 + 0.05 * rng.standard_normal(ws.state.human_pos.shape), 0, 1).astype(ws.info.dtype)
-    kf.estimate(s, ws)
+    kf.estimate(ws.info, ws.model, ws.state, ws.scratch, ws.outputs)
     out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
     kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, out)
     for b in range(2):
@@ -183,7 +183,7 @@ def test_fast_pair_gather(precision, seed):
     ws, s = sim.ws, sim.scenario
     fast = np.zeros_like(ws.state.human_pos)
     plain = np.zeros_like(ws.state.human_pos)
-    kh.pair_accel(s, ws, fast)
+    kh.pair_accel(ws.info, ws.model, ws.state, ws.scratch, fast)
     kh.pair_accel_kernel(ws.state.human_pos, s.human.C_r, s.human.sigma_r, s.human.C_a, s.human.sigma_a,
                          plain)
     tol = {"f64": 1e-13, "f32": 1e-5}[precision]
@@ -207,7 +207,7 @@ def test_blocked_pair_loop_sizes_and_paths(precision, N, sigmas):
     ws = sim.ws
     ws.state.human_pos[:] = np.random.default_rng(N).random(ws.state.human_pos.shape).astype(ws.info.dtype)
     out = np.zeros_like(ws.state.human_pos)
-    kh.pair_accel(sim.scenario, ws, out)
+    kh.pair_accel(ws.info, ws.model, ws.state, ws.scratch, out)
     if N == 1:  # alone: no force at all
         assert np.all(out == 0)
         return
@@ -222,7 +222,7 @@ def test_fast_kde(precision, seed):
     sim = _random_sim(precision, seed)
     ws, s = sim.ws, sim.scenario
     est = s.estimator
-    kf.estimate(s, ws)
+    kf.estimate(ws.info, ws.model, ws.state, ws.scratch, ws.outputs)
     N, G = s.humans, s.grid
     Np = ws.scratch.human_x.shape[0] // ws.info.dims.B
     assert Np % kf.KDE_CHUNK == 0 and Np % kh.PAIR_BLOCK == 0 and Np >= N

@@ -54,8 +54,8 @@ def test_human_accel(precision, seed, setup):
     t = 3.7
     sim.obstacle_centers()
     from taichi_evac.kernels import obstacles as ko
-    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
-    kh.human_accel(s, ws, t, nav_on=True)
+    ko.obstacle_centers(ws.model, ws.outputs, t, ws.outputs.obs_center)
+    kh.human_accel(ws.info, ws.model, ws.state, ws.scratch, ws.outputs, t, nav_on=True)
     for b in range(ws.info.dims.B):
         x, v = ws.state.human_pos[b].astype(float), ws.state.human_vel[b].astype(float)
         st = {k: getattr(ws.model, k)[b].astype(float) for k in ("obs_center0", "obs_motion",
@@ -75,7 +75,7 @@ def test_robot_accel(precision, seed):
     _random_state(sim, seed)
     s, ws = sim.scenario, sim.ws
     sim.obstacle_centers()
-    kr.robot_accel(s, ws)
+    kr.robot_accel(ws.info, ws.model, ws.state, ws.control, ws.outputs)
     for b in range(ws.info.dims.B):
         want = ref.robot_accel(ws.state.robot_pos[b].astype(float), ws.state.robot_vel[b].astype(float),
                                obstacles(ws, ws.outputs.obs_center, b, s.n_obstacles, float), s.robot)
@@ -87,7 +87,7 @@ def test_kde_and_velocity_field(precision, seed):
     sim = _sim(precision, humans=120)
     _random_state(sim, seed)
     s, ws = sim.scenario, sim.ws
-    kf.estimate(s, ws)
+    kf.estimate(ws.info, ws.model, ws.state, ws.scratch, ws.outputs)
     for b in range(ws.info.dims.B):
         rho, u = ref.kde(ws.state.human_pos[b].astype(float), ws.state.human_vel[b].astype(float), s.grid,
                          s.estimator.bandwidth, s.estimator.velocity_eps)
@@ -130,7 +130,7 @@ def test_fused_controller_equals_stages(controller):
     for it in range(3):
         for sim, staged in zip(sims, (False, True)):
             _random_state(sim, 40 + it)
-            kf.estimate(sim.scenario, sim.ws)
+            kf.estimate(sim.ws.info, sim.ws.model, sim.ws.state, sim.ws.scratch, sim.ws.outputs)
             (sim.controller.update_staged if staged else sim.controller.update)(sim, it == 0)
         for name in names:
             a, b = sims[0].ws.arrays()[name], sims[1].ws.arrays()[name]
@@ -162,7 +162,7 @@ def _check_direction_controller(precision, seed, controller, **kw):
     ctrl = [dict(w=np.zeros((2, M)), ud=None, Fd=None) for _ in range(ws.info.dims.B)]
     for it in range(2):
         _random_state(sim, 100 * seed + it)
-        kf.estimate(s, ws)
+        kf.estimate(ws.info, ws.model, ws.state, ws.scratch, ws.outputs)
         sim.controller.update(sim, first=(it == 0))
         for b in range(ws.info.dims.B):
             c = ctrl[b]
@@ -258,8 +258,8 @@ def test_squares_stop_moves_as_reference(precision, seed):
     rng = np.random.default_rng(seed)
     from taichi_evac.kernels import obstacles as ko
     t = 3.7
-    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
-    ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next)
+    ko.obstacle_centers(ws.model, ws.outputs, t, ws.outputs.obs_center)
+    ko.obstacle_centers(ws.model, ws.outputs, t + s.dt, ws.outputs.obs_next)
     # humans around the squares (outside them) with velocities that carry many inside
     c = ws.outputs.obs_center[:, rng.integers(0, 5, 400)]
     p = c + rng.uniform(-0.06, 0.06, c.shape)
@@ -295,7 +295,7 @@ def test_robot_accel_with_command(precision, seed):
     ws.control.robot_cmd[:] = (0.2 * rng.standard_normal(ws.control.robot_cmd.shape)).astype(ws.info.dtype)
     ws.control.robot_cover[:] = rng.random(ws.control.robot_cover.shape).astype(ws.info.dtype)
     sim.obstacle_centers()
-    kr.robot_accel(s, ws)
+    kr.robot_accel(ws.info, ws.model, ws.state, ws.control, ws.outputs)
     for b in range(ws.info.dims.B):
         want = ref.robot_accel(ws.state.robot_pos[b].astype(float), ws.state.robot_vel[b].astype(float),
                                obstacles(ws, ws.outputs.obs_center, b, s.n_obstacles, float), s.robot,
@@ -329,7 +329,7 @@ def test_herd_command(precision, seed, set_arrows, t):
     _herd_state(sim, seed)
     s, ws = sim.scenario, sim.ws
     th0 = ws.state.robot_theta.copy()
-    kherd.herd(HERD, ws, t, set_arrows=set_arrows)
+    kherd.herd(HERD, ws.info, ws.model, ws.state, ws.control, ws.herd, t, set_arrows=set_arrows)
     modes = set()
     for b in range(ws.info.dims.B):
         want = ref.herd_command(ws.state.human_pos[b].astype(float), ws.state.human_vel[b].astype(float),
@@ -356,8 +356,8 @@ def test_stable_contact_move(precision, seed):
     rng = np.random.default_rng(seed)
     t = 4.3
     from taichi_evac.kernels import obstacles as ko
-    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
-    ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next)
+    ko.obstacle_centers(ws.model, ws.outputs, t, ws.outputs.obs_center)
+    ko.obstacle_centers(ws.model, ws.outputs, t + s.dt, ws.outputs.obs_next)
     c = ws.outputs.obs_center[:, rng.integers(0, 5, 300)]  # humans around the squares, and far away
     near = c + rng.uniform(-0.07, 0.07, c.shape)
     far = rng.random(c.shape)

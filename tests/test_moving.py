@@ -89,7 +89,7 @@ def test_obstacle_queries_match_reference(precision, seed):
     sim = Simulator(s, runs=2, seed=seed)
     ws, L = sim.ws, s.n_obstacles
     rng = np.random.default_rng(seed)
-    ko.obstacle_centers(s, ws, 2.9, ws.outputs.obs_center)
+    ko.obstacle_centers(ws.model, ws.outputs, 2.9, ws.outputs.obs_center)
     p = _around(ws, L, rng, 300, 0.08).astype(ws.info.dtype)
     near = np.zeros((2, 300, ws.outputs.obs_center.shape[1], 2), ws.info.dtype)
     inside = np.zeros((2, 300), np.int32)
@@ -120,8 +120,8 @@ def test_moves_stop_at_polygons_as_reference(precision, seed):
     ws, L = sim.ws, s.n_obstacles
     rng = np.random.default_rng(seed + 10)
     t = 3.3
-    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center)
-    ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next)
+    ko.obstacle_centers(ws.model, ws.outputs, t, ws.outputs.obs_center)
+    ko.obstacle_centers(ws.model, ws.outputs, t + s.dt, ws.outputs.obs_next)
     p = _around(ws, L, rng, 400, 0.09)
     for b in range(2):
         bad = obstacles(ws, ws.outputs.obs_center, b, L, float).inside(p[b])
@@ -173,14 +173,14 @@ def test_a_bar_thinner_than_a_step_is_never_jumped():
     ws = sim.ws
     rng = np.random.default_rng(4)
     for _ in range(10):
-        ko.obstacle_centers(s, ws, sim.t, ws.outputs.obs_center)
+        ko.obstacle_centers(ws.model, ws.outputs, sim.t, ws.outputs.obs_center)
         p = np.stack([rng.uniform(0.45, 0.59, (2, 200)), rng.uniform(0.12, 0.38, (2, 200))], -1)
         ws.state.human_pos[:] = p.astype(np.float32)
         ws.state.human_vel[:] = np.array([2.0, 0.0], np.float32)
         ws.outputs.human_acc[:] = 0
         events = np.zeros((2, 200), np.int32)
         viol = np.zeros_like(events)
-        ko.obstacle_centers(s, ws, sim.t + s.dt, ws.outputs.obs_next)
+        ko.obstacle_centers(ws.model, ws.outputs, sim.t + s.dt, ws.outputs.obs_next)
         ki.move_humans_kernel(ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center,
                               ws.outputs.obs_next, ws.outputs.obs_angle, 1, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls,
                               s.dt,

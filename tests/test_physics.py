@@ -31,7 +31,7 @@ def test_pair_forces_third_law(seed):
     sim = Simulator(Scenario(humans=200, robots=1, controller="none"), runs=4)
     sim.ws.state.human_pos[:] = pos
     sim.ws.state.human_vel[:] = 0
-    kh.human_accel(sim.scenario, sim.ws, t=0.0, nav_on=False)  # G1(0) = 0
+    kh.human_accel(sim.ws.info, sim.ws.model, sim.ws.state, sim.ws.scratch, sim.ws.outputs, t=0.0, nav_on=False)  # G1(0) = 0
     np.testing.assert_allclose(sim.ws.outputs.human_acc, out, rtol=1e-12, atol=1e-15)
 
 
@@ -87,7 +87,7 @@ def test_navigation_kernel_analytic_values():
     sim.ws.state.robot_theta[:] = 0.0
     from taichi_evac.kernels import robots as kr
     F = np.zeros((1, 30, 30, 2))
-    kr.grid_navigation_force(sim.scenario, sim.ws, F)
+    kr.grid_navigation_force(sim.ws.model, sim.ws.state, F)
     c = (np.arange(30) + 0.5) / 30
     X, Y = np.meshgrid(c, c, indexing="ij")
     r2 = (X - 0.5) ** 2 + (Y - 0.5) ** 2

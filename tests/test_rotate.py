@@ -141,7 +141,7 @@ def test_queries_match_reference(precision, seed):
     sim = Simulator(s, runs=2, seed=seed)
     ws, L = sim.ws, s.n_obstacles
     rng = np.random.default_rng(seed)
-    ko.obstacle_centers(s, ws, 1.3 + seed, ws.outputs.obs_center)
+    ko.obstacle_centers(ws.model, ws.outputs, 1.3 + seed, ws.outputs.obs_center)
     p = _near_pivots(ws, rng, 400, 0.1).astype(ws.info.dtype)
     near = np.zeros((2, 400, L, 2), ws.info.dtype)
     inside = np.zeros((2, 400), np.int32)
@@ -169,8 +169,8 @@ def test_moves_stop_at_turning_obstacles_as_reference(precision, seed):
     ws, L = sim.ws, s.n_obstacles
     rng = np.random.default_rng(seed + 20)
     t = 0.9 + seed
-    ko.obstacle_centers(s, ws, t, ws.outputs.obs_center, 0)
-    ko.obstacle_centers(s, ws, t + s.dt, ws.outputs.obs_next, 1)
+    ko.obstacle_centers(ws.model, ws.outputs, t, ws.outputs.obs_center, 0)
+    ko.obstacle_centers(ws.model, ws.outputs, t + s.dt, ws.outputs.obs_next, 1)
     p = _near_pivots(ws, rng, 600, 0.2)
     for b in range(2):
         bad = _obstacles(ws, b, L, 0, float).inside(p[b])

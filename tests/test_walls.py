@@ -109,7 +109,7 @@ def test_masked_kde_matches_reference_and_keeps_mass(precision, seed):
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(seed)
     ws.state.human_vel[:] = (0.1 * rng.standard_normal(ws.state.human_vel.shape)).astype(ws.info.dtype)
-    kf.estimate(s, ws)
+    kf.estimate(ws.info, ws.model, ws.state, ws.scratch, ws.outputs)
     lay = layout(s)
     G = s.grid
     for b in range(ws.info.dims.B):
@@ -221,7 +221,7 @@ def test_fused_controller_equals_stages_on_a_plan():
         for sim, staged in zip(sims, (False, True)):
             sim.ws.state.human_vel[:] = 0.05 * np.random.default_rng(it).standard_normal(
                 sim.ws.state.human_vel.shape)
-            kf.estimate(sim.scenario, sim.ws)
+            kf.estimate(sim.ws.info, sim.ws.model, sim.ws.state, sim.ws.scratch, sim.ws.outputs)
             (sim.controller.update_staged if staged else sim.controller.update)(sim, it == 0)
         for name in ("ud", "w_hat", "Fd", "Ft", "robot_D", "robot_eta", "eta_max_raw"):
             assert np.array_equal(sims[0].ws.arrays()[name], sims[1].ws.arrays()[name]), name

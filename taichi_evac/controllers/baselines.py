@@ -1,7 +1,7 @@
 """Baselines, not in the paper (SPEC §9)."""
 from __future__ import annotations
 
-from ..kernels.control import naive_theta_kernel
+from ..kernels.control import naive_theta
 from .base import Controller, register
 
 
@@ -12,8 +12,7 @@ class Naive(Controller):
 
     def update(self, sim, first):
         ws = sim.ws
-        naive_theta_kernel(ws.state.robot_pos, ws.model.safe, ws.model.route, ws.info.route_on, ws.state.robot_theta,
-                           ws.control.robot_eta)
+        naive_theta(ws.info, ws.model, ws.state, ws.control)
 
 
 @register("none", order=10)

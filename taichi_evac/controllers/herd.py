@@ -122,7 +122,8 @@ class Herd(Controller):
         _reset(sim)
 
     def update(self, sim, first):
-        kherd.herd(HERD, sim.ws, sim.t, set_arrows=True)
+        ws = sim.ws
+        kherd.herd(HERD, ws.info, ws.model, ws.state, ws.control, ws.herd, sim.t, set_arrows=True)
 
 
 @register("paper-herd", params=(HerdParams,), parts=_PAPER_PARTS, order=50)
@@ -136,4 +137,6 @@ class PaperHerd(Paper):
 
     def update(self, sim, first):
         super().update(sim, first)
-        kherd.herd(HERD, sim.ws, sim.t, set_arrows=False)
+        ws = sim.ws
+        kherd.herd(HERD, ws.info, ws.model, ws.state, ws.control, ws.herd, sim.t,
+                   set_arrows=False)

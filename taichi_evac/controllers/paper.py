@@ -72,17 +72,10 @@ class Paper(Controller):
         bt, m, st, c, out, sc, pa = (ws.info, ws.model, ws.state, ws.control, ws.outputs,
                                      ws.scratch, ws.paper)
         # rbf_lattice is the batch's; gains and K̄ are per run (pa.ctrl_gains, m.nav_par)
-        kfft.conv_gradU_fft(out.rho, pa.conv_khat, pa.conv_tw, pa.conv_work, pa.conv)  # [S-17]
+        kfft.conv_gradU(out, pa)  # [S-17]
         # the rest in one launch (kernels/control.py: paper_controller_kernel); the stage kernels
         # it fuses (desired_velocity_kernel, ...) stay for tests and benchmarks
-        K.paper_controller_kernel(
-            out.rho, out.u, m.grad_rho_star, pa.rbf_e, pa.conv,
-            st.robot_pos, st.robot_vel, st.robot_theta, self.adaptive, bt.dims.R,
-            pa.ctrl_gains, m.nav_par, bt.dt, int(first),
-            pa.ud, st.w_hat, pa.Fd, out.eta_max_raw,
-            pa.grad_rt, pa.dt_ud, pa.ut_flat, pa.rbf_t, pa.rbf_v, pa.g_est, sc.robot_e,
-            pa.nav_F, pa.nav_S, pa.Ft, pa.a_row, pa.b_row, pa.robot_D, pa.robot_active,
-            c.robot_eta, bt.masked, m.cell_mask)
+        K.paper_controller(bt, m, st, c, out, sc, pa, self.adaptive, first)
 
     def update_staged(self, sim, first):
         """The same update as five launches, one per stage (for tests and benchmarks)."""
@@ -97,7 +90,7 @@ class Paper(Controller):
         if self.adaptive:
             K.update_weights_kernel(pa.ut_flat, pa.rbf_e, bt.dims.R, g.Gamma, g.k_w, bt.dt,
                                     pa.rbf_t, pa.rbf_v, st.w_hat, pa.g_est)
-        kfft.conv_gradU_fft(out.rho, pa.conv_khat, pa.conv_tw, pa.conv_work, pa.conv)  # [S-17]
+        kfft.conv_gradU(out, pa)  # [S-17]
         K.desired_force_kernel(out.rho, out.u, pa.ut_flat, pa.grad_rt, pa.dt_ud, pa.g_est,
                                pa.conv, st.robot_pos, st.robot_vel, st.robot_theta,
                                g.k_u, rp.K_amplitude, rp.K_width, rp.K_radius, bt.dt, f,

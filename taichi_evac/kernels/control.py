@@ -503,3 +503,24 @@ def naive_theta_kernel(
             th += two_pi
         robot_theta[b, r] = th
         robot_eta[b, r] = 0.0
+
+
+def paper_controller(bt, m, st, c, out, sc, pa, adaptive: bool, first: bool) -> None:
+    """Launcher: the direction controller after ∇U∗ρ (:func:`paper_controller_kernel`): η into
+    ``c.robot_eta``, from the batch ``bt`` (model.Batch) and its model, state, control, outputs
+    and scratch parts, and ``pa`` the paper controller's (controllers/paper.py PaperArrays: its
+    gains row, RBF factors, ∇U∗ρ and grid fields). ``adaptive``: update ŵ or keep ŵ ≡ 0."""
+    paper_controller_kernel(
+        out.rho, out.u, m.grad_rho_star, pa.rbf_e, pa.conv,
+        st.robot_pos, st.robot_vel, st.robot_theta, bool(adaptive), bt.dims.R,
+        pa.ctrl_gains, m.nav_par, bt.dt, int(first),
+        pa.ud, st.w_hat, pa.Fd, out.eta_max_raw,
+        pa.grad_rt, pa.dt_ud, pa.ut_flat, pa.rbf_t, pa.rbf_v, pa.g_est, sc.robot_e,
+        pa.nav_F, pa.nav_S, pa.Ft, pa.a_row, pa.b_row, pa.robot_D, pa.robot_active,
+        c.robot_eta, bt.masked, m.cell_mask)
+
+
+def naive_theta(bt, m, st, c) -> None:
+    """Launcher: the naive baseline's arrows into ``st.robot_theta`` (η zeroed in ``c``), toward
+    the safe locations of model ``m`` along its routes where ``bt.route_on``."""
+    naive_theta_kernel(st.robot_pos, m.safe, m.route, bt.route_on, st.robot_theta, c.robot_eta)

@@ -254,3 +254,9 @@ def conv_gradU_fft(rho, khat, tw, work, out) -> None:
     R1, R2 = fft_split(P)
     conv_gradU_fft_kernel(rho, khat, tw, G, P, R1, R2, work, out)
 
+
+
+def conv_gradU(out, pa) -> None:
+    """Launcher: ∇U∗ρ of ``out.rho`` into ``pa.conv`` [S-17], with the spectra, twiddles and
+    scratch of ``pa`` (controllers/paper.py PaperArrays: conv_khat, conv_tw, conv_work)."""
+    conv_gradU_fft(out.rho, pa.conv_khat, pa.conv_tw, pa.conv_work, pa.conv)

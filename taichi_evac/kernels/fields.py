@@ -386,12 +386,12 @@ def l2_error_run(rho: ti.template(), rho_star: ti.template(), b, it, l2: ti.temp
     l2[b, it] = ti.sqrt(s * dx * dx)
 
 
-def estimate(scenario, ws, it: int = -1) -> None:
-    """ρ and u of the current human state into ws.outputs.rho, ws.outputs.u (eq:KDE, [S-15]); with it >= 0,
-    also ‖ρ - ρ*‖_{L²} into ws.outputs.l2[:, it]. On a plan, ρ and u live on the walkable cells and each
-    human's kernel keeps its mass there (walkable_mass)."""
-    _kde_kernels[bool(scenario.geometry.is_plan)](
-               ws.state.human_pos, ws.state.human_vel, ws.model.kde_par, ws.model.rho_star_flat, ws.model.cell_mask,
-               ws.model.mask_rows, int(it),
-               ws.scratch.human_x, ws.scratch.human_y, ws.scratch.human_vx, ws.scratch.human_vy, ws.scratch.kde_wx, ws.scratch.kde_wy,
-               ws.outputs.rho, ws.outputs.u, ws.outputs.l2)
+def estimate(bt, m, st, sc, out, it: int = -1) -> None:
+    """Launcher: ρ and u of the humans of state ``st`` into ``out.rho``, ``out.u`` (eq:KDE,
+    [S-15]); with it >= 0, also ‖ρ - ρ*‖_{L²} into ``out.l2[:, it]``. ``bt``: the batch
+    (model.Batch), ``m``: its ModelArrays, ``sc``: the scratch. On a plan, ρ and u live on the
+    walkable cells and each human's kernel keeps its mass there (walkable_mass)."""
+    _kde_kernels[bt.masked](
+        st.human_pos, st.human_vel, m.kde_par, m.rho_star_flat, m.cell_mask, m.mask_rows, int(it),
+        sc.human_x, sc.human_y, sc.human_vx, sc.human_vy, sc.kde_wx, sc.kde_wy,
+        out.rho, out.u, out.l2)

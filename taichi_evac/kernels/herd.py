@@ -217,11 +217,12 @@ def _herd_kernel(HERD, set_arrows: bool):
     return herd_kernel
 
 
-def herd(rows, ws, t: float, set_arrows: bool) -> None:
-    """Launcher: the herding command (and, with set_arrows, the arrows) of every robot at time t.
-    ``rows``: the layout of ``ws.herd.herd_par`` (controllers/herd.py HERD)."""
+def herd(rows, bt, m, st, c, h, t: float, set_arrows: bool) -> None:
+    """Launcher: the herding command (and, with set_arrows, the arrows) of every robot at time t,
+    from the batch ``bt`` (model.Batch) and its model, state and control parts and ``h``, the
+    herd's own (controllers/herd.py HerdArrays). ``rows``: the layout of ``h.herd_par`` (HERD)."""
     _herd_kernel(rows.col, bool(set_arrows))(
-        ws.state.human_pos, ws.state.human_vel, ws.state.robot_pos, ws.model.safe, ws.model.route, ws.info.route_on, ws.herd.herd_par, t,
-        ws.model.nav_par,
-        ws.herd.herd_acc, ws.control.robot_cmd, ws.control.robot_cover, ws.herd.robot_mode, ws.herd.robot_target,
-        ws.state.robot_theta, ws.control.robot_eta, ws.herd.human_reached)
+        st.human_pos, st.human_vel, st.robot_pos, m.safe, m.route, bt.route_on, h.herd_par, t,
+        m.nav_par,
+        h.herd_acc, c.robot_cmd, c.robot_cover, h.robot_mode, h.robot_target,
+        st.robot_theta, c.robot_eta, h.human_reached)

@@ -14,7 +14,6 @@ from .. import runtime as rt
 from .launch import kernel
 from .fields import FAR, exp_neg, soa_row
 from ..model import HUMAN, NAV, PAIR
-from ..geometry import turning
 from .obstacles import g2_from, g2_moving, obstacle_angle, obstacle_at
 from .robots import navigation_force_e, robot_arrows
 from .walls import edge, nearest_on_segment
@@ -258,24 +257,26 @@ def _make_accel_kernel(one_exp: bool, turning: bool):
 _accel_kernels = {(e, t): _make_accel_kernel(e, t) for e in (False, True) for t in (False, True)}
 
 
-def human_accel(scenario, ws, t: float, nav_on: bool) -> None:
-    """Launcher: ws.outputs.human_acc (B, N, 2) at time t, without G2 under contact = "stable"; and, in the
-    same launch, the moving obstacles at t and t + dt into ws.outputs.obs_center and ws.outputs.obs_next."""
+def human_accel(bt, m, st, sc, out, t: float, nav_on: bool) -> None:
+    """Launcher: ``out.human_acc`` (B, N, 2) at time t, without G2 under contact = "stable"; and,
+    in the same launch, the moving obstacles at t and t + dt into ``out.obs_center`` and
+    ``out.obs_next``. ``bt``: the batch (model.Batch); ``m``, ``st``, ``sc``, ``out``: its model,
+    state, scratch and outputs parts."""
     # contact = "stable" integrates G2 in the move (kernels/integrate.py)
-    n_g2 = 0 if scenario.contact == "stable" else ws.info.n_obstacles
-    _accel_kernels[scenario.human.one_exponential, turning(scenario)][0](
-        ws.state.human_pos, ws.state.human_vel, ws.state.robot_pos, ws.state.robot_theta, ws.model.obs_center0, ws.model.obs_motion,
-        ws.model.obs_edges, n_g2, t, scenario.dt, ws.model.pair_par, ws.model.human_par, ws.model.walls, ws.info.g2_first,
-        int(nav_on), ws.model.nav_par,
-        ws.scratch.human_x, ws.scratch.human_y, ws.scratch.pair_x, ws.scratch.pair_y, ws.scratch.robot_e, ws.outputs.obs_center, ws.outputs.obs_next,
-        ws.outputs.obs_angle, ws.outputs.human_acc)
+    n_g2 = 0 if bt.stable else bt.n_obstacles
+    _accel_kernels[bt.one_exp, bt.turning][0](
+        st.human_pos, st.human_vel, st.robot_pos, st.robot_theta, m.obs_center0, m.obs_motion,
+        m.obs_edges, n_g2, t, bt.dt, m.pair_par, m.human_par, m.walls, bt.g2_first,
+        int(nav_on), m.nav_par,
+        sc.human_x, sc.human_y, sc.pair_x, sc.pair_y, sc.robot_e, out.obs_center, out.obs_next,
+        out.obs_angle, out.human_acc)
 
 
-def pair_accel(scenario, ws, out) -> None:
-    """Launcher: the pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), into out (B, N, 2), by the same
-    blocked loop as :func:`human_accel` (for tests and benchmarks)."""
-    _accel_kernels[scenario.human.one_exponential, False][1](
-        ws.state.human_pos, ws.model.pair_par, ws.scratch.human_x, ws.scratch.human_y, ws.scratch.pair_x, ws.scratch.pair_y, out)
+def pair_accel(bt, m, st, sc, dst) -> None:
+    """Launcher: the pair term alone, -(1/N) Σ_k ∇U(x_j - x_k), into ``dst`` (B, N, 2), by the
+    same blocked loop as :func:`human_accel` (for tests and benchmarks)."""
+    _accel_kernels[bt.one_exp, False][1](
+        st.human_pos, m.pair_par, sc.human_x, sc.human_y, sc.pair_x, sc.pair_y, dst)
 
 
 @kernel

@@ -20,7 +20,6 @@ from ..model import HUMAN, OBSTACLE
 from .obstacles import (box_gap2, g2_from, g2_turning, inside_any_obstacle, nearest_on_obstacle,
                         obstacle_angle, obstacle_at, obstacle_speed, rotated, rotates,
                         stop_at_obstacles, turning_speed)
-from ..geometry import turning
 from .robots import robot_accel_at
 from .walls import inside_walkable, stop_at_walls
 
@@ -276,23 +275,23 @@ INTEGRATE_HUMANS_STABLE = {t: _integrate_humans_stable(t) for t in (False, True)
 integrate_humans_stable_kernel = INTEGRATE_HUMANS_STABLE[False]
 
 
-def integrate(scenario, ws, t: float) -> None:
-    """Move humans and robots from t to t + dt (ws.outputs.obs_center, ws.outputs.obs_next hold the obstacles at
-    t and t + dt; the robots' accelerations at t are computed here) and update the kinetic
-    diagnostics. Under contact = "stable", ws.outputs.human_acc holds every force but G2
-    (:func:`humans.human_accel`), which is integrated here."""
-    dt = scenario.dt
-    turn = turning(scenario)
-    if scenario.contact == "stable":
+def integrate(bt, m, st, c, out, t: float) -> None:
+    """Launcher: move humans and robots from t to t + dt (``out.obs_center``, ``out.obs_next``
+    hold the obstacles at t and t + dt; the robots' accelerations at t are computed here) and
+    update the kinetic diagnostics. Under contact = "stable", ``out.human_acc`` holds every force
+    but G2 (:func:`humans.human_accel`), which is integrated here. ``bt``: the batch
+    (model.Batch); ``m``, ``st``, ``c``, ``out``: its model, state, control and outputs parts."""
+    dt, turn, n_obs = bt.dt, bt.turning, bt.n_obstacles
+    if bt.stable:
         INTEGRATE_HUMANS_STABLE[turn](
-            ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.model.obs_center0, ws.model.obs_motion, ws.model.obs_edges,
-            ws.outputs.obs_center, ws.outputs.obs_next, ws.outputs.obs_angle, ws.info.n_obstacles, ws.model.walls, t, dt, ws.model.obs_par,
-            ws.model.human_par, ws.outputs.human_events, ws.outputs.human_violations, ws.outputs.speed_peak, ws.outputs.ke_sum)
+            st.human_pos, st.human_vel, out.human_acc, m.obs_center0, m.obs_motion, m.obs_edges,
+            out.obs_center, out.obs_next, out.obs_angle, n_obs, m.walls, t, dt, m.obs_par,
+            m.human_par, out.human_events, out.human_violations, out.speed_peak, out.ke_sum)
     else:
-        MOVE_HUMANS[turn](ws.state.human_pos, ws.state.human_vel, ws.outputs.human_acc, ws.outputs.obs_center, ws.outputs.obs_next,
-                          ws.outputs.obs_angle, ws.info.n_obstacles, ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, dt,
-                          ws.outputs.human_events, ws.outputs.human_violations, ws.outputs.speed_peak, ws.outputs.ke_sum)
-    MOVE_ROBOTS[turn](ws.state.robot_pos, ws.state.robot_vel, ws.outputs.obs_center, ws.outputs.obs_next, ws.outputs.obs_angle,
-                      ws.info.n_obstacles, ws.model.obs_motion, ws.model.obs_edges, ws.model.robot_par, ws.control.robot_cmd,
-                      ws.control.robot_cover, ws.control.robot_eta, ws.model.walls, dt, ws.outputs.robot_acc, ws.outputs.robot_events,
-                      ws.outputs.robot_violations, ws.state.robot_theta)
+        MOVE_HUMANS[turn](st.human_pos, st.human_vel, out.human_acc, out.obs_center, out.obs_next,
+                          out.obs_angle, n_obs, m.obs_motion, m.obs_edges, m.walls, dt,
+                          out.human_events, out.human_violations, out.speed_peak, out.ke_sum)
+    MOVE_ROBOTS[turn](st.robot_pos, st.robot_vel, out.obs_center, out.obs_next, out.obs_angle,
+                      n_obs, m.obs_motion, m.obs_edges, m.robot_par, c.robot_cmd,
+                      c.robot_cover, c.robot_eta, m.walls, dt, out.robot_acc, out.robot_events,
+                      out.robot_violations, st.robot_theta)

@@ -481,8 +481,8 @@ def obstacle_queries_kernel(
                                                      obs_edges, b, True), 1, 0)
 
 
-def obstacle_centers(scenario, ws, t: float, out, col: int = 0) -> None:
-    """Launcher: the obstacles' reference points at t into `out` (B, L, 2) and their angles into
-    ws.outputs.obs_angle[..., col], for snapshots and tests (the step computes both at t and t + dt
-    inside humans.human_accel_kernel)."""
-    obstacle_centers_kernel(ws.model.obs_center0, ws.model.obs_motion, t, int(col), out, ws.outputs.obs_angle)
+def obstacle_centers(m, out, t: float, dst, col: int = 0) -> None:
+    """Launcher: the obstacles of model ``m`` at t: their reference points into ``dst`` (B, L, 2)
+    and their angles into ``out.obs_angle[..., col]``, for snapshots and tests (the step computes
+    both at t and t + dt inside humans.human_accel_kernel)."""
+    obstacle_centers_kernel(m.obs_center0, m.obs_motion, t, int(col), dst, out.obs_angle)

@@ -129,12 +129,13 @@ def robot_accel_kernel(
                        walls, robot_par, robot_cmd, robot_cover, robot_acc, b, i, True)
 
 
-def robot_accel(scenario, ws) -> None:
-    """Launcher: ws.outputs.robot_acc at time t (the step itself does this inside
-    integrate.move_robots_kernel)."""
-    robot_accel_kernel(ws.state.robot_pos, ws.state.robot_vel, ws.outputs.obs_center, ws.outputs.obs_angle, ws.info.n_obstacles,
-                       ws.model.obs_motion, ws.model.obs_edges, ws.model.walls, ws.model.robot_par, ws.control.robot_cmd,
-                       ws.control.robot_cover, ws.outputs.robot_acc)
+def robot_accel(bt, m, st, c, out) -> None:
+    """Launcher: ``out.robot_acc`` at time t, from the obstacles at t in ``out`` (the step itself
+    does this inside integrate.move_robots_kernel). ``bt``: the batch (model.Batch); ``m``,
+    ``st``, ``c``: its model, state and control parts."""
+    robot_accel_kernel(st.robot_pos, st.robot_vel, out.obs_center, out.obs_angle, bt.n_obstacles,
+                       m.obs_motion, m.obs_edges, m.walls, m.robot_par, c.robot_cmd,
+                       c.robot_cover, out.robot_acc)
 
 
 @kernel
@@ -155,5 +156,7 @@ def grid_navigation_force_kernel(
         grid_F[b, i, k, 1] = f[1]
 
 
-def grid_navigation_force(scenario, ws, out) -> None:
-    grid_navigation_force_kernel(ws.state.robot_pos, ws.state.robot_theta, ws.model.nav_par, out)
+def grid_navigation_force(m, st, dst) -> None:
+    """Launcher: the navigation force F on the grid's cells into ``dst`` (B, G, G, 2), from the
+    robots of state ``st`` and the K̄ rows of model ``m``."""
+    grid_navigation_force_kernel(st.robot_pos, st.robot_theta, m.nav_par, dst)
