@@ -23,6 +23,31 @@ def _affine(
         out[b, i] = a[b, i] * h + n + shift
 
 
+_IN = ti.types.argpack(a=ti.types.ndarray(ndim=2), c=ti.types.ndarray(ndim=1))
+_OUT = ti.types.argpack(out=ti.types.ndarray(ndim=2))
+
+
+@launch.kernel
+def _packed(
+    x: ti.types.ndarray(ndim=1),  # (B,)
+    p: _IN,  # a (B, K), c (K,)
+    h: float,
+    q: _OUT,  # out (B, K)
+    n: int,
+):
+    for b, i in ti.ndrange(p.a.shape[0], p.a.shape[1]):
+        q.out[b, i] = p.a[b, i] * h + p.c[i] + x[b] + n
+
+
+class _Part:
+    """A part: more arrays than the pack takes."""
+
+    def __init__(self, rng, B=3, K=4):
+        self.a, self.c = rng.random((B, K)), rng.random(K)
+        self.unused = np.zeros(2)
+        self.out = np.zeros((B, K))
+
+
 @pytest.fixture
 def taichi64():
     runtime.ensure("cpu", "f64")
@@ -182,3 +207,46 @@ def test_one_run_uses_the_serial_compilation_and_gets_the_same_numbers():
         assert True in kf.kde_kernel._variants and False in kf.kde_kernel._variants
     np.testing.assert_array_equal(one.state.human_pos[0], three.state.human_pos[2])
     np.testing.assert_array_equal(one.ws.outputs.l2[0], three.ws.outputs.l2[2])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_packs_of_parts_equal_taichis_own_call_with_argpacks(taichi64, cache_state, seed):
+    """A pack argument given a part: the cached launch (its arrays' slots after the top-level
+    arguments') equals Taichi's own call with real ArgPacks, bit for bit, over changing scalars,
+    changing array values and new arrays."""
+    rng = np.random.default_rng(seed)
+    part, x = _Part(rng), rng.random(3)
+    for h, n in [(0.3, 1), (-2.5, 0), (1e-3, -4)]:
+        part.a *= 1.5
+        _packed(x, part, h, part, n)
+        want = np.zeros_like(part.out)
+        launch.ENABLED = False
+        _packed(x, _IN(a=part.a, c=part.c), h, _OUT(out=want), n)
+        launch.ENABLED = True
+        np.testing.assert_array_equal(part.out, want)
+        np.testing.assert_array_equal(want, part.a * h + part.c + x[:, None] + n)
+    other = _Part(rng, B=2, K=5)  # new arrays of other shapes: a new context
+    _packed(rng.random(2), other, 2.0, other, 1)
+    assert not np.array_equal(other.out, 0)
+
+
+def test_a_part_whose_array_is_replaced_gets_a_new_context(taichi64):
+    """The cache keys on the pack's arrays, not on the part: a replaced field is seen."""
+    rng = np.random.default_rng(5)
+    part, x = _Part(rng), np.zeros(3)
+    _packed(x, part, 1.0, part, 0)
+    part.out = np.zeros_like(part.out)
+    _packed(x, part, 1.0, part, 0)
+    np.testing.assert_array_equal(part.out, part.a + part.c)
+
+
+def test_packs_hold_no_strong_reference_to_their_arrays(taichi64):
+    """A cached context does not keep a part's arrays alive (freed workspaces are freed)."""
+    import weakref
+
+    part, x = _Part(np.random.default_rng(6)), np.zeros(3)
+    _packed(x, part, 1.0, part, 0)
+    ref = weakref.ref(part.a)
+    del part
+    gc.collect()
+    assert ref() is None

@@ -422,38 +422,43 @@ def direction_rates_kernel(
                             eta_max_raw, masked, cell_mask, b)
 
 
+_nd = ti.types.ndarray
+#: paper_controller_kernel's arrays, one pack per part (kernels/launch.py fills each pack's
+#: slots once): the model's, the state's, the control's, the outputs', the scratch's
+PAPER_MODEL = ti.types.argpack(
+    grad_rho_star=_nd(ndim=4),  # (B, G, G, 2) each run's ∇ρ*
+    nav_par=_nd(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
+    cell_mask=_nd(ndim=1))  # (G·G,) 1 on walkable cells
+PAPER_STATE = ti.types.argpack(
+    robot_pos=_nd(ndim=3), robot_vel=_nd(ndim=3),  # (B, n, 2)
+    robot_theta=_nd(ndim=2),  # (B, n)
+    w_hat=_nd(ndim=3))  # (B, 2, L*L), updated in place
+PAPER_CONTROL = ti.types.argpack(robot_eta=_nd(ndim=2))  # (B, n) η
+PAPER_OUTPUTS = ti.types.argpack(
+    rho=_nd(ndim=3), u=_nd(ndim=4),  # (B, G, G), (B, G, G, 2)
+    eta_max_raw=_nd(ndim=1))  # (B,)
+PAPER_SCRATCH = ti.types.argpack(robot_e=_nd(ndim=3))  # (B, n, 2)
+#: ... and the paper controller's own (controllers/paper.py PaperArrays), as in the kernels above
+PAPER_OWN = ti.types.argpack(
+    ctrl_gains=_nd(ndim=2),  # (B, 8) each run's gains, model.GAINS' columns
+    rbf_e=_nd(ndim=1),  # (B·L·G,) each run's RBF factors, flat (update_weights_run)
+    conv=_nd(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU, before)
+    ud=_nd(ndim=4), Fd=_nd(ndim=4),  # u_d(t - dt) → u_d(t), F_d(t - dt) → F_d(t)
+    grad_rt=_nd(ndim=4), dt_ud=_nd(ndim=4), ut_flat=_nd(ndim=1), rbf_t=_nd(ndim=4),
+    rbf_v=_nd(ndim=4), g_est=_nd(ndim=1), nav_F=_nd(ndim=4), nav_S=_nd(ndim=4),
+    Ft=_nd(ndim=4), a_row=_nd(ndim=2), b_row=_nd(ndim=2), robot_D=_nd(ndim=2),
+    robot_active=_nd(ndim=2))
+
+
 @kernel
 def paper_controller_kernel(
-    rho: ti.types.ndarray(ndim=3),  # (B, G, G)
-    u: ti.types.ndarray(ndim=4),  # (B, G, G, 2)
-    grad_rho_star: ti.types.ndarray(ndim=4),  # (B, G, G, 2) each run's ∇ρ*
-    rbf_e: ti.types.ndarray(ndim=1),  # (B·L·G,) each run's RBF factors, flat (update_weights_run)
-    conv: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU_fft, before)
-    robot_pos: ti.types.ndarray(ndim=3),  # (B, n, 2)
-    robot_vel: ti.types.ndarray(ndim=3),  # (B, n, 2)
-    robot_theta: ti.types.ndarray(ndim=2),  # (B, n)
+    m: PAPER_MODEL, st: PAPER_STATE, c: PAPER_CONTROL, out: PAPER_OUTPUTS, sc: PAPER_SCRATCH,
+    pa: PAPER_OWN,
     adaptive: ti.template(),  # update ŵ (paper) or keep ŵ ≡ 0 (paper-nonadaptive)
     L: ti.template(),
-    gains: ti.types.ndarray(ndim=2),  # (B, 8) each run's gains, model.GAINS' columns
-    nav_par: ti.types.ndarray(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
     dt: float,
     first: int,
-    # state, updated in place
-    ud: ti.types.ndarray(ndim=4),  # (B, G, G, 2) u_d(t - dt) → u_d(t)
-    w_hat: ti.types.ndarray(ndim=3),  # (B, 2, L*L)
-    Fd: ti.types.ndarray(ndim=4),  # (B, G, G, 2) F_d(t - dt) → F_d(t)
-    eta_max_raw: ti.types.ndarray(ndim=1),  # (B,)
-    # outputs and per-run scratch, as in the kernels above
-    grad_rt: ti.types.ndarray(ndim=4), dt_ud: ti.types.ndarray(ndim=4),
-    ut_flat: ti.types.ndarray(ndim=1), rbf_t: ti.types.ndarray(ndim=4),
-    rbf_v: ti.types.ndarray(ndim=4), g_est: ti.types.ndarray(ndim=1),
-    robot_e: ti.types.ndarray(ndim=3), nav_F: ti.types.ndarray(ndim=4),
-    nav_S: ti.types.ndarray(ndim=4), Ft: ti.types.ndarray(ndim=4),
-    a_row: ti.types.ndarray(ndim=2), b_row: ti.types.ndarray(ndim=2),
-    robot_D: ti.types.ndarray(ndim=2), robot_active: ti.types.ndarray(ndim=2),
-    robot_eta: ti.types.ndarray(ndim=2),
     masked: ti.template(),  # a plan: the walkable cells only
-    cell_mask: ti.types.ndarray(ndim=1),  # (G·G,) 1 on walkable cells
 ):
     """The direction controller after ∇U∗ρ (order [S-18]) in one launch: one thread per run does
     desired_velocity_run → update_weights_run → desired_force_run → direction_rates_run, the same
@@ -462,23 +467,26 @@ def paper_controller_kernel(
     cache from one stage to the next. ∇U∗ρ, which needs only ρ, is a kernel of its own: its
     unrolled transforms take most of the compile time, and the stage path shares it."""
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
-    for b in range(rho.shape[0]):
-        k_rho, grad_floor = gains[b, GAINS.k_rho], gains[b, GAINS.grad_floor]
-        Gamma, k_w, k_u = gains[b, GAINS.Gamma], gains[b, GAINS.k_w], gains[b, GAINS.k_u]
-        k_eta, active_tol = gains[b, GAINS.k_eta], gains[b, GAINS.active_tol]
-        eta_max = gains[b, GAINS.eta_max]
-        K_amp, K_width = nav_par[b, NAV.amplitude], nav_par[b, NAV.width]
-        K_radius = nav_par[b, NAV.radius]
-        desired_velocity_run(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud,
-                             dt_ud, ut_flat, masked, cell_mask, b)
+    for b in range(out.rho.shape[0]):
+        k_rho, grad_floor = pa.ctrl_gains[b, GAINS.k_rho], pa.ctrl_gains[b, GAINS.grad_floor]
+        Gamma, k_w, k_u = (pa.ctrl_gains[b, GAINS.Gamma], pa.ctrl_gains[b, GAINS.k_w],
+                           pa.ctrl_gains[b, GAINS.k_u])
+        k_eta, active_tol = pa.ctrl_gains[b, GAINS.k_eta], pa.ctrl_gains[b, GAINS.active_tol]
+        eta_max = pa.ctrl_gains[b, GAINS.eta_max]
+        K_amp, K_width = m.nav_par[b, NAV.amplitude], m.nav_par[b, NAV.width]
+        K_radius = m.nav_par[b, NAV.radius]
+        desired_velocity_run(out.rho, out.u, m.grad_rho_star, k_rho, grad_floor, dt, first,
+                             pa.grad_rt, pa.ud, pa.dt_ud, pa.ut_flat, masked, m.cell_mask, b)
         if ti.static(adaptive):
-            update_weights_run(ut_flat, rbf_e, L, Gamma, k_w, dt, rbf_t, rbf_v, w_hat, g_est, b)
-        desired_force_run(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, robot_pos, robot_vel,
-                          robot_theta, k_u, K_amp, K_width, K_radius, dt, first, robot_e, nav_F,
-                          nav_S, Fd, Ft, a_row, b_row, masked, cell_mask, b)
-        direction_rates_run(Ft, a_row, b_row, robot_pos, robot_theta, K_amp, K_width, K_radius,
-                            k_eta, active_tol, eta_max, robot_D, robot_active, robot_eta,
-                            eta_max_raw, masked, cell_mask, b)
+            update_weights_run(pa.ut_flat, pa.rbf_e, L, Gamma, k_w, dt, pa.rbf_t, pa.rbf_v,
+                               st.w_hat, pa.g_est, b)
+        desired_force_run(out.rho, out.u, pa.ut_flat, pa.grad_rt, pa.dt_ud, pa.g_est, pa.conv,
+                          st.robot_pos, st.robot_vel, st.robot_theta, k_u, K_amp, K_width,
+                          K_radius, dt, first, sc.robot_e, pa.nav_F, pa.nav_S, pa.Fd, pa.Ft,
+                          pa.a_row, pa.b_row, masked, m.cell_mask, b)
+        direction_rates_run(pa.Ft, pa.a_row, pa.b_row, st.robot_pos, st.robot_theta, K_amp,
+                            K_width, K_radius, k_eta, active_tol, eta_max, pa.robot_D,
+                            pa.robot_active, c.robot_eta, out.eta_max_raw, masked, m.cell_mask, b)
 
 
 @kernel
@@ -510,14 +518,8 @@ def paper_controller(bt, m, st, c, out, sc, pa, adaptive: bool, first: bool) -> 
     ``c.robot_eta``, from the batch ``bt`` (model.Batch) and its model, state, control, outputs
     and scratch parts, and ``pa`` the paper controller's (controllers/paper.py PaperArrays: its
     gains row, RBF factors, ∇U∗ρ and grid fields). ``adaptive``: update ŵ or keep ŵ ≡ 0."""
-    paper_controller_kernel(
-        out.rho, out.u, m.grad_rho_star, pa.rbf_e, pa.conv,
-        st.robot_pos, st.robot_vel, st.robot_theta, bool(adaptive), bt.dims.R,
-        pa.ctrl_gains, m.nav_par, bt.dt, int(first),
-        pa.ud, st.w_hat, pa.Fd, out.eta_max_raw,
-        pa.grad_rt, pa.dt_ud, pa.ut_flat, pa.rbf_t, pa.rbf_v, pa.g_est, sc.robot_e,
-        pa.nav_F, pa.nav_S, pa.Ft, pa.a_row, pa.b_row, pa.robot_D, pa.robot_active,
-        c.robot_eta, bt.masked, m.cell_mask)
+    paper_controller_kernel(m, st, c, out, sc, pa, bool(adaptive), bt.dims.R, bt.dt, int(first),
+                            bt.masked)
 
 
 def naive_theta(bt, m, st, c) -> None:

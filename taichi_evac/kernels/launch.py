@@ -40,6 +40,7 @@ import weakref
 import numpy as np
 import taichi as ti
 from taichi.lang import impl
+from taichi.lang.argpack import ArgPack, ArgPackType
 
 from .. import runtime as rt
 
@@ -79,10 +80,14 @@ def check_version() -> bool:
 
 
 class _Kind:
-    ARRAY, FLOAT, INT, TEMPLATE = range(4)
+    ARRAY, FLOAT, INT, TEMPLATE, PACK = range(5)
 
 
 def _kind(annotation) -> int:
+    if isinstance(annotation, ArgPackType):
+        # a pack of plain ndarrays (a part's arrays); scalars in a pack live in its own buffer
+        return _Kind.PACK if all(_kind(a) == _Kind.ARRAY for a in annotation.members.values()) \
+            else -1
     if isinstance(annotation, ti.template):
         return _Kind.TEMPLATE
     if isinstance(annotation, ti.types.ndarray_type.NdarrayType):
@@ -96,14 +101,28 @@ def _kind(annotation) -> int:
     return -1
 
 
+def _members(arg, names) -> tuple:
+    """The arrays of a pack argument: an ArgPack's members, or a part's (any object whose
+    attributes bear the pack's member names, e.g. a model.StateArrays)."""
+    if isinstance(arg, ArgPack):
+        return tuple(arg[n] for n in names)
+    return tuple(getattr(arg, n) for n in names)
+
+
 class PlannedKernel:
     """A Taichi kernel whose launch contexts are cached per set of array arguments, with a serial
-    compilation for batches of one run."""
+    compilation for batches of one run.
+
+    A parameter annotated with a ``ti.types.argpack`` of plain ndarrays takes either an ArgPack
+    or a part (an object with attributes of the members' names: ``kernel(ws.state, ...)``); the
+    pack is built once per set of arrays and its arrays' slots filled once, like the other
+    arrays'. Taichi 1.7.4 gives a pack's ndarrays the slots after every top-level argument's, in
+    the order of the packs and their members (kernel_impl.py, ``set_later_list``)."""
 
     def __init__(self, py_fn):
         self._py_fn = py_fn
         self._variants = {False: _Variant(ti.kernel(py_fn))}  # serial -> compiled kernel
-        self._layout = None  # (supported, array positions, template positions, scalars, slots)
+        self._layout = None  # (supported, arrays, templates, scalars, slots, packs, first)
         functools.update_wrapper(self, py_fn)
 
     def _variant(self, serial: bool) -> "_Variant":
@@ -113,7 +132,8 @@ class PlannedKernel:
         return v
 
     def _plan_layout(self):
-        kinds = [_kind(a.annotation) for a in self._variants[False].primal.arguments]
+        annotations = [a.annotation for a in self._variants[False].primal.arguments]
+        kinds = [_kind(a) for a in annotations]
         arrays = tuple(i for i, k in enumerate(kinds) if k == _Kind.ARRAY)
         templates = tuple(i for i, k in enumerate(kinds) if k == _Kind.TEMPLATE)
         # Taichi's argument slots skip the template parameters
@@ -125,35 +145,60 @@ class PlannedKernel:
             if k in (_Kind.FLOAT, _Kind.INT):
                 scalars.append((i, (slot,), k == _Kind.FLOAT))
             slot += 1
+        # each pack: (position, member names, its type, its members' slots after all others)
+        packs = []
+        for i, k in enumerate(kinds):
+            if k == _Kind.PACK:
+                names = tuple(annotations[i].members)
+                packs.append((i, names, annotations[i], tuple(range(slot, slot + len(names)))))
+                slot += len(names)
+        # the first array argument, whose leading axis is the batch's B (serial or not)
+        first = min([(i, None) for i in arrays] + [(i, 0) for i, *_ in packs], default=None)
         supported = all(k >= 0 for k in kinds)
-        self._layout = (supported, arrays, templates, tuple(scalars), slots)
+        self._layout = (supported, arrays, templates, tuple(scalars), slots, tuple(packs), first)
+
+    def _packed(self, args, members):
+        """args with each pack argument an ArgPack (for Taichi's own call)."""
+        out = list(args)
+        for (i, names, anno, _), mem in zip(self._layout[5], members):
+            if not isinstance(args[i], ArgPack):
+                out[i] = anno(**dict(zip(names, mem)))
+        return out
 
     def __call__(self, *args):
         if self._layout is None:
             self._plan_layout()
-        supported, arrays, templates, scalars, slots = self._layout
+        supported, arrays, templates, scalars, slots, packs, first = self._layout
+        members = [_members(args[i], names) for i, names, *_ in packs] if packs else ()
         # one run: the serial compilation (on the CPU with several threads only)
-        serial = (not rt.SERIAL and rt.SERIAL_SMALL and bool(arrays)
-                  and getattr(args[arrays[0]], "shape", (2,))[0] == 1)
+        serial = False
+        if not rt.SERIAL and rt.SERIAL_SMALL and first is not None:
+            lead = args[first[0]] if first[1] is None else members[
+                [p[0] for p in packs].index(first[0])][0]
+            serial = getattr(lead, "shape", (2,))[0] == 1
         variant = self._variant(serial)
-        if not (ENABLED and supported) or len(args) != len(slots) + len(templates):
+        n_args = len(slots) + len(templates)
+        if not (ENABLED and supported) or len(args) != n_args:
             with rt.serial_compilation(serial):
-                return variant.fn(*args)
-        key = (tuple(id(args[i]) for i in arrays), tuple(args[i] for i in templates))
+                return variant.fn(*(self._packed(args, members) if packs and len(args) == n_args
+                                    else args))
+        flat = tuple(a for mem in members for a in mem)
+        key = (tuple(id(args[i]) for i in arrays), tuple(id(a) for a in flat),
+               tuple(args[i] for i in templates))
         entry = variant.cache.get(key)
         if entry is None or entry[0] != rt.GENERATION or any(
-                w() is not args[i] for w, i in zip(entry[1], arrays)):
+                w() is not a for w, a in zip(entry[1], [args[i] for i in arrays] + list(flat))):
             with rt.serial_compilation(serial):  # a compilation, if any, happens here
                 try:
-                    entry = variant.build(args, arrays, slots)
+                    entry = variant.build(args, arrays, slots, packs, members)
                 except (AttributeError, TypeError) as e:
-                    return self._broken(variant, serial, args, e)
+                    return self._broken(variant, serial, args, members, e)
                 if entry is None:
-                    return variant.fn(*args)
+                    return variant.fn(*self._packed(args, members))
             if len(variant.cache) >= _MAX_ENTRIES:
                 variant.cache.clear()
             variant.cache[key] = entry
-        _, _, ctx, compiled, prog = entry
+        _, _, ctx, compiled, prog, _ = entry
         try:
             for i, index, is_float in scalars:
                 if is_float:
@@ -163,14 +208,14 @@ class PlannedKernel:
             prog.launch_kernel(compiled, ctx)
         except (AttributeError, TypeError) as e:
             variant.cache.pop(key, None)
-            return self._broken(variant, serial, args, e)
+            return self._broken(variant, serial, args, members, e)
 
-    def _broken(self, variant, serial, args, error):
+    def _broken(self, variant, serial, args, members, error):
         """A cached launch raised: Taichi's own call decides. If it raises too, the arguments
         were wrong (its error is the one to see); if not, Taichi's internals changed under the
         cache, which is off from now on."""
         with rt.serial_compilation(serial):
-            out = variant.fn(*args)
+            out = variant.fn(*self._packed(args, members))
         _fall_back(f"the launch cache failed on kernel {self._py_fn.__name__} "
                    f"({type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''})"
                    f" on taichi {'.'.join(map(str, installed_version()))}")
@@ -187,22 +232,39 @@ class _Variant:
         self.primal = fn._primal
         self.cache: dict = {}
 
-    def build(self, args, arrays, slots):
-        for i in arrays:
-            a = args[i]
+    def build(self, args, arrays, slots, packs=(), members=()):
+        flat = [a for mem in members for a in mem]
+        for a in [args[i] for i in arrays] + flat:
             if not (isinstance(a, np.ndarray) and a.flags.c_contiguous):
                 return None
+        full = list(args)
+        made = []  # the packs built here: the context points at their (empty) buffers
+        for (i, names, anno, _), mem in zip(packs, members):
+            if not isinstance(args[i], ArgPack):
+                full[i] = anno(**dict(zip(names, mem)))
+                made.append(full[i])
         primal = self.primal
-        t_kernel = primal.compiled_kernels[primal.ensure_compiled(*args)]
+        t_kernel = primal.compiled_kernels[primal.ensure_compiled(*full)]
         prog = impl.get_runtime().prog
         compiled = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
         ctx = t_kernel.make_launch_context()
-        for i in arrays:
-            a = args[i]
-            ctx.set_arg_external_array_with_shape((slots[i],), int(a.ctypes.data), a.nbytes,
+
+        def put(slot, a):
+            ctx.set_arg_external_array_with_shape((slot,), int(a.ctypes.data), a.nbytes,
                                                   a.shape, 0)
-        refs = tuple(weakref.ref(args[i]) for i in arrays)
-        return (rt.GENERATION, refs, ctx, compiled, prog)
+
+        for i in arrays:
+            put(slots[i], args[i])
+        for (i, _, _, member_slots), mem in zip(packs, members):
+            ctx.set_arg_argpack((slots[i],), full[i]._ArgPack__argpack)
+            for slot, a in zip(member_slots, mem):
+                put(slot, a)
+        for pack in made:  # keep the C++ pack, not its arrays (the cache holds weak references)
+            entries = pack._ArgPack__entries
+            for name in entries:
+                entries[name] = None
+        refs = tuple(weakref.ref(a) for a in [args[i] for i in arrays] + flat)
+        return (rt.GENERATION, refs, ctx, compiled, prog, tuple(made))
 
 
 def kernel(fn):
