@@ -153,7 +153,8 @@ class PlannedKernel:
                 packs.append((i, names, annotations[i], tuple(range(slot, slot + len(names)))))
                 slot += len(names)
         # the first array argument, whose leading axis is the batch's B (serial or not)
-        first = min([(i, None) for i in arrays] + [(i, 0) for i, *_ in packs], default=None)
+        first = min([(i, None) for i in arrays] + [(p[0], k) for k, p in enumerate(packs)],
+                    key=lambda f: f[0], default=None)
         supported = all(k >= 0 for k in kinds)
         self._layout = (supported, arrays, templates, tuple(scalars), slots, tuple(packs), first)
 
@@ -169,25 +170,31 @@ class PlannedKernel:
         if self._layout is None:
             self._plan_layout()
         supported, arrays, templates, scalars, slots, packs, first = self._layout
-        members = [_members(args[i], names) for i, names, *_ in packs] if packs else ()
+        if packs:  # the packs' arrays count as array arguments, after the top-level ones
+            members = [_members(args[i], names) for i, names, _, _ in packs]
+            arrs = [args[i] for i in arrays]
+            for mem in members:
+                arrs.extend(mem)
+        else:
+            members = ()
         # one run: the serial compilation (on the CPU with several threads only)
         serial = False
         if not rt.SERIAL and rt.SERIAL_SMALL and first is not None:
-            lead = args[first[0]] if first[1] is None else members[
-                [p[0] for p in packs].index(first[0])][0]
+            lead = args[first[0]] if first[1] is None else members[first[1]][0]
             serial = getattr(lead, "shape", (2,))[0] == 1
         variant = self._variant(serial)
-        n_args = len(slots) + len(templates)
-        if not (ENABLED and supported) or len(args) != n_args:
+        if not (ENABLED and supported) or len(args) != len(slots) + len(templates):
             with rt.serial_compilation(serial):
-                return variant.fn(*(self._packed(args, members) if packs and len(args) == n_args
-                                    else args))
-        flat = tuple(a for mem in members for a in mem)
-        key = (tuple(id(args[i]) for i in arrays), tuple(id(a) for a in flat),
-               tuple(args[i] for i in templates))
+                return variant.fn(*(self._packed(args, members) if packs and len(args) == len(
+                    slots) + len(templates) else args))
+        if packs:
+            key = (tuple(map(id, arrs)), tuple(args[i] for i in templates))
+        else:
+            key = (tuple(id(args[i]) for i in arrays), tuple(args[i] for i in templates))
         entry = variant.cache.get(key)
-        if entry is None or entry[0] != rt.GENERATION or any(
-                w() is not a for w, a in zip(entry[1], [args[i] for i in arrays] + list(flat))):
+        if entry is None or entry[0] != rt.GENERATION or (
+                any(w() is not a for w, a in zip(entry[1], arrs)) if packs else
+                any(w() is not args[i] for w, i in zip(entry[1], arrays))):
             with rt.serial_compilation(serial):  # a compilation, if any, happens here
                 try:
                     entry = variant.build(args, arrays, slots, packs, members)
@@ -198,7 +205,7 @@ class PlannedKernel:
             if len(variant.cache) >= _MAX_ENTRIES:
                 variant.cache.clear()
             variant.cache[key] = entry
-        _, _, ctx, compiled, prog, _ = entry
+        ctx, compiled, prog = entry[2], entry[3], entry[4]
         try:
             for i, index, is_float in scalars:
                 if is_float:
