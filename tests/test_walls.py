@@ -263,3 +263,27 @@ def test_mask_rows_group_the_grid_rows():
         rows = lay.mask[order[group == g]]
         assert (rows == rows[0]).all()
     assert len(np.unique(group)) == len({r.tobytes() for r in lay.mask}) < G
+
+
+@pytest.mark.parametrize("controller", ["paper", "herd"])
+def test_a_run_alone_equals_it_in_a_batch_on_a_plan(precision, controller):
+    """On a plan (masked fields, walls, routes) run 1 alone (the one-run compilation, serial on
+    the CPU) and inside a batch of three give the same bits: ρ, the error curve, the state."""
+    from pathlib import Path
+
+    from taichi_evac.config import load_toml, scenario_from_dict
+
+    root = Path(__file__).resolve().parents[1] / "configs"
+    d = dict(load_toml(root / "building.toml")["base"])  # the shipped building: G = 40
+    d["geometry"] = {**d["geometry"], "file": str(root / "plans" / "building.wkt")}
+    s = scenario_from_dict({**d, "controller": controller, "humans": 50, "robots": 4, "T": 2.0,
+                            "precision": precision})
+    alone, batch = Simulator(s, run_indices=[1], seed=0), Simulator(s, run_indices=[0, 1, 2], seed=0)
+    alone.step(12)
+    batch.step(12)
+    for part, names in (("outputs", ("rho", "u", "l2")),
+                        ("state", ("human_pos", "human_vel", "robot_pos", "robot_theta"))):
+        for name in names:
+            a = getattr(getattr(alone.ws, part), name)[0]
+            b = getattr(getattr(batch.ws, part), name)[1]
+            assert np.array_equal(a, b), f"{controller} {precision}: {part}.{name} differs"

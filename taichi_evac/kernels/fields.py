@@ -201,7 +201,10 @@ def walkable_mass(cell_mask: ti.template(), mask_rows: ti.template(), wx: ti.tem
 
 
 def _make_kde_kernel(masked: bool):
-    @kernel
+    # on a plan, LLVM compiled the serial twin of the masked kernel into other roundings than the
+    # parallel one (ρ an ulp apart on some cells, a run alone unlike the same run in a batch):
+    # the masked kernel has one compilation for every batch size
+    @kernel(serial_twin=not masked)
     def kde_kernel(
         human_pos: ti.types.ndarray(ndim=3),  # (B, N, 2)
         human_vel: ti.types.ndarray(ndim=3),  # (B, N, 2)

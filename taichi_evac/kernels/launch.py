@@ -13,7 +13,9 @@ A batch of one run (the leading axis of the kernel's first array argument is 1) 
 compilation of the same kernel with every loop serial (:data:`taichi_evac.runtime.SERIAL`): a
 parallel loop over one run gains nothing from a second thread and pays a thread-pool hand-off
 (measured at N = 1,000: 2.5 ms a step serial against 3.7 ms with two threads). Both compilations
-do the same arithmetic in the same order, so results do not change.
+do the same arithmetic in the same order; where LLVM's fast math still rounds the two apart (the
+KDE on a plan's walkable cells), the kernel opts out with ``@kernel(serial_twin=False)``, and
+tests/test_walls.py checks a run alone against the same run in a batch, bit for bit, on a plan.
 
 A context is reused only when every array argument is the very object it was filled from (checked
 through weak references, so a freed array's recycled ``id`` never matches) and only for C-contiguous
@@ -119,8 +121,9 @@ class PlannedKernel:
     arrays'. Taichi 1.7.4 gives a pack's ndarrays the slots after every top-level argument's, in
     the order of the packs and their members (kernel_impl.py, ``set_later_list``)."""
 
-    def __init__(self, py_fn):
+    def __init__(self, py_fn, serial_twin: bool = True):
         self._py_fn = py_fn
+        self._serial_twin = serial_twin
         self._variants = {False: _Variant(ti.kernel(py_fn))}  # serial -> compiled kernel
         self._layout = None  # (supported, arrays, templates, scalars, slots, packs, first)
         functools.update_wrapper(self, py_fn)
@@ -179,7 +182,7 @@ class PlannedKernel:
             members = ()
         # one run: the serial compilation (on the CPU with several threads only)
         serial = False
-        if not rt.SERIAL and rt.SERIAL_SMALL and first is not None:
+        if self._serial_twin and not rt.SERIAL and rt.SERIAL_SMALL and first is not None:
             lead = args[first[0]] if first[1] is None else members[first[1]][0]
             serial = getattr(lead, "shape", (2,))[0] == 1
         variant = self._variant(serial)
@@ -274,9 +277,14 @@ class _Variant:
         return (rt.GENERATION, refs, ctx, compiled, prog, tuple(made))
 
 
-def kernel(fn):
-    """``@ti.kernel`` whose calls reuse their launch context (see the module docstring)."""
-    return PlannedKernel(fn)
+def kernel(fn=None, *, serial_twin: bool = True):
+    """``@ti.kernel`` whose calls reuse their launch context (see the module docstring).
+    ``@kernel(serial_twin=False)``: batches of one run use the parallel compilation too, for a
+    kernel whose serial twin LLVM optimises into other arithmetic (fast math reassociates the two
+    differently), which would make a run alone differ from the same run in a batch."""
+    if fn is None:
+        return lambda f: PlannedKernel(f, serial_twin)
+    return PlannedKernel(fn, serial_twin)
 
 
 check_version()
