@@ -74,7 +74,11 @@ def test_fft_conv_matches_direct_and_reference(precision, seed):
         assert e_dir < tol, f"seed {seed} run {b}: FFT vs direct rel. error {e_dir:.2e} > {tol:g}"
 
 
-@pytest.mark.parametrize("grid", [8, 17, 33])
+@pytest.mark.parametrize("precision, grid", [
+    ("f64", 8), ("f32", 8), ("f64", 17), ("f32", 17), ("f64", 33),
+    # P = 128 compiles its unrolled codelets for half a minute a precision: f64 in CI
+    pytest.param("f32", 33, marks=pytest.mark.slow),
+], indirect=["precision"])
 def test_fft_conv_other_grids(precision, grid):
     """P = 16 (4·4), 64 (8·8) with G = 17 ≥ P/4, and P = 128 (16·8)."""
     fft_out, direct, refs = _conv_all(precision, grid, seed=grid)
