@@ -61,6 +61,27 @@ def behind(p, mu, dist):
 
 
 @ti.func
+def herding_point(acc: ti.template(), b, i, cnt, safe: ti.template(), route: ti.template(),
+                  route_on, compact_radius, delta):
+    """Where robot i of run b goes to herd the group it senses (acc's sums, cnt > 0 humans):
+    behind the group's centre, seen from its route's next waypoint, when the group is compact
+    (rms radius < compact_radius: drive, 1), else behind its farthest human (collect, 0)."""
+    c = vec2(acc[b, i, SX], acc[b, i, SY]) / cnt
+    rms = ti.sqrt(ti.max(acc[b, i, SXX] / cnt - c.dot(c), 0.0))
+    drive = 0
+    target = c
+    if rms < compact_radius:
+        drive = 1
+        w, _d, _mu = route_target(c, safe, route, route_on)
+        target = behind(c, w, delta + 2.0 * rms)
+    else:
+        f = vec2(acc[b, i, FAR_X], acc[b, i, FAR_Y])
+        w, _d, _mu = route_target(f, safe, route, route_on)
+        target = behind(f, w, delta)
+    return drive, target
+
+
+@ti.func
 def spring_command(target, r, gain, cap):
     """u = k_p (p - r), capped at |u| <= cap."""
     u = gain * (target - r)
@@ -150,17 +171,11 @@ def herd_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.t
                 if _d > 0.0:
                     target = mu + (par[b, HERD.hold_radius] / _d) * (r - mu)
             else:
-                c = vec2(acc[b, i, SX], acc[b, i, SY]) / cnt
-                rms = ti.sqrt(ti.max(acc[b, i, SXX] / cnt - c.dot(c), 0.0))
-                if rms < par[b, HERD.compact_radius]:
+                drive, target = herding_point(acc, b, i, cnt, safe, route, route_on,
+                                              par[b, HERD.compact_radius], par[b, HERD.delta])
+                mode = COLLECT
+                if drive == 1:
                     mode = DRIVE
-                    w, _d, _mu = route_target(c, safe, route, route_on)
-                    target = behind(c, w, par[b, HERD.delta] + 2.0 * rms)
-                else:
-                    mode = COLLECT
-                    f = vec2(acc[b, i, FAR_X], acc[b, i, FAR_Y])
-                    w, _d, _mu = route_target(f, safe, route, route_on)
-                    target = behind(f, w, par[b, HERD.delta])
             u = spring_command(target, r, par[b, HERD.gain], par[b, HERD.nu] * par[b, HERD.max_speed])
             cover = par[b, HERD.coverage]
         robot_cmd[b, i, 0] = u[0]

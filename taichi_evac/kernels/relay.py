@@ -29,7 +29,8 @@ import taichi as ti
 
 from .. import runtime as rt
 from ..model import NAV
-from .herd import behind, guiding_velocity, spring_command
+from .herd import (CNT, FAR_D, FAR_X, FAR_Y, N_ACC, SX, SXX, SY, WS, WVX, WVY, guiding_velocity,
+                   herding_point, spring_command)
 from .launch import kernel
 from .robots import kbar
 from .walls import edge, route_target
@@ -37,9 +38,7 @@ from .walls import edge, route_target
 vec2 = ti.math.vec2
 
 W = 8  # waypoints of a robot's path (reference/relay.py W)
-# columns of the per-robot scratch (B, n, N_ACC)
-CNT, SX, SY, SXX, FAR_D, FAR_X, FAR_Y, WS, WVX, WVY = range(10)
-N_ACC = 10
+# the per-robot scratch (B, n, N_ACC) has the herd's columns (kernels/herd.py)
 SWEEP, SIGNPOST, KEEP = 0, 1, 2  # robot_role values
 TRAVEL, POST, COLLECT, DRIVE, HOLD = 0, 1, 2, 3, 4  # robot_mode values
 
@@ -138,17 +137,11 @@ def relay_run(human_pos: ti.template(), human_vel: ti.template(), robot_pos: ti.
         cnt = acc[b, i, CNT]
         ri, rk = cell_of(r, G)
         if role[b, i] == SWEEP and cnt >= 1.0 and cell_room[ri, rk] == room[b, i]:
-            c = vec2(acc[b, i, SX], acc[b, i, SY]) / cnt
-            rms = ti.sqrt(ti.max(acc[b, i, SXX] / cnt - c.dot(c), 0.0))
-            if rms < par[b, RELAY.compact_radius]:
+            drive, target = herding_point(acc, b, i, cnt, safe, route, route_on,
+                                          par[b, RELAY.compact_radius], par[b, RELAY.delta])
+            mode = COLLECT
+            if drive == 1:
                 mode = DRIVE
-                w, _d, _mu = route_target(c, safe, route, route_on)
-                target = behind(c, w, par[b, RELAY.delta] + 2.0 * rms)
-            else:
-                mode = COLLECT
-                f = vec2(acc[b, i, FAR_X], acc[b, i, FAR_Y])
-                w, _d, _mu = route_target(f, safe, route, route_on)
-                target = behind(f, w, par[b, RELAY.delta])
         elif role[b, i] == KEEP and last and L > 0:
             mode = HOLD
             mu = vec2(path[b, i, L - 1, 0], path[b, i, L - 1, 1])
