@@ -22,8 +22,8 @@ from taichi_evac.study.store import TIMING_COLUMNS, Store, StoreError
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def tiny(seeds=3, **over):
-    d = {"name": "tiny", "seeds": seeds, "base": {"humans": 20, "robots": 2, "T": 1.0},
+def tiny(seeds=3, humans=20, **over):
+    d = {"name": "tiny", "seeds": seeds, "base": {"humans": humans, "robots": 2, "T": 1.0},
          "axes": {"setup": ["none", "static"]}}
     d.update(over)
     return d
@@ -80,7 +80,9 @@ def test_directory_of_another_sweep_is_refused(tmp_path):
     Store.open(tmp_path / "d", parse_sweep(tiny())).close()
     Store.open(tmp_path / "d", parse_sweep(tiny(name="renamed"))).close()  # same results: fine
     with pytest.raises(StoreError, match="different sweep"):
-        Store.open(tmp_path / "d", parse_sweep(tiny(seeds=5)))
+        Store.open(tmp_path / "d", parse_sweep(tiny(humans=30)))
+    with pytest.raises(StoreError, match="holds 3 seeds of this sweep.*seeds >= 3"):
+        Store.open(tmp_path / "d", parse_sweep(tiny(seeds=2)))
     (tmp_path / "junk").mkdir()
     (tmp_path / "junk" / "thesis.tex").write_text("x")
     with pytest.raises(StoreError, match="not empty"):
@@ -211,7 +213,7 @@ def test_sigkill_mid_sweep_then_resume_matches_uninterrupted(tmp_path):
     assert r.returncode == 0 and "0 computed now" in r.stdout, r.stdout + r.stderr
     # and a different config is refused with one line, exit 2
     other = tmp_path / "other.toml"
-    other.write_text(KILL_TOML.replace("seeds = 6", "seeds = 7"))
+    other.write_text(KILL_TOML.replace("humans = 20", "humans = 21"))
     r = subprocess.run(_sweep_cmd(other, out), cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "different sweep" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
@@ -297,3 +299,19 @@ def test_real_runs_record_zero_violations(tmp_path):
     runs = pd.read_parquet(tmp_path / "runs.parquet")
     assert runs["violations"].tolist() == [0, 0, 0, 0] and outcome.violations == 0
     assert Store.read(tmp_path).sessions()[-1]["violations"] == 0
+
+
+def test_more_seeds_extend_a_stored_sweep_with_the_same_numbers(tmp_path):
+    """Its stored runs are the first seeds of the larger sweep: only the new ones are computed, and
+    the tables equal a sweep run at the larger count from the start."""
+    first = run_sweep(tiny(seeds=2), tmp_path / "grown", workers=0, progress=False)
+    assert first.runs_computed == 4
+    grown = run_sweep(tiny(seeds=3), tmp_path / "grown", workers=0, progress=False)
+    assert (grown.runs_before, grown.runs_computed) == (4, 2)
+    run_sweep(tiny(seeds=3), tmp_path / "fresh", workers=0, progress=False)
+    a = pd.read_parquet(tmp_path / "grown" / "runs.parquet").drop(columns=[*TIMING_COLUMNS, "session"])
+    b = pd.read_parquet(tmp_path / "fresh" / "runs.parquet").drop(columns=[*TIMING_COLUMNS, "session"])
+    pd.testing.assert_frame_equal(a, b)
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "grown" / "curves.parquet"),
+                                  pd.read_parquet(tmp_path / "fresh" / "curves.parquet"))
+    assert Store.read(tmp_path / "grown").config["seeds"] == 3

@@ -18,8 +18,10 @@ Layout of ``DIR``::
 Every file is written to a temporary name in its folder and renamed into place (``os.replace`` is
 atomic on POSIX), so a sweep killed at any moment leaves only whole files. A chunk counts as done
 once its ``.runs.parquet`` exists; the curves and the snapshot of a chunk are written before it.
-Resuming skips every (cell, seed) already present. A directory that holds a different sweep (another
-config hash) is refused.
+Resuming skips every (cell, seed) already present. A sweep that differs from the stored one only by
+more seeds extends it (run k of a cell is the same whatever the number of seeds, so the stored runs
+are its first ones, and config.json is rewritten with the new count). A directory that holds a
+different sweep (another config hash) is refused.
 """
 from __future__ import annotations
 
@@ -37,7 +39,7 @@ import pandas as pd
 
 from ..config import ConfigError, scenario_to_dict
 from ..params import FLAT_ALIASES, Scenario
-from .grid import STORE_FORMAT, Cell, Sweep, canonical_json
+from .grid import STORE_FORMAT, Cell, Sweep, canonical_json, short_hash
 from .results import ChunkResult
 
 
@@ -146,6 +148,36 @@ def lock_directory(root: Path, busy: str) -> int:
     return fd
 
 
+def _without_seeds(hashed: dict) -> str:
+    return short_hash({k: v for k, v in hashed.items() if k != "seeds"})
+
+
+def _check_extends(root: Path, old: dict, sweep: Sweep) -> None:
+    """Accept a sweep that differs from the stored one only by more seeds (run k's numbers do not
+    depend on how many runs there are, so the stored runs are its first ones); refuse any other."""
+    old_hashed = old.get("hashed", {})
+    old_seeds = old_hashed.get("seeds")
+    same_cells = (isinstance(old_seeds, int) and old_hashed.get("format") == STORE_FORMAT
+                  and _without_seeds(old_hashed) == _without_seeds(sweep.hashed()))
+    if same_cells and sweep.seeds > old_seeds:
+        return
+    if same_cells:
+        raise StoreError(
+            f"--out {root}: holds {old_seeds} seeds of this sweep, the config asks for "
+            f"seeds = {sweep.seeds}; a stored sweep can only grow (seeds >= {old_seeds}), "
+            "or use another --out directory")
+    raise StoreError(
+        f"--out {root}: holds results of a different sweep (config hash "
+        f"{old.get('config_hash')} of {old.get('name')!r}, this config has "
+        f"{sweep.config_hash}); use another --out directory or delete that one")
+
+
+def store_seeds(cfg_path: Path) -> Optional[int]:
+    with contextlib.suppress(OSError, ValueError):
+        return json.loads(Path(cfg_path).read_text()).get("seeds")
+    return None
+
+
 class Store:
     """A result directory. :meth:`open` (for a sweep, with checks and a lock) or :meth:`read`."""
 
@@ -176,10 +208,7 @@ class Store:
             except (OSError, ValueError) as e:
                 raise StoreError(f"--out {root}: {CONFIG} is unreadable ({e}); use another directory") from None
             if old.get("config_hash") != sweep.config_hash:
-                raise StoreError(
-                    f"--out {root}: holds results of a different sweep (config hash "
-                    f"{old.get('config_hash')} of {old.get('name')!r}, this config has "
-                    f"{sweep.config_hash}); use another --out directory or delete that one")
+                _check_extends(root, old, sweep)
         else:
             leftovers = [p.name for p in root.iterdir() if not p.name.startswith(".")]
             if leftovers:
@@ -190,7 +219,7 @@ class Store:
         try:
             (root / PARTS).mkdir(exist_ok=True)
             (root / SNAPSHOTS).mkdir(exist_ok=True)
-            if not cfg_path.exists():
+            if not cfg_path.exists() or store_seeds(cfg_path) != sweep.seeds:
                 atomic_write_json(cfg_path, resolved)
             if sweep.source_text is not None and not (root / CONFIG_TOML).exists():
                 atomic_write_bytes(root / CONFIG_TOML, sweep.source_text.encode())
