@@ -376,6 +376,9 @@ def test_engines_config_loads():
     assert {c.scenario.humans for c in sweep.cells} == {250}
     assert len({c.scenario.geometry.walkable for c in sweep.cells}) == 2
     assert len(sweep.cells) == 3 * 2 * 2 * 2
+    # a plan on an axis is labelled by its file's name, not its resolved path
+    assert sweep.cells[0].value("geometry.file").endswith("/configs/plans/hall.dxf")
+    assert sweep.cells[0].label.endswith("geometry.file=hall.dxf"), sweep.cells[0].label
 
 
 def test_robots_move_alike_under_both_engines():

@@ -55,6 +55,7 @@ import copy
 import hashlib
 import itertools
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
@@ -115,7 +116,10 @@ class Cell:
 
 
 def fmt_value(v: Any) -> str:
-    """A value in a cell's label: floats shortest (``0.1``), lists as JSON."""
+    """A value in a cell's label: floats shortest (``0.1``), lists as JSON, a file's resolved
+    path (``geometry.file``) by its name."""
+    if isinstance(v, str) and os.path.isabs(v):
+        return Path(v).name
     if isinstance(v, float):
         return f"{v:g}"
     if isinstance(v, (list, tuple)):
