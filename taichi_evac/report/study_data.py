@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from ..params import FLAT_ALIASES, SETUPS
+from ..study import grid
 from ..study.store import CONFIG_TOML, Store, StoreError
 
 PRIMARY = ("humans", "robots", "setup")
@@ -33,10 +34,9 @@ def setup_order(values) -> list:
 
 
 def fmt_value(v: Any) -> str:
-    """An axis value as the report writes it (floats shortest, ``0.1`` not ``0.1000``)."""
-    if isinstance(v, (float, np.floating)):
-        return f"{float(v):g}"
-    return str(v)
+    """An axis value as the report writes it: as in the cells' labels (floats shortest, ``0.1``
+    not ``0.1000``; a plan's file by its name)."""
+    return grid.fmt_value(float(v) if isinstance(v, np.floating) else v)
 
 
 @dataclass
