@@ -189,3 +189,32 @@ def test_exclude_drops_matching_cells():
         with pytest.raises(ConfigError, match=msg):
             parse_sweep({"name": "x", "seeds": 1, "axes": {"setup": ["none", "static"]},
                          "exclude": bad})
+
+
+#: the shipped sweeps (tune-*.toml and place-*.toml are the search's own format)
+SWEEPS = sorted(p.name for p in (ROOT / "configs").glob("*.toml")
+                if not p.name.startswith(("tune-", "place-")))
+
+
+@pytest.mark.parametrize("name", SWEEPS)
+def test_every_shipped_sweep_parses(name):
+    """Each shipped sweep expands into valid cells (plans read, every cell's scenario checked),
+    each cell once."""
+    if name == "engines.toml":
+        pytest.importorskip("jupedsim")
+    sweep = load_sweep(ROOT / "configs" / name)
+    assert sweep.cells and sweep.seeds >= 1
+    assert len({c.cell_id for c in sweep.cells}) == len(sweep.cells)
+
+
+def test_walking_targets_config():
+    """configs/walking-targets.toml: 6 targets × naive / herd / relay × sfm / cfsm, 8 seeds held
+    out from 1000; compliance 1 under "stand" except the two 0.76 cells of the room."""
+    sweep = load_sweep(ROOT / "configs" / "walking-targets.toml")
+    assert (len(sweep.cells), sweep.seeds, sweep.seed) == (36, 8, 1000)
+    g = {(c.value("target"), c.scenario.guidance.compliance, c.scenario.guidance.unguided)
+         for c in sweep.cells}
+    assert g == {("room-n4", 1.0, "stand"), ("room-n16", 1.0, "stand"),
+                 ("building-n8", 1.0, "stand"), ("building-n12", 1.0, "stand"),
+                 ("room-n16-stand76", 0.76, "stand"), ("room-n16-follow76", 0.76, "follow")}
+    assert {c.scenario.human.model for c in sweep.cells} == {"sfm", "cfsm"}
