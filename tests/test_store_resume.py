@@ -304,11 +304,15 @@ def test_real_runs_record_zero_violations(tmp_path):
 def test_more_seeds_extend_a_stored_sweep_with_the_same_numbers(tmp_path):
     """Its stored runs are the first seeds of the larger sweep: only the new ones are computed, and
     the tables equal a sweep run at the larger count from the start."""
-    first = run_sweep(tiny(seeds=2), tmp_path / "grown", workers=0, progress=False)
+    toml = KILL_TOML.replace("T = 2.0", "T = 1.0")
+    (tmp_path / "two.toml").write_text(toml.replace("seeds = 6", "seeds = 2"))
+    (tmp_path / "three.toml").write_text(toml.replace("seeds = 6", "seeds = 3"))
+    first = run_sweep(tmp_path / "two.toml", tmp_path / "grown", workers=0, progress=False)
     assert first.runs_computed == 4
-    grown = run_sweep(tiny(seeds=3), tmp_path / "grown", workers=0, progress=False)
+    grown = run_sweep(tmp_path / "three.toml", tmp_path / "grown", workers=0, progress=False)
     assert (grown.runs_before, grown.runs_computed) == (4, 2)
-    run_sweep(tiny(seeds=3), tmp_path / "fresh", workers=0, progress=False)
+    assert "seeds = 3" in (tmp_path / "grown" / "config.toml").read_text()
+    run_sweep(tmp_path / "three.toml", tmp_path / "fresh", workers=0, progress=False)
     a = pd.read_parquet(tmp_path / "grown" / "runs.parquet").drop(columns=[*TIMING_COLUMNS, "session"])
     b = pd.read_parquet(tmp_path / "fresh" / "runs.parquet").drop(columns=[*TIMING_COLUMNS, "session"])
     pd.testing.assert_frame_equal(a, b)

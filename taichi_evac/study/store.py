@@ -20,7 +20,7 @@ atomic on POSIX), so a sweep killed at any moment leaves only whole files. A chu
 once its ``.runs.parquet`` exists; the curves and the snapshot of a chunk are written before it.
 Resuming skips every (cell, seed) already present. A sweep that differs from the stored one only by
 more seeds extends it (run k of a cell is the same whatever the number of seeds, so the stored runs
-are its first ones, and config.json is rewritten with the new count). A directory that holds a
+are its first ones; config.json and config.toml are rewritten with the new count). A directory that holds a
 different sweep (another config hash) is refused.
 """
 from __future__ import annotations
@@ -172,12 +172,6 @@ def _check_extends(root: Path, old: dict, sweep: Sweep) -> None:
         f"{sweep.config_hash}); use another --out directory or delete that one")
 
 
-def store_seeds(cfg_path: Path) -> Optional[int]:
-    with contextlib.suppress(OSError, ValueError):
-        return json.loads(Path(cfg_path).read_text()).get("seeds")
-    return None
-
-
 class Store:
     """A result directory. :meth:`open` (for a sweep, with checks and a lock) or :meth:`read`."""
 
@@ -202,6 +196,7 @@ class Store:
             raise _unwritable(root, e) from None
         resolved = sweep.resolved()
         cfg_path = root / CONFIG
+        extending = False
         if cfg_path.exists():
             try:
                 old = json.loads(cfg_path.read_text())
@@ -209,6 +204,7 @@ class Store:
                 raise StoreError(f"--out {root}: {CONFIG} is unreadable ({e}); use another directory") from None
             if old.get("config_hash") != sweep.config_hash:
                 _check_extends(root, old, sweep)
+                extending = True
         else:
             leftovers = [p.name for p in root.iterdir() if not p.name.startswith(".")]
             if leftovers:
@@ -219,9 +215,9 @@ class Store:
         try:
             (root / PARTS).mkdir(exist_ok=True)
             (root / SNAPSHOTS).mkdir(exist_ok=True)
-            if not cfg_path.exists() or store_seeds(cfg_path) != sweep.seeds:
+            if extending or not cfg_path.exists():
                 atomic_write_json(cfg_path, resolved)
-            if sweep.source_text is not None and not (root / CONFIG_TOML).exists():
+            if sweep.source_text is not None and (extending or not (root / CONFIG_TOML).exists()):
                 atomic_write_bytes(root / CONFIG_TOML, sweep.source_text.encode())
             store._remove_stale_temporaries()
         except OSError as e:
