@@ -33,6 +33,14 @@ def sees(x, y, walls):
     return ~hit.any(-1)
 
 
+def sees_each(x, y, walls):
+    """(K,) whether the segment from x_k to y_k (K, 2 each) meets no wall edge (E, 8)."""
+    if len(walls) == 0:
+        return np.ones(len(x), bool)
+    a, b = walls[:, 0:2], walls[:, 2:4]
+    return ~segments_meet(x[:, None, :], y[:, None, :], a[None], b[None]).any(-1)
+
+
 #: a waypoint counts as seen when the segment from the person to the point this fraction of the
 #: way short of it meets no wall: a safe location on the plan's boundary (a waypoint on an
 #: edge) is seen, as the route table's shapely test sees it
@@ -82,10 +90,9 @@ def nearest_sign(x, robots_m, vis, walls):
     d = robots_m[None, :, :] - x[:, None, :]
     d2 = np.sum(d * d, -1)
     ok = d2 <= vis * vis
-    if len(walls) and ok.any():  # the line of sight of the pairs within vis only
+    if ok.any():  # the line of sight of the pairs within vis only
         p, q = np.nonzero(ok)
-        a, b = walls[:, 0:2], walls[:, 2:4]
-        ok[p, q] = ~segments_meet(x[p, None, :], robots_m[q, None, :], a[None], b[None]).any(-1)
+        ok[p, q] = sees_each(x[p], robots_m[q], walls)
     d2 = np.where(ok, d2, np.inf)
     k = np.argmin(d2, axis=1) if robots_m.shape[0] else np.zeros(len(x), int)
     return np.where(ok.any(1), k, -1) if robots_m.shape[0] else np.full(len(x), -1)
