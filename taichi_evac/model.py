@@ -162,7 +162,7 @@ class ModelArrays(Arrays):
 
     SHAPES = {"walls": "E, 8", "cell_mask": "G*G", "mask_rows": "2, G", "route": "G, G, 4",
               "safe": "S, 2",
-              "rho_star_flat": "B*G*G", "grad_rho_star": "B, G, G, 2",
+              "rho_star_flat": "B*G*G", "grad_rho_star": "B*2*G*G",
               "gradU_tab": "2*G-1, 2*G-1, 2",
               "obs_center0": "B, L, 2", "obs_motion": f"B, L, {len(MOTION)}", "obs_edges": "B, L, P, 8",
               **{r.name: f"B, {len(r)}" for r in BATCH_ROWS}}

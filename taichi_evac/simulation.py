@@ -94,10 +94,11 @@ class Workspace:
             setattr(self, part, cls.allocate(dims, self.new))
         m = self.model
         # ρ* (B, G, G) and ∇ρ* (B, G, G, 2), one table per run (estimator.target_sigma is per run);
-        # the kernels read ρ* flat (the KDE kernel's ‖ρ - ρ*‖)
+        # the kernels read ρ* flat (the KDE kernel's ‖ρ - ρ*‖), ∇ρ* as planar flat rows
         rho_star = tables.per_run(tables.target_density, run_scenarios)
         self.upload(m.rho_star_flat, rho_star.reshape(-1))
-        self.upload(m.grad_rho_star, tables.per_run(tables.target_gradient, run_scenarios))
+        grad = tables.per_run(tables.target_gradient, run_scenarios)
+        self.upload(m.grad_rho_star, np.ascontiguousarray(grad.transpose(0, 3, 1, 2)).reshape(-1))
         self.upload(m.gradU_tab, tables.gradU_table(scenario))
         # the plan (geometry.Layout), in model units: edges, walkable cells, routes
         self.upload(m.safe, lay.safe)

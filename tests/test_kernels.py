@@ -8,6 +8,7 @@ from conftest import SEEDS, assert_steps_match_reference, close, dtype_of, obsta
 from taichi_evac import Scenario, Simulator
 from taichi_evac.controllers import builtin
 from taichi_evac.controllers.herd import HERD, HerdParams
+from taichi_evac.controllers.paper import cells
 from taichi_evac import reference as ref
 from taichi_evac.kernels import control as kc
 from taichi_evac.kernels import fields as kf
@@ -179,10 +180,10 @@ def _check_direction_controller(precision, seed, controller, **kw):
                                       c["w"], c["ud"], c["Fd"], s, adaptive=(controller == "paper"))
             c.update(w=out["w_hat"], ud=out["ud"], Fd=out["Fd"])
             what = f"seed {seed} it {it} run {b}"
-            close(ws.paper.ud[b], out["ud"], precision, scale=np.abs(out["ud"]).max(), what="ud " + what)
+            close(cells(ws.paper.ud, s.grid)[b], out["ud"], precision, scale=np.abs(out["ud"]).max(), what="ud " + what)
             close(ws.state.w_hat[b], out["w_hat"], precision, scale=max(np.abs(out["w_hat"]).max(), 1e-3),
                   what="w " + what)
-            close(ws.paper.Fd[b], out["Fd"], precision, scale=np.abs(out["Fd"]).max(), what="Fd " + what)
+            close(cells(ws.paper.Fd, s.grid)[b], out["Fd"], precision, scale=np.abs(out["Fd"]).max(), what="Fd " + what)
             close(ws.paper.robot_D[b], out["D"], precision, scale=np.abs(out["D"]).max(), what="D " + what)
             # the active test and η are ill-conditioned where |D_i| is tiny: compare robots
             # that are clearly active in both

@@ -12,6 +12,7 @@ from conftest import SEEDS, assert_steps_match_reference, close, dtype_of
 from taichi_evac import Scenario, Simulator, simulate
 from taichi_evac import reference as ref
 from taichi_evac.controllers import builtin
+from taichi_evac.controllers.paper import cells as paper_cells
 from taichi_evac.geometry import Geometry, layout
 from taichi_evac.kernels import fields as kf
 from taichi_evac.kernels import integrate as ki
@@ -227,7 +228,9 @@ def test_fused_controller_equals_stages_on_a_plan():
             assert np.array_equal(sims[0].ws.arrays()[name], sims[1].ws.arrays()[name]), name
     lay = layout(sims[0].scenario)
     off = lay.mask == 0
-    assert np.all(sims[0].ws.paper.ud[:, off] == 0) and np.all(sims[0].ws.paper.Fd[:, off] == 0)
+    G = sims[0].scenario.grid
+    assert np.all(paper_cells(sims[0].ws.paper.ud, G)[:, off] == 0)
+    assert np.all(paper_cells(sims[0].ws.paper.Fd, G)[:, off] == 0)
 
 
 def test_a_move_that_rounds_onto_a_wall_is_stopped():

@@ -61,6 +61,7 @@ def measure(cfg: dict) -> List[dict]:
     from ..kernels import humans as kh
     from ..kernels import robots as kr
     from ..params import Scenario
+    from ..controllers.paper import cells
     from ..simulation import Simulator
 
     prec, arch, threads = cfg["precision"], cfg["arch"], cfg["threads"]
@@ -174,7 +175,8 @@ def measure(cfg: dict) -> List[dict]:
                     lambda: kf.conv_gradU_kernel(ws.outputs.rho, ws.model.gradU_tab, conv_out), cfg["repeats"],
                     sync), method="direct sum")
             if "direction_controller" in ks:
-                ud_prev, Fd_prev = ws.download(ws.paper.ud), ws.download(ws.paper.Fd)
+                ud_prev, Fd_prev = (cells(ws.download(ws.paper.ud), G),
+                                    cells(ws.download(ws.paper.Fd), G))
                 rec("direction_controller", "taichi", N, B, _time(
                     lambda: sim.controller.update(sim, False), cfg["repeats"], sync))
                 rs = ws.rho_star_host.astype(dt)  # (B, G, G)

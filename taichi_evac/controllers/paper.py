@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from .. import tables
 from ..model import GAINS, Arrays
 from ..kernels import control as K
@@ -13,8 +15,9 @@ from .base import Controller, register
 @dataclass
 class PaperArrays(Arrays):
     """The paper controller's arrays (``ws.paper``): its per-run gains, RBF factors, FFT tables
-    and the stages' grid fields. Flat rows (kernels/control.py reads them so): ũ and φᵀŵ at
-    [(b 2 + c) G² + i G + k]; φ is separable, R factors a run at [(b R + p) G + i]."""
+    and the stages' grid fields. The two-component grids are planar flat rows (kernels/control.py
+    reads them so), component c of cell (i, k) at [(b 2 + c) G² + i G + k] (:func:`cells` views
+    one as (B, G, G, 2)); φ is separable, R factors a run at [(b R + p) G + i]."""
 
     ctrl_gains: object  # each run's gains (model.GAINS)
     rbf_e: object  # each run's RBF factors (gains.rbf_width is per run)
@@ -34,19 +37,28 @@ class PaperArrays(Arrays):
     rbf_v: object  # Σ_q ŵ_c[p,q] e[q,k]
     robot_D: object  # D_i = ∫_{Ω_i} F̃·F_θ^i
     robot_active: object  # whether robot i's D_i counts
+    nav_k: object  # K̄'s 1-D factors on each robot's support box (kernels/control.py)
+    grid_in: object  # ρ, u_x, u_y as planar flat rows, copied once a step
     conv_khat: object  # each run's spectrum of ∇U (kernels/fft.py)
     conv_tw: object  # the FFT's twiddles
     conv_work: object  # the FFT's scratch
 
     SHAPES = {"ctrl_gains": f"B, {len(GAINS)}", "rbf_e": "B*R*G",
-              **dict.fromkeys(("grad_rt", "ud", "dt_ud", "Fd", "Ft", "conv", "nav_F", "nav_S"),
-                              "B, G, G, 2"),
+              **dict.fromkeys(("grad_rt", "ud", "dt_ud", "Fd", "Ft", "nav_F", "nav_S"),
+                              "B*2*G*G"),
+              "conv": "B, G, G, 2", "grid_in": "B*3*G*G",
               "a_row": "B, G", "b_row": "B, G", "ut_flat": "B*2*G*G", "g_est": "B*2*G*G",
               "rbf_t": "B, 2, G, R", "rbf_v": "B, 2, R, G", "robot_D": "B, n",
-              "robot_active": "B, n",
+              "robot_active": "B, n", "nav_k": "B*n*2*G",
               "conv_khat": "B, F, F, 2", "conv_tw": "F, 2", "conv_work": "B, G, F, 2"}
     INT = ("robot_active",)
     ROWS = (GAINS,)
+
+
+def cells(planar, G: int):
+    """A planar flat grid (B·2·G·G,) of PaperArrays on the host as (B, G, G, 2), [..., c] the
+    component c (a view where it can be)."""
+    return np.asarray(planar).reshape(-1, 2, G, G).transpose(0, 2, 3, 1)
 
 
 @register("paper", parts={"paper": PaperArrays}, order=30)

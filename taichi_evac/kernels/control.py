@@ -13,9 +13,9 @@ import taichi as ti
 from .. import runtime as rt
 from ..model import GAINS, NAV
 from .launch import kernel
-from .fields import row_neighbours
+from .fields import exp_neg, row_neighbours
 from .walls import route_target
-from .robots import kbar, robot_arrows
+from .robots import robot_arrows
 
 vec2 = ti.math.vec2
 
@@ -42,7 +42,7 @@ _nd = ti.types.ndarray
 #: (kernels/launch.py fills each pack's slots once): the model's, the state's, the control's,
 #: the outputs', the scratch's
 PAPER_MODEL = ti.types.argpack(
-    grad_rho_star=_nd(ndim=4),  # (B, G, G, 2) each run's ∇ρ*
+    grad_rho_star=_nd(ndim=1),  # (B·2·G·G,) each run's ∇ρ*, planar
     nav_par=_nd(ndim=2),  # (B, 3) each run's K̄ amplitude, width, radius
     cell_mask=_nd(ndim=1))  # (G·G,) 1 on walkable cells
 PAPER_STATE = ti.types.argpack(
@@ -59,27 +59,45 @@ PAPER_OWN = ti.types.argpack(
     ctrl_gains=_nd(ndim=2),  # (B, 8) each run's gains, model.GAINS' columns
     rbf_e=_nd(ndim=1),  # (B·L·G,) each run's RBF factors, flat (update_weights_run)
     conv=_nd(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU, before)
-    ud=_nd(ndim=4), Fd=_nd(ndim=4),  # u_d(t - dt) → u_d(t), F_d(t - dt) → F_d(t)
-    grad_rt=_nd(ndim=4), dt_ud=_nd(ndim=4), ut_flat=_nd(ndim=1), rbf_t=_nd(ndim=4),
-    rbf_v=_nd(ndim=4), g_est=_nd(ndim=1), nav_F=_nd(ndim=4), nav_S=_nd(ndim=4),
-    Ft=_nd(ndim=4), a_row=_nd(ndim=2), b_row=_nd(ndim=2), robot_D=_nd(ndim=2),
-    robot_active=_nd(ndim=2))
+    # the grids below are planar flat rows (B·2·G·G,): component c of cell (i, k) of run b at
+    # (b 2 + c) G² + i G + k (a loop over k then reads consecutive numbers)
+    ud=_nd(ndim=1), Fd=_nd(ndim=1),  # u_d(t - dt) → u_d(t), F_d(t - dt) → F_d(t)
+    grad_rt=_nd(ndim=1), dt_ud=_nd(ndim=1), ut_flat=_nd(ndim=1), rbf_t=_nd(ndim=4),
+    rbf_v=_nd(ndim=4), g_est=_nd(ndim=1), nav_F=_nd(ndim=1), nav_S=_nd(ndim=1),
+    Ft=_nd(ndim=1), a_row=_nd(ndim=2), b_row=_nd(ndim=2), robot_D=_nd(ndim=2),
+    robot_active=_nd(ndim=2), nav_k=_nd(ndim=1),
+    grid_in=_nd(ndim=1))  # (B·3·G·G,) ρ, u_x, u_y of the step as planar flat rows
 
 
 @ti.func
-def ud_cell(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), k_rho, grad_floor,
-            dt, first, grad_rt: ti.template(), ud: ti.template(), dt_ud: ti.template(),
-            ut_flat: ti.template(), b, i, k, im, ip, den_i, km, kp, den_k, G, w):
+def ud_values(gin: ti.template(), grad_rho_star: ti.template(), ud: ti.template(), k_rho,
+              grad_floor, dt, first, q, r, GG, a, a_im, a_ip, den_i, a_km, a_kp, den_k, w):
+    """∇ρ̃, ∂t u_d, u_d and ũ at cell a (eq:ud), loads only (offsets as in ud_cell)."""
     # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed (run b's);
     # w = 1, or on a plan the cell's walkable mask (0 off the walkable area)
-    g = w * vec2((rho[b, ip, k] - rho[b, im, k]) / den_i - grad_rho_star[b, i, k, 0],
-                 (rho[b, i, kp] - rho[b, i, km]) / den_k - grad_rho_star[b, i, k, 1])
+    g = w * vec2((gin[q + a_ip] - gin[q + a_im]) / den_i - grad_rho_star[r + a],
+                 (gin[q + a_kp] - gin[q + a_km]) / den_k - grad_rho_star[r + GG + a])
     d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
+    d_old = vec2(ud[r + a], ud[r + GG + a])
+    dtd = ti.select(first != 0, vec2(0.0, 0.0), (d - d_old) / dt)  # [S-3]
+    ut = vec2(gin[q + GG + a], gin[q + 2 * GG + a]) - d
+    return g, dtd, d, ut
+
+
+@ti.func
+def ud_cell(gin: ti.template(), grad_rho_star: ti.template(), k_rho, grad_floor, dt, first,
+            grad_rt: ti.template(), ud: ti.template(), dt_ud: ti.template(),
+            ut_flat: ti.template(), q, r, GG, a, a_im, a_ip, den_i, a_km, a_kp, den_k, w):
+    """ud_values stored at cell a. Cell a = i G + k and its neighbours a_* are offsets into run
+    b's planes: ρ, u at q (grid_in), the two-component grids at r."""
+    g, dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt, first, q, r, GG, a,
+                              a_im, a_ip, den_i, a_km, a_kp, den_k, w)
     for c in ti.static(range(2)):
-        grad_rt[b, i, k, c] = g[c]
-        dt_ud[b, i, k, c] = ti.select(first != 0, 0.0, (d[c] - ud[b, i, k, c]) / dt)  # [S-3]
-        ud[b, i, k, c] = d[c]
-        ut_flat[(b * 2 + c) * G * G + i * G + k] = u[b, i, k, c] - d[c]
+        o = r + c * GG + a
+        grad_rt[o] = g[c]
+        dt_ud[o] = dtd[c]
+        ud[o] = d[c]
+        ut_flat[o] = ut[c]
 
 
 @ti.func
@@ -107,32 +125,51 @@ def walkable_neighbours(cell_mask: ti.template(), i, k, axis: ti.template(), G, 
 
 
 @ti.func
+def grid_inputs(rho: ti.template(), u: ti.template(), gin: ti.template(), b, G):
+    """ρ and u of run b into its planes of grid_in (planar flat rows), read by every stage."""
+    GG = G * G
+    q = b * 3 * GG
+    for i, k in ti.ndrange(G, G):
+        a = i * G + k
+        gin[q + a] = rho[b, i, k]
+        gin[q + GG + a] = u[b, i, k, 0]
+        gin[q + 2 * GG + a] = u[b, i, k, 1]
+
+
+@ti.func
 def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), k_rho,
-                         grad_floor, dt, first, grad_rt: ti.template(), ud: ti.template(),
-                         dt_ud: ti.template(), ut_flat: ti.template(), masked: ti.template(),
-                         cell_mask: ti.template(), b):
-    """∇ρ̃, u_d, ∂t u_d and ũ of run b (eq:ud). Row by row: the interior of a row is a
-    branch-free loop with affine neighbours, its two edge cells are peeled off. On a plan
-    (masked), cell by cell with walkable_neighbours, and 0 off the walkable cells."""
+                         grad_floor, dt, first, gin: ti.template(), grad_rt: ti.template(),
+                         ud: ti.template(), dt_ud: ti.template(), ut_flat: ti.template(),
+                         masked: ti.template(), cell_mask: ti.template(), b):
+    """ρ, u into grid_in, then ∇ρ̃, u_d, ∂t u_d and ũ of run b (eq:ud). Row by row: the
+    interior of a row is a branch-free loop with affine neighbours, its two edge cells are peeled
+    off. On a plan (masked), cell by cell with walkable_neighbours, and 0 off the walkable cells."""
     G = rho.shape[1]
+    GG = G * G
     dx = 1.0 / G
+    grid_inputs(rho, u, gin, b, G)
+    q, r = b * 3 * GG, b * 2 * GG
     if ti.static(masked):
         for i, k in ti.ndrange(G, G):
             im, ip, den_i = walkable_neighbours(cell_mask, i, k, 0, G, dx)
             km, kp, den_k = walkable_neighbours(cell_mask, i, k, 1, G, dx)
-            ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                    ut_flat, b, i, k, im, ip, den_i, km, kp, den_k, G, cell_mask[i * G + k])
+            ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
+                    ut_flat, q, r, GG, i * G + k, im * G + k, ip * G + k, den_i, i * G + km,
+                    i * G + kp, den_k, cell_mask[i * G + k])
     else:
         for i in range(G):
             im, ip, den_i = row_neighbours(i, G, dx)
             for k in range(1, G - 1):
-                ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                        ut_flat, b, i, k, im, ip, den_i, k - 1, k + 1, 2.0 * dx, G, 1.0)
+                a = i * G + k
+                ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
+                        ut_flat, q, r, GG, a, im * G + k, ip * G + k, den_i, a - 1, a + 1,
+                        2.0 * dx, 1.0)
             for e in range(2):
                 k = e * (G - 1)
                 km, kp, den_k = row_neighbours(k, G, dx)
-                ud_cell(rho, u, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                        ut_flat, b, i, k, im, ip, den_i, km, kp, den_k, G, 1.0)
+                ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
+                        ut_flat, q, r, GG, i * G + k, im * G + k, ip * G + k, den_i, i * G + km,
+                        i * G + kp, den_k, 1.0)
 
 
 @kernel
@@ -143,7 +180,8 @@ def desired_velocity_kernel(m: PAPER_MODEL, out: PAPER_OUTPUTS, pa: PAPER_OWN, d
     for b in range(out.rho.shape[0]):  # one thread per run (see paper_controller_kernel)
         k_rho, grad_floor = pa.ctrl_gains[b, GAINS.k_rho], pa.ctrl_gains[b, GAINS.grad_floor]
         desired_velocity_run(out.rho, out.u, m.grad_rho_star, k_rho, grad_floor, dt, first,
-                             pa.grad_rt, pa.ud, pa.dt_ud, pa.ut_flat, masked, m.cell_mask, b)
+                             pa.grid_in, pa.grad_rt, pa.ud, pa.dt_ud, pa.ut_flat, masked,
+                             m.cell_mask, b)
 
 
 @ti.func
@@ -201,77 +239,103 @@ def update_weights_kernel(st: PAPER_STATE, pa: PAPER_OWN, L: ti.template(), dt: 
 
 
 @ti.func
-def fd_cell(rho: ti.template(), u: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
+def fd_cell(gin: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
             dt_ud: ti.template(), g_est: ti.template(), conv: ti.template(), k_u, dt, first,
-            nav_F: ti.template(),
-            nav_S: ti.template(), Fd: ti.template(), Ft: ti.template(), b, i, k, im, ip, den_i,
-            km, kp, den_k, G, dx, w):
-    """F_d, F̃ at cell (i, k) (eq:Fd); returns the integrands of A and B there. w = 1, or on a
-    plan the cell's walkable mask: F_d and the integrands are 0 off the walkable area."""
-    a = i * G + k
-    uu = vec2(u[b, i, k, 0], u[b, i, k, 1])
+            nav_F: ti.template(), nav_S: ti.template(), Fd: ti.template(), Ft: ti.template(), b,
+            i, k, q, r, GG, a, a_im, a_ip, den_i, a_km, a_kp, den_k, w):
+    """F_d, F̃ at cell a = i G + k (eq:Fd); returns the integrands of A and B there. w = 1, or on
+    a plan the cell's walkable mask: F_d and the integrands are 0 off the walkable area. Offsets
+    as in ud_cell."""
+    qx, qy = q + GG, q + 2 * GG  # u's planes in grid_in
+    uu = vec2(gin[qx + a], gin[qy + a])
     # (u·∇)u, component-wise with the grid derivatives [S-2]
     adv = vec2(0.0, 0.0)
     for c in ti.static(range(2)):
-        adv[c] = (uu[0] * (u[b, ip, k, c] - u[b, im, k, c]) / den_i
-                  + uu[1] * (u[b, i, kp, c] - u[b, i, km, c]) / den_k)
+        qc = q + (c + 1) * GG
+        adv[c] = (uu[0] * (gin[qc + a_ip] - gin[qc + a_im]) / den_i
+                  + uu[1] * (gin[qc + a_kp] - gin[qc + a_km]) / den_k)
     cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])  # ∇U∗ρ [S-17]
-    r0, r1 = (b * 2) * G * G + a, (b * 2 + 1) * G * G + a  # flat rows of ũ and φᵀŵ
+    r0, r1 = r + a, r + GG + a
     g_hat = vec2(g_est[r0], g_est[r1])  # φᵀŵ (eq:ANN)
     utv = vec2(ut_flat[r0], ut_flat[r1])
-    grt = vec2(grad_rt[b, i, k, 0], grad_rt[b, i, k, 1])
+    grt = vec2(grad_rt[r0], grad_rt[r1])
     # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
-    fd = w * (-k_u * utv - rho[b, i, k] * grt + adv + cv - g_hat
-              + vec2(dt_ud[b, i, k, 0], dt_ud[b, i, k, 1]))
-    fd_prev = vec2(Fd[b, i, k, 0], Fd[b, i, k, 1])
+    fd = w * (-k_u * utv - gin[q + a] * grt + adv + cv - g_hat + vec2(dt_ud[r0], dt_ud[r1]))
+    fd_prev = vec2(Fd[r0], Fd[r1])
     dt_fd = ti.select(first != 0, 0.0, (fd - fd_prev) / dt)  # [S-3]
-    F = vec2(nav_F[b, i, k, 0], nav_F[b, i, k, 1])
-    S = vec2(nav_S[b, i, k, 0], nav_S[b, i, k, 1])
+    F = vec2(nav_F[r0], nav_F[r1])
+    S = vec2(nav_S[r0], nav_S[r1])
     ft = F - fd
-    for c in ti.static(range(2)):
-        Fd[b, i, k, c] = fd[c]
-        Ft[b, i, k, c] = ft[c]
+    Fd[r0], Fd[r1] = fd[0], fd[1]
+    Ft[r0], Ft[r1] = ft[0], ft[1]
     # integrands of A (eq:direction controller) and of B = ‖F̃‖²
     return w * ft.dot(utv - dt_fd - S), w * ft.dot(ft)
 
 
 @ti.func
-def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template(),
+def kbar_factors(rx, ry, K_width, i0, i1, k0, k1, G, nav_k: ti.template(), base):
+    """K̄'s Gaussian factorises: exp(-|ξ|²/w) = exp(-ξ₁²/w) exp(-ξ₂²/w), so a robot's K̄ on
+    its support box is amp · kx[i] · ky[k] (inside Ω_i), two rows of factors instead of an
+    exponential a cell. Stored at nav_k[base + i] (x) and nav_k[base + G + k] (y), read by
+    desired_force_run and direction_rates_run. exp_neg's error (4.3 u a factor) is the
+    rounding of the exponential it replaces, twice."""
+    dx = 1.0 / G
+    c = -1.0 / K_width
+    for i in range(i0, i1 + 1):
+        x = (i + 0.5) * dx - rx
+        nav_k[base + i] = exp_neg(c * x * x)
+    for k in range(k0, k1 + 1):
+        y = (k + 0.5) * dx - ry
+        nav_k[base + G + k] = exp_neg(c * y * y)
+
+
+@ti.func
+def desired_force_run(gin: ti.template(), ut_flat: ti.template(),
                       grad_rt: ti.template(), dt_ud: ti.template(), g_est: ti.template(),
                       conv: ti.template(), robot_pos: ti.template(), robot_vel: ti.template(),
                       robot_theta: ti.template(), k_u, K_amp, K_width, K_radius, dt, first,
                       robot_e: ti.template(), nav_F: ti.template(), nav_S: ti.template(),
                       Fd: ti.template(), Ft: ti.template(), a_row: ti.template(),
-                      b_row: ti.template(), masked: ti.template(), cell_mask: ti.template(), b):
+                      b_row: ti.template(), nav_k: ti.template(), masked: ti.template(),
+                      cell_mask: ti.template(), b):
     """F_d and F̃ of run b on the grid (eq:Fd), and the row sums of the integrands of A and B
-    (on a plan: cell by cell with walkable_neighbours, the integrals over the walkable cells)."""
-    G = rho.shape[1]
+    (on a plan: cell by cell with walkable_neighbours, the integrals over the walkable cells);
+    each robot's K̄ factors into nav_k (kbar_factors). Reads ρ and u from grid_in
+    (desired_velocity_run wrote them)."""
+    G = a_row.shape[1]
+    GG = G * G
     dx = 1.0 / G
+    q, r = b * 3 * GG, b * 2 * GG
     n_rob = robot_pos.shape[1]
-    for r in range(n_rob):
-        robot_arrows(robot_theta, robot_e, b, r)
+    for j in range(n_rob):
+        robot_arrows(robot_theta, robot_e, b, j)
     # F (eq:navigation force) and Σ_k F_ξ^k ṙ_k on the grid, ∇K̄ = -(2ξ/w) K̄: each robot's
     # support box only, adding in robot order, so every cell gets the same sequence of additions
     # as a gather over all robots would (and no atomics)
-    for i, k in ti.ndrange(G, G):
-        for c in ti.static(range(2)):
-            nav_F[b, i, k, c] = 0.0
-            nav_S[b, i, k, c] = 0.0
-    for r in range(n_rob):
-        rx, ry = robot_pos[b, r, 0], robot_pos[b, r, 1]
-        e = vec2(robot_e[b, r, 0], robot_e[b, r, 1])
-        rv = vec2(robot_vel[b, r, 0], robot_vel[b, r, 1])
+    for o in range(2 * GG):
+        nav_F[r + o] = 0.0
+        nav_S[r + o] = 0.0
+    R2 = K_radius * K_radius
+    for j in range(n_rob):
+        rx, ry = robot_pos[b, j, 0], robot_pos[b, j, 1]
+        e = vec2(robot_e[b, j, 0], robot_e[b, j, 1])
+        rv = vec2(robot_vel[b, j, 0], robot_vel[b, j, 1])
         i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
+        base = (b * n_rob + j) * 2 * G
+        kbar_factors(rx, ry, K_width, i0, i1, k0, k1, G, nav_k, base)
         for i in range(i0, i1 + 1):
+            ax = K_amp * nav_k[base + i]
             for k in range(k0, k1 + 1):
                 xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
-                kb = kbar(xi, K_amp, K_width, K_radius)
+                kb = ti.select(xi.dot(xi) < R2, ax * nav_k[base + G + k], 0.0)  # kbar
                 if kb != 0.0:
                     f = kb * e
                     sv = ((-2.0 / K_width) * kb * xi).dot(rv) * e
-                    for c in ti.static(range(2)):
-                        nav_F[b, i, k, c] += f[c]
-                        nav_S[b, i, k, c] += sv[c]
+                    o = r + i * G + k
+                    nav_F[o] += f[0]
+                    nav_F[o + GG] += f[1]
+                    nav_S[o] += sv[0]
+                    nav_S[o + GG] += sv[1]
     # the per-cell terms row by row: the interior is a branch-free loop with affine neighbours,
     # the two edge cells are peeled off
     for i in range(G):
@@ -281,25 +345,27 @@ def desired_force_run(rho: ti.template(), u: ti.template(), ut_flat: ti.template
             for k in range(G):
                 im, ip, den_i = walkable_neighbours(cell_mask, i, k, 0, G, dx)
                 km, kp, den_k = walkable_neighbours(cell_mask, i, k, 1, G, dx)
-                ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
-                                 nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp, den_k, G,
-                                 dx, cell_mask[i * G + k])
+                ca, cb = fd_cell(gin, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
+                                 nav_F, nav_S, Fd, Ft, b, i, k, q, r, GG, i * G + k, im * G + k,
+                                 ip * G + k, den_i, i * G + km, i * G + kp, den_k,
+                                 cell_mask[i * G + k])
                 sa += ca
                 sb += cb
         else:
             im, ip, den_i = row_neighbours(i, G, dx)
             for k in range(1, G - 1):
-                ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
-                                 nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, k - 1, k + 1,
-                                 2.0 * dx, G, dx, 1.0)
+                a = i * G + k
+                ca, cb = fd_cell(gin, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
+                                 nav_F, nav_S, Fd, Ft, b, i, k, q, r, GG, a, im * G + k,
+                                 ip * G + k, den_i, a - 1, a + 1, 2.0 * dx, 1.0)
                 sa += ca
                 sb += cb
             for e in range(2):
                 k = e * (G - 1)
                 km, kp, den_k = row_neighbours(k, G, dx)
-                ca, cb = fd_cell(rho, u, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
-                                 nav_F, nav_S, Fd, Ft, b, i, k, im, ip, den_i, km, kp, den_k, G,
-                                 dx, 1.0)
+                ca, cb = fd_cell(gin, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
+                                 nav_F, nav_S, Fd, Ft, b, i, k, q, r, GG, i * G + k, im * G + k,
+                                 ip * G + k, den_i, i * G + km, i * G + kp, den_k, 1.0)
                 sa += ca
                 sb += cb
         a_row[b, i] = sa
@@ -316,10 +382,10 @@ def desired_force_kernel(m: PAPER_MODEL, st: PAPER_STATE, out: PAPER_OUTPUTS, sc
         k_u = pa.ctrl_gains[b, GAINS.k_u]
         K_amp, K_width = m.nav_par[b, NAV.amplitude], m.nav_par[b, NAV.width]
         K_radius = m.nav_par[b, NAV.radius]
-        desired_force_run(out.rho, out.u, pa.ut_flat, pa.grad_rt, pa.dt_ud, pa.g_est, pa.conv,
+        desired_force_run(pa.grid_in, pa.ut_flat, pa.grad_rt, pa.dt_ud, pa.g_est, pa.conv,
                           st.robot_pos, st.robot_vel, st.robot_theta, k_u, K_amp, K_width,
                           K_radius, dt, first, sc.robot_e, pa.nav_F, pa.nav_S, pa.Fd, pa.Ft,
-                          pa.a_row, pa.b_row, masked, m.cell_mask, b)
+                          pa.a_row, pa.b_row, pa.nav_k, masked, m.cell_mask, b)
 
 
 @ti.func
@@ -327,11 +393,11 @@ def direction_rates_run(Ft: ti.template(), a_row: ti.template(), b_row: ti.templ
                         robot_pos: ti.template(), robot_theta: ti.template(), K_amp, K_width,
                         K_radius, k_eta, active_tol, eta_max, robot_D: ti.template(),
                         robot_active: ti.template(), robot_eta: ti.template(),
-                        eta_max_raw: ti.template(), masked: ti.template(),
+                        eta_max_raw: ti.template(), nav_k: ti.template(), masked: ti.template(),
                         cell_mask: ti.template(), b):
     """A, B, D_i, the controllable robots and η of run b (eq:controllability,
     eq:direction controller); on a plan the integrals over Ω_i cover its walkable cells."""
-    G = Ft.shape[1]
+    G = a_row.shape[1]
     dx = 1.0 / G
     dx2 = dx * dx
     n_rob = robot_pos.shape[1]
@@ -350,18 +416,21 @@ def direction_rates_run(Ft: ti.template(), a_row: ti.template(), b_row: ti.templ
         # only cells near the robot can lie in the support Ω_i: skipping exact zeros keeps
         # the sum bit-identical to the full-grid sum
         i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
+        base = (b * n_rob + r) * 2 * G  # K̄'s factors (kbar_factors, by desired_force_run)
         D = 0.0
         nf2 = 0.0
         nk2 = 0.0
         for i in range(i0, i1 + 1):
+            ax = K_amp * nav_k[base + i]
             for k in range(k0, k1 + 1):
                 xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
                 inside = xi.dot(xi) < K_radius * K_radius  # x_a in Ω_i
                 if ti.static(masked):
                     inside = inside and cell_mask[i * G + k] > 0.0
                 if inside:
-                    kb = kbar(xi, K_amp, K_width, K_radius)
-                    ft = vec2(Ft[b, i, k, 0], Ft[b, i, k, 1])
+                    kb = ax * nav_k[base + G + k]  # kbar
+                    o = b * 2 * G * G + i * G + k
+                    ft = vec2(Ft[o], Ft[o + G * G])
                     D += kb * ft.dot(e_th)
                     nf2 += ft.dot(ft)
                     nk2 += kb * kb
@@ -399,7 +468,8 @@ def direction_rates_kernel(m: PAPER_MODEL, st: PAPER_STATE, c: PAPER_CONTROL, ou
         K_radius = m.nav_par[b, NAV.radius]
         direction_rates_run(pa.Ft, pa.a_row, pa.b_row, st.robot_pos, st.robot_theta, K_amp,
                             K_width, K_radius, k_eta, active_tol, eta_max, pa.robot_D,
-                            pa.robot_active, c.robot_eta, out.eta_max_raw, masked, m.cell_mask, b)
+                            pa.robot_active, c.robot_eta, out.eta_max_raw, pa.nav_k, masked,
+                            m.cell_mask, b)
 
 
 @kernel
@@ -428,17 +498,19 @@ def paper_controller_kernel(
         K_amp, K_width = m.nav_par[b, NAV.amplitude], m.nav_par[b, NAV.width]
         K_radius = m.nav_par[b, NAV.radius]
         desired_velocity_run(out.rho, out.u, m.grad_rho_star, k_rho, grad_floor, dt, first,
-                             pa.grad_rt, pa.ud, pa.dt_ud, pa.ut_flat, masked, m.cell_mask, b)
+                             pa.grid_in, pa.grad_rt, pa.ud, pa.dt_ud, pa.ut_flat, masked,
+                             m.cell_mask, b)
         if ti.static(adaptive):
             update_weights_run(pa.ut_flat, pa.rbf_e, L, Gamma, k_w, dt, pa.rbf_t, pa.rbf_v,
                                st.w_hat, pa.g_est, b)
-        desired_force_run(out.rho, out.u, pa.ut_flat, pa.grad_rt, pa.dt_ud, pa.g_est, pa.conv,
+        desired_force_run(pa.grid_in, pa.ut_flat, pa.grad_rt, pa.dt_ud, pa.g_est, pa.conv,
                           st.robot_pos, st.robot_vel, st.robot_theta, k_u, K_amp, K_width,
                           K_radius, dt, first, sc.robot_e, pa.nav_F, pa.nav_S, pa.Fd, pa.Ft,
-                          pa.a_row, pa.b_row, masked, m.cell_mask, b)
+                          pa.a_row, pa.b_row, pa.nav_k, masked, m.cell_mask, b)
         direction_rates_run(pa.Ft, pa.a_row, pa.b_row, st.robot_pos, st.robot_theta, K_amp,
                             K_width, K_radius, k_eta, active_tol, eta_max, pa.robot_D,
-                            pa.robot_active, c.robot_eta, out.eta_max_raw, masked, m.cell_mask, b)
+                            pa.robot_active, c.robot_eta, out.eta_max_raw, pa.nav_k, masked,
+                            m.cell_mask, b)
 
 
 @kernel
