@@ -48,7 +48,7 @@ class PaperArrays(Arrays):
                               "B*2*G*G"),
               "conv": "B, G, G, 2", "grid_in": "B*3*G*G",
               "a_row": "B, G", "b_row": "B, G", "ut_flat": "B*2*G*G", "g_est": "B*2*G*G",
-              "rbf_t": "B, 2, G, R", "rbf_v": "B, 2, R, G", "robot_D": "B, n",
+              "rbf_t": "B*2*G*R", "rbf_v": "B*2*R*G", "robot_D": "B, n",
               "robot_active": "B, n", "nav_k": "B*n*2*G",
               "conv_khat": "B, F, F, 2", "conv_tw": "F, 2", "conv_work": "B, G, F, 2"}
     INT = ("robot_active",)

@@ -62,8 +62,8 @@ PAPER_OWN = ti.types.argpack(
     # the grids below are planar flat rows (B·2·G·G,): component c of cell (i, k) of run b at
     # (b 2 + c) G² + i G + k (a loop over k then reads consecutive numbers)
     ud=_nd(ndim=1), Fd=_nd(ndim=1),  # u_d(t - dt) → u_d(t), F_d(t - dt) → F_d(t)
-    grad_rt=_nd(ndim=1), dt_ud=_nd(ndim=1), ut_flat=_nd(ndim=1), rbf_t=_nd(ndim=4),
-    rbf_v=_nd(ndim=4), g_est=_nd(ndim=1), nav_F=_nd(ndim=1), nav_S=_nd(ndim=1),
+    grad_rt=_nd(ndim=1), dt_ud=_nd(ndim=1), ut_flat=_nd(ndim=1), rbf_t=_nd(ndim=1),
+    rbf_v=_nd(ndim=1), g_est=_nd(ndim=1), nav_F=_nd(ndim=1), nav_S=_nd(ndim=1),
     Ft=_nd(ndim=1), a_row=_nd(ndim=2), b_row=_nd(ndim=2), robot_D=_nd(ndim=2),
     robot_active=_nd(ndim=2), nav_k=_nd(ndim=1),
     grid_in=_nd(ndim=1))  # (B·3·G·G,) ρ, u_x, u_y of the step as planar flat rows
@@ -192,7 +192,7 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
     factorise in x and y, so both grid sums ∫ φ_m ũ and φᵀŵ are two short 1-D contractions
     (L G² + L² G products each instead of L² G²). ũ, φᵀŵ and the factors are read as flat rows:
     the first contraction's loop over k then vectorises (loads only, L accumulators)."""
-    G = rbf_t.shape[2]
+    G = rbf_e.shape[0] // (w_hat.shape[0] * L)
     GG = G * G
     dx2 = 1.0 / GG
     eb = b * L * G  # run b's factors e[b, q, k] at eb + q G + k
@@ -204,27 +204,31 @@ def update_weights_run(ut_flat: ti.template(), rbf_e: ti.template(), L: ti.templ
             for q in ti.static(range(L)):
                 acc[q] += rbf_e[eb + q * G + k] * x
         for q in ti.static(range(L)):
-            rbf_t[b, c, i, q] = acc[q]
+            rbf_t[((b * 2 + c) * G + i) * L + q] = acc[q]
     for c in range(2):
         for p, q in ti.static(ti.ndrange(L, L)):
             s = 0.0  # ∫ φ_m ũ_c dx, m = p L + q
             for i in range(G):
-                s += rbf_e[eb + p * G + i] * rbf_t[b, c, i, q]
+                s += rbf_e[eb + p * G + i] * rbf_t[((b * 2 + c) * G + i) * L + q]
             w = w_hat[b, c, p * L + q]
             # eq:update law, explicit Euler
             w_hat[b, c, p * L + q] = w + dt * Gamma * (s * dx2 - k_w * w)
+        # the loops below store as they go, so what they reuse is held in locals first (a store
+        # makes every array's address be read again)
         for p in ti.static(range(L)):
+            wp = ti.Vector([w_hat[b, c, p * L + q] for q in ti.static(range(L))])
             for k in range(G):
                 v = 0.0
                 for q in ti.static(range(L)):
-                    v += w_hat[b, c, p * L + q] * rbf_e[eb + q * G + k]
-                rbf_v[b, c, p, k] = v
+                    v += wp[q] * rbf_e[eb + q * G + k]
+                rbf_v[((b * 2 + c) * L + p) * G + k] = v
     for c, i in ti.ndrange(2, G):
         gb = (b * 2 + c) * GG + i * G
+        ei = ti.Vector([rbf_e[eb + p * G + i] for p in ti.static(range(L))])
         for k in range(G):
             g = 0.0  # φᵀŵ (eq:ANN)
             for p in ti.static(range(L)):
-                g += rbf_e[eb + p * G + i] * rbf_v[b, c, p, k]
+                g += ei[p] * rbf_v[((b * 2 + c) * L + p) * G + k]
             g_est[gb + k] = g
 
 
