@@ -71,15 +71,16 @@ PAPER_OWN = ti.types.argpack(
 
 @ti.func
 def ud_values(gin: ti.template(), grad_rho_star: ti.template(), ud: ti.template(), k_rho,
-              grad_floor, dt, first, q, r, GG, a, a_im, a_ip, den_i, a_km, a_kp, den_k, w):
-    """∇ρ̃, ∂t u_d, u_d and ũ at cell a (eq:ud), loads only (offsets as in ud_cell)."""
+              grad_floor, dt, first, q, r, GG, a, a_im, a_ip, inv_i, a_km, a_kp, inv_k, w):
+    """∇ρ̃, ∂t u_d, u_d and ũ at cell a (eq:ud), loads only (offsets as in ud_cell; inv_i, inv_k
+    the reciprocals of the derivatives' divisors of row_neighbours or walkable_neighbours)."""
     # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed (run b's);
     # w = 1, or on a plan the cell's walkable mask (0 off the walkable area)
-    g = w * vec2((gin[q + a_ip] - gin[q + a_im]) / den_i - grad_rho_star[r + a],
-                 (gin[q + a_kp] - gin[q + a_km]) / den_k - grad_rho_star[r + GG + a])
+    g = w * vec2((gin[q + a_ip] - gin[q + a_im]) * inv_i - grad_rho_star[r + a],
+                 (gin[q + a_kp] - gin[q + a_km]) * inv_k - grad_rho_star[r + GG + a])
     d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
     d_old = vec2(ud[r + a], ud[r + GG + a])
-    dtd = ti.select(first != 0, vec2(0.0, 0.0), (d - d_old) / dt)  # [S-3]
+    dtd = ti.select(first != 0, vec2(0.0, 0.0), (d - d_old) * (1.0 / dt))  # [S-3]
     ut = vec2(gin[q + GG + a], gin[q + 2 * GG + a]) - d
     return g, dtd, d, ut
 
@@ -87,11 +88,11 @@ def ud_values(gin: ti.template(), grad_rho_star: ti.template(), ud: ti.template(
 @ti.func
 def ud_cell(gin: ti.template(), grad_rho_star: ti.template(), k_rho, grad_floor, dt, first,
             grad_rt: ti.template(), ud: ti.template(), dt_ud: ti.template(),
-            ut_flat: ti.template(), q, r, GG, a, a_im, a_ip, den_i, a_km, a_kp, den_k, w):
+            ut_flat: ti.template(), q, r, GG, a, a_im, a_ip, inv_i, a_km, a_kp, inv_k, w):
     """ud_values stored at cell a. Cell a = i G + k and its neighbours a_* are offsets into run
     b's planes: ρ, u at q (grid_in), the two-component grids at r."""
     g, dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt, first, q, r, GG, a,
-                              a_im, a_ip, den_i, a_km, a_kp, den_k, w)
+                              a_im, a_ip, inv_i, a_km, a_kp, inv_k, w)
     for c in ti.static(range(2)):
         o = r + c * GG + a
         grad_rt[o] = g[c]
@@ -154,22 +155,23 @@ def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti
             im, ip, den_i = walkable_neighbours(cell_mask, i, k, 0, G, dx)
             km, kp, den_k = walkable_neighbours(cell_mask, i, k, 1, G, dx)
             ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                    ut_flat, q, r, GG, i * G + k, im * G + k, ip * G + k, den_i, i * G + km,
-                    i * G + kp, den_k, cell_mask[i * G + k])
+                    ut_flat, q, r, GG, i * G + k, im * G + k, ip * G + k, 1.0 / den_i,
+                    i * G + km, i * G + kp, 1.0 / den_k, cell_mask[i * G + k])
     else:
         for i in range(G):
             im, ip, den_i = row_neighbours(i, G, dx)
+            inv_i = 1.0 / den_i  # a division a row, not a cell
             for k in range(1, G - 1):
                 a = i * G + k
                 ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                        ut_flat, q, r, GG, a, im * G + k, ip * G + k, den_i, a - 1, a + 1,
-                        2.0 * dx, 1.0)
+                        ut_flat, q, r, GG, a, im * G + k, ip * G + k, inv_i, a - 1, a + 1,
+                        0.5 * G, 1.0)
             for e in range(2):
                 k = e * (G - 1)
                 km, kp, den_k = row_neighbours(k, G, dx)
                 ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                        ut_flat, q, r, GG, i * G + k, im * G + k, ip * G + k, den_i, i * G + km,
-                        i * G + kp, den_k, 1.0)
+                        ut_flat, q, r, GG, i * G + k, im * G + k, ip * G + k, inv_i, i * G + km,
+                        i * G + kp, 1.0 / den_k, 1.0)
 
 
 @kernel
@@ -246,7 +248,7 @@ def update_weights_kernel(st: PAPER_STATE, pa: PAPER_OWN, L: ti.template(), dt: 
 def fd_cell(gin: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
             dt_ud: ti.template(), g_est: ti.template(), conv: ti.template(), k_u, dt, first,
             nav_F: ti.template(), nav_S: ti.template(), Fd: ti.template(), Ft: ti.template(), b,
-            i, k, q, r, GG, a, a_im, a_ip, den_i, a_km, a_kp, den_k, w):
+            i, k, q, r, GG, a, a_im, a_ip, inv_i, a_km, a_kp, inv_k, w):
     """F_d, F̃ at cell a = i G + k (eq:Fd); returns the integrands of A and B there. w = 1, or on
     a plan the cell's walkable mask: F_d and the integrands are 0 off the walkable area. Offsets
     as in ud_cell."""
@@ -256,8 +258,8 @@ def fd_cell(gin: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
     adv = vec2(0.0, 0.0)
     for c in ti.static(range(2)):
         qc = q + (c + 1) * GG
-        adv[c] = (uu[0] * (gin[qc + a_ip] - gin[qc + a_im]) / den_i
-                  + uu[1] * (gin[qc + a_kp] - gin[qc + a_km]) / den_k)
+        adv[c] = (uu[0] * (gin[qc + a_ip] - gin[qc + a_im]) * inv_i
+                  + uu[1] * (gin[qc + a_kp] - gin[qc + a_km]) * inv_k)
     cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])  # ∇U∗ρ [S-17]
     r0, r1 = r + a, r + GG + a
     g_hat = vec2(g_est[r0], g_est[r1])  # φᵀŵ (eq:ANN)
@@ -266,7 +268,7 @@ def fd_cell(gin: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
     # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
     fd = w * (-k_u * utv - gin[q + a] * grt + adv + cv - g_hat + vec2(dt_ud[r0], dt_ud[r1]))
     fd_prev = vec2(Fd[r0], Fd[r1])
-    dt_fd = ti.select(first != 0, 0.0, (fd - fd_prev) / dt)  # [S-3]
+    dt_fd = ti.select(first != 0, 0.0, (fd - fd_prev) * (1.0 / dt))  # [S-3]
     F = vec2(nav_F[r0], nav_F[r1])
     S = vec2(nav_S[r0], nav_S[r1])
     ft = F - fd
@@ -351,17 +353,18 @@ def desired_force_run(gin: ti.template(), ut_flat: ti.template(),
                 km, kp, den_k = walkable_neighbours(cell_mask, i, k, 1, G, dx)
                 ca, cb = fd_cell(gin, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
                                  nav_F, nav_S, Fd, Ft, b, i, k, q, r, GG, i * G + k, im * G + k,
-                                 ip * G + k, den_i, i * G + km, i * G + kp, den_k,
-                                 cell_mask[i * G + k])
+                                 ip * G + k, 1.0 / den_i, i * G + km, i * G + kp,
+                                 1.0 / den_k, cell_mask[i * G + k])
                 sa += ca
                 sb += cb
         else:
             im, ip, den_i = row_neighbours(i, G, dx)
+            inv_i = 1.0 / den_i  # a division a row, not a cell
             for k in range(1, G - 1):
                 a = i * G + k
                 ca, cb = fd_cell(gin, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
                                  nav_F, nav_S, Fd, Ft, b, i, k, q, r, GG, a, im * G + k,
-                                 ip * G + k, den_i, a - 1, a + 1, 2.0 * dx, 1.0)
+                                 ip * G + k, inv_i, a - 1, a + 1, 0.5 * G, 1.0)
                 sa += ca
                 sb += cb
             for e in range(2):
@@ -369,7 +372,7 @@ def desired_force_run(gin: ti.template(), ut_flat: ti.template(),
                 km, kp, den_k = row_neighbours(k, G, dx)
                 ca, cb = fd_cell(gin, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
                                  nav_F, nav_S, Fd, Ft, b, i, k, q, r, GG, i * G + k, im * G + k,
-                                 ip * G + k, den_i, i * G + km, i * G + kp, den_k, 1.0)
+                                 ip * G + k, inv_i, i * G + km, i * G + kp, 1.0 / den_k, 1.0)
                 sa += ca
                 sb += cb
         a_row[b, i] = sa
