@@ -57,7 +57,8 @@ def _conv_all(precision, grid, seed, B=3, scale=5.0):
     ws.outputs.rho[:] = (scale * rng.random(ws.outputs.rho.shape)).astype(ws.info.dtype)
     fft_out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
     direct = np.zeros_like(fft_out)
-    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, fft_out)
+    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, fft_out,
+                        ws.paper.conv_kidx)
     kf.conv_gradU_kernel(ws.outputs.rho, ws.model.gradU_tab, direct)
     refs = [ref.conv_gradU(ws.outputs.rho[b].astype(float), s.human, s.grid) for b in range(B)]
     return fft_out, direct, refs
@@ -95,7 +96,8 @@ def test_fft_conv_realistic_density(precision):
     ws.state.human_pos[:] = np.clip(0.2 + 0.05 * rng.standard_normal(ws.state.human_pos.shape), 0, 1).astype(ws.info.dtype)
     kf.estimate(ws.info, ws.model, ws.state, ws.scratch, ws.outputs)
     out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
-    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, out)
+    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, out,
+                        ws.paper.conv_kidx)
     for b in range(2):
         want = ref.conv_gradU(ws.outputs.rho[b].astype(float), s.human, s.grid)
         assert _rel(out[b], want) < FFT_TOL[precision]
@@ -108,12 +110,13 @@ def test_fft_conv_batch_independent(precision):
     ws = sim.ws
     ws.outputs.rho[:] = (5.0 * np.random.default_rng(4).random((5, 30, 30))).astype(ws.info.dtype)[3:4]
     one = np.zeros((1, 30, 30, 2), ws.info.dtype)
-    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, one)
+    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, one,
+                        ws.paper.conv_kidx)
     assert np.array_equal(one[0], fft_out[3])
 
 
 def test_fft_conv_per_run_spectrum(precision):
-    """Run b is convolved with its own spectrum (ws.paper.conv_khat (B, P, P, 2)): runs of other
+    """Run b is convolved with its own spectrum (ws.paper.conv_khat, conv_kidx): runs of other
     human–human forces, each against the reference with its own values, and bitwise the same as
     the run in a batch of its own."""
     from dataclasses import replace
@@ -123,19 +126,50 @@ def test_fft_conv_per_run_spectrum(precision):
     humans = [s.human, replace(s.human, C_r=0.05, sigma_r=0.03),
               replace(s.human, C_a=0.02, sigma_a=0.2)]
     tabs = [tables.gradU_table(replace(s, human=h)) for h in humans]
-    ws.upload(ws.paper.conv_khat, kfft.gradU_spectra(tabs, s.grid))
-    assert ws.paper.conv_khat.shape == (3, kfft.fft_size(s.grid), kfft.fft_size(s.grid), 2)
+    khat, kidx = kfft.gradU_spectra(tabs, s.grid)
+    assert list(kidx) == [0, 1, 2]
+    ws.upload(ws.paper.conv_khat, khat)
+    ws.upload(ws.paper.conv_kidx, kidx)
     ws.outputs.rho[:] = (5.0 * np.random.default_rng(8).random(ws.outputs.rho.shape)).astype(ws.info.dtype)
     out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
-    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, out)
+    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, out,
+                        ws.paper.conv_kidx)
     for b, h in enumerate(humans):
         want = ref.conv_gradU(ws.outputs.rho[b].astype(float), h, s.grid)
         assert _rel(out[b], want) < FFT_TOL[precision], f"run {b}"
+        # alone: its own spectrum at index 0, a scratch of one run
+        P = kfft.fft_size(s.grid)
+        own, own_idx = kfft.gradU_spectra([tabs[b]], s.grid)
         one = np.zeros_like(out[b:b + 1])
-        kfft.conv_gradU_fft(np.ascontiguousarray(ws.outputs.rho[b:b + 1]),
-                            np.ascontiguousarray(ws.paper.conv_khat[b:b + 1]), ws.paper.conv_tw,
-                            np.zeros_like(ws.paper.conv_work[b:b + 1]), one)
+        kfft.conv_gradU_fft(np.ascontiguousarray(ws.outputs.rho[b:b + 1]), own.astype(ws.info.dtype),
+                            ws.paper.conv_tw, np.zeros(kfft.work_shape(1, s.grid, P), ws.info.dtype),
+                            one, own_idx)
         assert np.array_equal(one[0], out[b]), f"run {b}"
+
+
+def test_spectra_deduplicated():
+    """Equal ∇U tables share one packed spectrum; kidx maps each run to its own."""
+    s = Scenario()
+    from dataclasses import replace
+    t0 = tables.gradU_table(s)
+    t1 = tables.gradU_table(replace(s, human=replace(s.human, C_r=0.05)))
+    khat, kidx = kfft.gradU_spectra([t0, t1, t0, t1, t0], s.grid)
+    P = kfft.fft_size(s.grid)
+    KS = kfft.layout(s.grid, P)["KS"]
+    assert list(kidx) == [0, 1, 0, 1, 0] and khat.shape == kfft.khat_shape(5, P)
+    assert np.array_equal(khat[:KS], kfft.pack_spectrum(kfft.gradU_spectrum(t0, s.grid)))
+    assert np.array_equal(khat[KS:2 * KS], kfft.pack_spectrum(kfft.gradU_spectrum(t1, s.grid)))
+    assert not khat[2 * KS:].any()
+
+
+def test_paper_shapes_match_layout():
+    """PaperArrays' conv_khat / conv_work shapes (strings in Dims' names) match the layout."""
+    from taichi_evac.model import Dims
+    for G in (1, 2, 5, 8, 17, 30, 33, 64):
+        P = kfft.fft_size(G)
+        d = Dims(B=3, N=1, Np=1, n=1, L=1, P=1, G=G, M=1, E=1, S=1, K=1, F=P)
+        assert d.shape(kfft.KHAT_SHAPE) == kfft.khat_shape(3, P), G
+        assert d.shape(kfft.WORK_SHAPE) == kfft.work_shape(3, G, P), G
 
 
 def test_paper_controller_uses_fft(precision):

@@ -167,7 +167,7 @@ def measure(cfg: dict) -> List[dict]:
             if "conv_gradU" in ks:
                 rec("conv_gradU", "taichi", N, B, _time(
                     lambda: kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work,
-                                                conv_out), cfg["repeats"], sync), method="fft")
+                                                conv_out, ws.paper.conv_kidx), cfg["repeats"], sync), method="fft")
                 if np_ok:
                     numpy_line("conv_gradU", lambda b: ref.conv_gradU(rho[b], hp, G))
             if "conv_gradU_direct" in ks:

@@ -39,7 +39,8 @@ class PaperArrays(Arrays):
     robot_active: object  # whether robot i's D_i counts
     nav_k: object  # K̄'s 1-D factors on each robot's support box (kernels/control.py)
     grid_in: object  # ρ, u_x, u_y as planar flat rows, copied once a step
-    conv_khat: object  # each run's spectrum of ∇U (kernels/fft.py)
+    conv_khat: object  # the distinct spectra of ∇U (kernels/fft.py gradU_spectra)
+    conv_kidx: object  # each run's spectrum in conv_khat
     conv_tw: object  # the FFT's twiddles
     conv_work: object  # the FFT's scratch
 
@@ -50,8 +51,9 @@ class PaperArrays(Arrays):
               "a_row": "B, G", "b_row": "B, G", "ut_flat": "B*2*G*G", "g_est": "B*2*G*G",
               "rbf_t": "B*2*G*R", "rbf_v": "B*2*R*G", "robot_D": "B, n",
               "robot_active": "B, n", "nav_k": "B*n*2*G",
-              "conv_khat": "B, F, F, 2", "conv_tw": "F, 2", "conv_work": "B, G, F, 2"}
-    INT = ("robot_active",)
+              "conv_khat": kfft.KHAT_SHAPE, "conv_kidx": "B", "conv_tw": "F, 2",
+              "conv_work": kfft.WORK_SHAPE}
+    INT = ("robot_active", "conv_kidx")
     ROWS = (GAINS,)
 
 
@@ -75,8 +77,9 @@ class Paper(Controller):
         ws.upload(pa.rbf_e, tables.per_run(tables.rbf_factors, sim.run_scenarios).reshape(-1))
         # ∇U∗ρ by FFT (kernels/fft.py): each run's spectrum of ∇U, once per simulator
         G = ws.info.dims.G
-        ws.upload(pa.conv_khat, kfft.gradU_spectra(
-            tables.per_run(tables.gradU_table, sim.run_scenarios), G))
+        khat, kidx = kfft.gradU_spectra(tables.per_run(tables.gradU_table, sim.run_scenarios), G)
+        ws.upload(pa.conv_khat, khat)
+        ws.upload(pa.conv_kidx, kidx)
         ws.upload(pa.conv_tw, kfft.twiddles(ws.info.dims.F))
 
     def update(self, sim, first):
