@@ -6,26 +6,37 @@ makes the circular convolution of size P equal to the linear one on the G×G out
 is the same sum, not an approximation; only the rounding differs. The two components are packed as
 one complex kernel K = ∂₁U + i ∂₂U: ρ is real, so one inverse transform of FFT(ρ)·FFT(K) yields
 (∂₁U∗ρ) + i (∂₂U∗ρ). FFT(K)·Δx²/P² is computed once on the host in float64
-(:func:`gradU_spectrum`), one per run (:func:`gradU_spectra`): run b is convolved with its own ∇U.
+(:func:`gradU_spectrum`), once per distinct table (:func:`gradU_spectra`): run b is convolved
+with its own ∇U.
 
-Per run, three passes, all done by the run's own thread (one launch, one parallel loop over the
-runs: the run's (G, P) scratch stays in cache; no atomics, so results do not depend on thread count
-or batch composition), each row or column of the spectrum computed serially and written once:
+Per run, three passes, all done by one thread (one launch, one parallel loop over scratch slots,
+one per thread: runs w, w + NW, ... take slot w in turn, so it stays in cache; every scratch value
+a run reads it has written first, so results do not depend on the slot, the thread count or the
+batch; no atomics). Each pass transforms LANES = 8 lines at once, the lanes innermost and
+contiguous in flat planar (re, im) buffers, so every butterfly is one 8-wide vector operation:
 
-1. rows i < G, two at a time: ρ is real, so one complex FFT of ρ[i] + iρ[i+1] gives both zero-padded
-   row spectra (rows ≥ G are zero, never stored); only columns v ≤ P/2 are kept;
-2. columns v ≤ P/2: forward FFT; column P - v is its Hermitian mirror (ρ real); both × FFT(K),
-   inverse FFT, rows a < G kept;
-3. rows a < G: inverse FFT, columns < G kept; real part = x-component, imaginary = y-component.
+1. columns of ρ, lanes = columns, two per complex line: one FFT along i of z = ρ[:, k] + iρ[:, k+8]
+   gives both zero-padded column spectra (ρ real, Hermitian in u), kept for u < P/2, with the real
+   X[P/2] in the (zero) imaginary slot of X[0];
+2. rows u < P/2 of the spectrum, lanes = rows (row P/2 rides in lane 0 with row 0, both real
+   along k): forward FFT along k; then twice, for row u and its mirror P - u (Y[P-u, v] =
+   conj Y[u, -v], ρ real): × FFT(K), inverse FFT along v, columns k < P/2 kept;
+3. columns k < G, lanes = columns: inverse FFT along u, rows < G kept; real part = x-component,
+   imaginary = y-component.
 
-The real-input packing and the mirror cut the length-P transforms per run from 2G + 2P to
-⌈G/2⌉ + P/2 + 1 forward and P + G inverse ones (142 instead of 188 at G = 30): the same sums, only
-the rounding differs.
+That is ⌈G/16⌉ + P/16 forward and P/8 + ⌈G/8⌉ inverse 8-line transforms (2 + 4 + 8 + 4 at G = 30,
+the 142 single lines of a line-at-a-time scheme with 10 lanes of padding): forward transforms do not
+read their zero upper half, inverse ones compute only the half of their outputs kept.
 
 Each length-P transform is a two-level Cooley–Tukey split P = R1·R2 (8·8 for G = 30): R2 DFTs of
 length R1, twiddles W_P^{n2 k1}, R1 DFTs of length R2, the short DFTs being fully unrolled radix-2
-"codelets" with compile-time twiddles. (A fully unrolled length-64 transform runs no faster and
-takes ~100 s to compile.)
+"codelets" with compile-time twiddles (±1, ±i exact). Only the distinct spectra FFT(K) are stored
+(`khat`, with `kidx` mapping each run to its own), in the lanes' layout, rows u and their mirrors.
+
+Code generation (Taichi 1.7.4, LLVM 15 on the CPU): the lane loops vectorise when they touch only
+local buffers, or load from ndarrays before any store (a store, even to a local buffer, makes LLVM
+reload an ndarray's base pointer and keeps those loads scalar); stores into ndarrays stay scalar,
+so the transposes between passes are scalar stores into `work`.
 
 Error bound, tested in tests/test_fft.py against the direct sum
 (:func:`taichi_evac.kernels.fields.conv_gradU_kernel`) and the reference: a radix-2 FFT of length
