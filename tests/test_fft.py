@@ -13,6 +13,7 @@ import pytest
 from conftest import SEEDS
 from taichi_evac import HumanParams, Scenario, Simulator, tables
 from taichi_evac import reference as ref
+from taichi_evac.controllers.paper import cells
 from taichi_evac.kernels import fft as kfft
 from taichi_evac.kernels import fields as kf
 from taichi_evac.kernels import humans as kh
@@ -50,15 +51,22 @@ def test_spectrum_is_the_exact_linear_convolution():
     assert _rel(got, want) < 1e-13
 
 
+def _fft(rho, khat, tw, work, kidx):
+    """conv_gradU_fft into a new output (planar flat rows), viewed as (B, G, G, 2)."""
+    B, G = rho.shape[0], rho.shape[1]
+    out = np.zeros(B * 2 * G * G, rho.dtype)
+    kfft.conv_gradU_fft(rho, khat, tw, work, out, kidx)
+    return cells(out, G)
+
+
 def _conv_all(precision, grid, seed, B=3, scale=5.0):
     sim = Simulator(Scenario(precision=precision, humans=20, robots=2, grid=grid), runs=B, seed=0)
     ws, s = sim.ws, sim.scenario
     rng = np.random.default_rng(seed)
     ws.outputs.rho[:] = (scale * rng.random(ws.outputs.rho.shape)).astype(ws.info.dtype)
-    fft_out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
-    direct = np.zeros_like(fft_out)
-    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, fft_out,
-                        ws.paper.conv_kidx)
+    fft_out = _fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work,
+                   ws.paper.conv_kidx)
+    direct = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
     kf.conv_gradU_kernel(ws.outputs.rho, ws.model.gradU_tab, direct)
     refs = [ref.conv_gradU(ws.outputs.rho[b].astype(float), s.human, s.grid) for b in range(B)]
     return fft_out, direct, refs
@@ -95,9 +103,8 @@ def test_fft_conv_realistic_density(precision):
     rng = np.random.default_rng(3)
     ws.state.human_pos[:] = np.clip(0.2 + 0.05 * rng.standard_normal(ws.state.human_pos.shape), 0, 1).astype(ws.info.dtype)
     kf.estimate(ws.info, ws.model, ws.state, ws.scratch, ws.outputs)
-    out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
-    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, out,
-                        ws.paper.conv_kidx)
+    out = _fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work,
+               ws.paper.conv_kidx)
     for b in range(2):
         want = ref.conv_gradU(ws.outputs.rho[b].astype(float), s.human, s.grid)
         assert _rel(out[b], want) < FFT_TOL[precision]
@@ -109,9 +116,8 @@ def test_fft_conv_batch_independent(precision):
     sim = Simulator(Scenario(precision=precision, humans=20, robots=2), runs=1, seed=0)
     ws = sim.ws
     ws.outputs.rho[:] = (5.0 * np.random.default_rng(4).random((5, 30, 30))).astype(ws.info.dtype)[3:4]
-    one = np.zeros((1, 30, 30, 2), ws.info.dtype)
-    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, one,
-                        ws.paper.conv_kidx)
+    one = _fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work,
+               ws.paper.conv_kidx)
     assert np.array_equal(one[0], fft_out[3])
 
 
@@ -131,19 +137,16 @@ def test_fft_conv_per_run_spectrum(precision):
     ws.upload(ws.paper.conv_khat, khat)
     ws.upload(ws.paper.conv_kidx, kidx)
     ws.outputs.rho[:] = (5.0 * np.random.default_rng(8).random(ws.outputs.rho.shape)).astype(ws.info.dtype)
-    out = np.zeros(ws.outputs.rho.shape + (2,), ws.info.dtype)
-    kfft.conv_gradU_fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work, out,
-                        ws.paper.conv_kidx)
+    out = _fft(ws.outputs.rho, ws.paper.conv_khat, ws.paper.conv_tw, ws.paper.conv_work,
+               ws.paper.conv_kidx)
     for b, h in enumerate(humans):
         want = ref.conv_gradU(ws.outputs.rho[b].astype(float), h, s.grid)
         assert _rel(out[b], want) < FFT_TOL[precision], f"run {b}"
         # alone: its own spectrum at index 0, a scratch of one run
         P = kfft.fft_size(s.grid)
         own, own_idx = kfft.gradU_spectra([tabs[b]], s.grid)
-        one = np.zeros_like(out[b:b + 1])
-        kfft.conv_gradU_fft(np.ascontiguousarray(ws.outputs.rho[b:b + 1]), own.astype(ws.info.dtype),
-                            ws.paper.conv_tw, np.zeros(kfft.work_shape(1, s.grid, P), ws.info.dtype),
-                            one, own_idx)
+        one = _fft(np.ascontiguousarray(ws.outputs.rho[b:b + 1]), own.astype(ws.info.dtype),
+                   ws.paper.conv_tw, np.zeros(kfft.work_shape(1, s.grid, P), ws.info.dtype), own_idx)
         assert np.array_equal(one[0], out[b]), f"run {b}"
 
 
@@ -179,7 +182,7 @@ def test_paper_controller_uses_fft(precision):
     ws, s = sim.ws, sim.scenario
     for b in range(2):
         want = ref.conv_gradU(ws.outputs.rho[b].astype(float), s.human, s.grid)
-        assert _rel(ws.paper.conv[b], want) < FFT_TOL[precision]
+        assert _rel(cells(ws.paper.conv, s.grid)[b], want) < FFT_TOL[precision]
 
 
 # ----------------------------------------------------------------------------- exp_neg

@@ -130,7 +130,8 @@ def measure(cfg: dict) -> List[dict]:
             dt = host["human_pos"].dtype
             nb = max(1, min(B, cfg["numpy_runs"]))  # NumPy runs timed per repeat, times B / nb
             pair_out = ws.new((B, N, 2))
-            conv_out = ws.new((B, G, G, 2))
+            conv_out = ws.new((B * 2 * G * G,))  # planar flat rows (fft.conv_gradU_fft)
+            direct_out = ws.new((B, G, G, 2))
             bt, m, st, ctl, wo, sc = (ws.info, ws.model, ws.state, ws.control, ws.outputs,
                                       ws.scratch)
 
@@ -172,7 +173,7 @@ def measure(cfg: dict) -> List[dict]:
                     numpy_line("conv_gradU", lambda b: ref.conv_gradU(rho[b], hp, G))
             if "conv_gradU_direct" in ks:
                 rec("conv_gradU_direct", "taichi", N, B, _time(
-                    lambda: kf.conv_gradU_kernel(ws.outputs.rho, ws.model.gradU_tab, conv_out), cfg["repeats"],
+                    lambda: kf.conv_gradU_kernel(ws.outputs.rho, ws.model.gradU_tab, direct_out), cfg["repeats"],
                     sync), method="direct sum")
             if "direction_controller" in ks:
                 ud_prev, Fd_prev = (cells(ws.download(ws.paper.ud), G),

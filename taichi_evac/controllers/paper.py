@@ -45,9 +45,9 @@ class PaperArrays(Arrays):
     conv_work: object  # the FFT's scratch
 
     SHAPES = {"ctrl_gains": f"B, {len(GAINS)}", "rbf_e": "B*R*G",
-              **dict.fromkeys(("grad_rt", "ud", "dt_ud", "Fd", "Ft", "nav_F", "nav_S"),
+              **dict.fromkeys(("grad_rt", "ud", "dt_ud", "Fd", "Ft", "conv", "nav_F", "nav_S"),
                               "B*2*G*G"),
-              "conv": "B, G, G, 2", "grid_in": "B*3*G*G",
+              "grid_in": "B*3*G*G",
               "a_row": "B, G", "b_row": "B, G", "ut_flat": "B*2*G*G", "g_est": "B*2*G*G",
               "rbf_t": "B*2*G*R", "rbf_v": "B*2*R*G", "robot_D": "B, n",
               "robot_active": "B, n", "nav_k": "B*n*2*G",

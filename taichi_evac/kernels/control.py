@@ -58,7 +58,7 @@ PAPER_SCRATCH = ti.types.argpack(robot_e=_nd(ndim=3))  # (B, n, 2)
 PAPER_OWN = ti.types.argpack(
     ctrl_gains=_nd(ndim=2),  # (B, 8) each run's gains, model.GAINS' columns
     rbf_e=_nd(ndim=1),  # (B·L·G,) each run's RBF factors, flat (update_weights_run)
-    conv=_nd(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17] (fft.conv_gradU, before)
+    conv=_nd(ndim=1),  # (B·2·G·G,) ∇U∗ρ [S-17] (fft.conv_gradU, before)
     # the grids below are planar flat rows (B·2·G·G,): component c of cell (i, k) of run b at
     # (b 2 + c) G² + i G + k (a loop over k then reads consecutive numbers)
     ud=_nd(ndim=1), Fd=_nd(ndim=1),  # u_d(t - dt) → u_d(t), F_d(t - dt) → F_d(t)
@@ -260,7 +260,7 @@ def fd_cell(gin: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
         qc = q + (c + 1) * GG
         adv[c] = (uu[0] * (gin[qc + a_ip] - gin[qc + a_im]) * inv_i
                   + uu[1] * (gin[qc + a_kp] - gin[qc + a_km]) * inv_k)
-    cv = vec2(conv[b, i, k, 0], conv[b, i, k, 1])  # ∇U∗ρ [S-17]
+    cv = vec2(conv[r + a], conv[r + GG + a])  # ∇U∗ρ [S-17]
     r0, r1 = r + a, r + GG + a
     g_hat = vec2(g_est[r0], g_est[r1])  # φᵀŵ (eq:ANN)
     utv = vec2(ut_flat[r0], ut_flat[r1])

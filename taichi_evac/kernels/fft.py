@@ -378,11 +378,12 @@ def _passes(rho: ti.template(), khat: ti.template(), tw: ti.template(), G: ti.te
                 xr[n * L + l] = sc[t_re + n * WT + k0 + l]
                 xi[n * L + l] = sc[t_im + n * WT + k0 + l]
         fft_lanes(xr, xi, mr, mi, tw, P, R1, R2, 1, False, True)
+        ob = b * 2 * G * G + k0  # planar flat rows: component c of (a, k) at (2b + c) G² + a G + k
         for a in range(G):
             for l in range(L):
                 if k0 + l < G:
-                    out[b, a, k0 + l, 0] = xr[a * L + l]
-                    out[b, a, k0 + l, 1] = xi[a * L + l]
+                    out[ob + a * G + l] = xr[a * L + l]
+                    out[ob + G * G + a * G + l] = xi[a * L + l]
 
 
 @ti.func
@@ -409,7 +410,7 @@ def conv_gradU_fft_kernel(
     NW: ti.i32,  # scratch slots in use: runs w, w + NW, ... take slot w in turn
     # outputs
     work: ti.types.ndarray(ndim=1),  # (B·WS,) flat planar scratch (layout), NW slots used
-    out: ti.types.ndarray(ndim=4),  # (B, G, G, 2) ∇U∗ρ [S-17]
+    out: ti.types.ndarray(ndim=1),  # (B·2·G·G,) ∇U∗ρ [S-17], planar flat rows
 ):
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for w in range(NW):  # one thread per slot; its runs in turn, so the slot stays in cache
@@ -418,7 +419,9 @@ def conv_gradU_fft_kernel(
 
 
 def conv_gradU_fft(rho, khat, tw, work, out, kidx) -> None:
-    """Launcher: ∇U∗ρ of every run into `out` (B, G, G, 2). `khat`, `kidx` from
+    """Launcher: ∇U∗ρ of every run into `out` (B·2·G·G,), planar flat rows (component c of cell
+    (a, k) of run b at (2b + c) G² + a G + k; controllers.paper.cells views it as (B, G, G, 2)).
+    `khat`, `kidx` from
     :func:`gradU_spectra`, `tw` (P, 2) from :func:`twiddles`, `work` a :func:`work_shape`
     scratch array, all allocated once."""
     B, G = int(rho.shape[0]), int(rho.shape[1])
