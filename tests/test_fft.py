@@ -84,8 +84,11 @@ def test_fft_conv_matches_direct_and_reference(precision, seed):
 
 
 @pytest.mark.parametrize("precision, grid", [
-    ("f64", 8), ("f32", 8), ("f64", 17), ("f32", 17), ("f64", 33),
-    # P = 128 compiles its unrolled codelets for half a minute a precision: f64 in CI
+    ("f64", 8), ("f32", 8), ("f64", 17),
+    # each further grid compiles the batched transforms for most of a minute a precision: in CI
+    # P = 16 both ways and an odd G at P = 64 (G = 30 is every other test's), the rest slow
+    pytest.param("f32", 17, marks=pytest.mark.slow),
+    pytest.param("f64", 33, marks=pytest.mark.slow),
     pytest.param("f32", 33, marks=pytest.mark.slow),
 ], indirect=["precision"])
 def test_fft_conv_other_grids(precision, grid):
