@@ -113,13 +113,21 @@ def fft_line_flops(P: int) -> int:
 
 
 def count_conv(d: dict) -> tuple:
-    """fft.conv_gradU_fft_run: ⌈G/2⌉ + P/2 + 1 forward and P + G inverse length-P lines
-    (fft_line_flops), the row-pair split (8 per kept point), the product with FFT(K) (6 a point
-    of P columns). Bytes: ρ, FFT(K) (B, P, P, 2), the twiddles read; ∇U∗ρ written."""
+    """fft.conv_gradU_fft_run, a length-P transform (fft_line_flops) per lane line: pass 1 KP/2
+    lines (two columns of ρ each), pass 2 W1 rows × 3 (a forward transform, then the product and
+    an inverse for the row and for its mirror), pass 3 ⌈G/8⌉·8 columns (fft.layout's KP, W1). The
+    transforms' pruned halves (a zero half of the input, a half of the output not kept) count as
+    written: the same count per line as the full transform. The column-pair split (8 a point of
+    W1 rows) and the product with FFT(K) (6 a point, both sides). Bytes: ρ read, each distinct
+    FFT(K) read once a call (the benchmark's runs share one), the twiddles; ∇U∗ρ written."""
+    from ..kernels.fft import LANES, layout
+
     B, G, P, w = d["B"], d["G"], d["P"], d["w"]
-    lines = -(-G // 2) + P // 2 + 1 + P + G
-    flops = lines * fft_line_flops(P) + 8 * (P // 2 + 1) * -(-G // 2) + 6 * P * P
-    return B * flops, w * (B * (G * G + 2 * P * P + 2 * G * G) + 2 * P)
+    lay = layout(G, P)
+    KP, W1 = lay["KP"], lay["W1"]
+    lines = KP // 2 + 3 * W1 + -(-G // LANES) * LANES
+    flops = lines * fft_line_flops(P) + 8 * (KP // 2) * W1 + 6 * 2 * P * W1
+    return B * flops, w * (B * (G * G + 2 * G * G) + lay["KS"] + 2 * P)
 
 
 def count_conv_direct(d: dict) -> tuple:
