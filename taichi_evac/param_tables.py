@@ -35,10 +35,14 @@ ENGINES = ("taichi", "jupedsim")
 class HumanParams:
     """Humans (eq:human model, eq:human social force; SPEC §2)."""
 
+    # the ranges are bounded so that a padding human of the pair loop (kernels/fields.py FAR)
+    # exerts an exact 0 (kernels/humans.py pair_sums_run): e^{-FAR/σ} underflows for σ <= 100
     C_r: float = param(0.02, gt=0, row=None)  # repulsion strength (model.PAIR: C_r/σ_r)
-    sigma_r: float = param(0.05, gt=0, row=None)  # repulsion range
+    sigma_r: float = param(0.05, gt=0, max=100.0, row=None,
+                           max_error="at most 100 (lengths are in units of the domain's side)")
     C_a: float = param(0.01, gt=0, row=None)  # attraction strength
-    sigma_a: float = param(0.1, gt=0, row=None)  # attraction range
+    sigma_a: float = param(0.1, gt=0, max=100.0, row=None,
+                           max_error="at most 100 (lengths are in units of the domain's side)")
     friction: float = param(0.0, min=0, row="human_par", option="--friction",
                             help="γ, the humans' friction")  # not in the paper [S-4]
     # G1(x,t) = -a sin(ω t) [1, 1]

@@ -145,6 +145,16 @@ def test_fused_controller_equals_stages(controller):
             assert np.array_equal(a, b), f"{name} differs at iteration {it}"
 
 
+@pytest.mark.slow  # G = 41 compiles ∇U∗ρ's FFT for P = 128: ~100 s a precision
+def test_direction_controller_long_rows(precision):
+    """Grid rows longer than the stages' local rows (control.ROW) go in segments: G = 41 is one
+    full segment and a short one, with an edge cell in each."""
+    from taichi_evac.kernels import control
+
+    assert control.ROW < 41 < 2 * control.ROW
+    _check_direction_controller(precision, 3, "paper", grid=41)
+
+
 def test_direction_controller_other_lattice(precision):
     """The separable RBF contractions index ŵ as the reference does for another lattice."""
     from taichi_evac.params import ControllerGains

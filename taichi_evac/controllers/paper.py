@@ -21,14 +21,11 @@ class PaperArrays(Arrays):
 
     ctrl_gains: object  # each run's gains (model.GAINS)
     rbf_e: object  # each run's RBF factors (gains.rbf_width is per run)
-    grad_rt: object  # ∇ρ̃
     ud: object  # u_d, kept for ∂t u_d
     dt_ud: object  # ∂t u_d [S-3]
     Fd: object  # F_d, kept for ∂t F_d
     Ft: object  # F̃ = F - F_d
     conv: object  # ∇U∗ρ [S-17]
-    nav_F: object  # F on the grid
-    nav_S: object  # Σ_k (∇K̄(x - r_k)·ṙ_k) e_k
     a_row: object  # row sums of the integrand of A
     b_row: object  # ... and of B
     ut_flat: object  # ũ
@@ -45,8 +42,7 @@ class PaperArrays(Arrays):
     conv_work: object  # the FFT's scratch
 
     SHAPES = {"ctrl_gains": f"B, {len(GAINS)}", "rbf_e": "B*R*G",
-              **dict.fromkeys(("grad_rt", "ud", "dt_ud", "Fd", "Ft", "conv", "nav_F", "nav_S"),
-                              "B*2*G*G"),
+              **dict.fromkeys(("ud", "dt_ud", "Fd", "Ft", "conv"), "B*2*G*G"),
               "grid_in": "B*3*G*G",
               "a_row": "B, G", "b_row": "B, G", "ut_flat": "B*2*G*G", "g_est": "B*2*G*G",
               "rbf_t": "B*2*G*R", "rbf_v": "B*2*R*G", "robot_D": "B, n",

@@ -4,7 +4,10 @@ eq:direction controller; SPEC §8), and the naive baseline's arrows (SPEC §9).
 Each stage is a function of one run b (``*_run(..., b)``): a stage kernel loops over the runs with
 it, and :func:`paper_controller_kernel` chains the stages inside one loop over the runs, so that a
 step of the controller is one launch and one parallel loop, and a run's grids stay in cache from
-stage to stage. Within a run the grid work goes row by row, cells in a serial inner loop.
+stage to stage. Within a run the grid work goes row by row. On the unit square a row's cells are
+computed into local rows by a loop that stores only to them, which LLVM vectorises, and then
+stored: a store to an array makes Taichi's CPU code read every array's address again, so a loop
+that stores to the grids as it goes stays scalar. ∇ρ̃ is computed where it is used, not stored.
 """
 import math
 
@@ -18,6 +21,7 @@ from .walls import route_target
 from .robots import robot_arrows
 
 vec2 = ti.math.vec2
+ROW = 32  # cells of a local row (f32: four AVX2 vectors); longer grid rows go in segments
 
 
 @ti.func
@@ -32,9 +36,9 @@ def support_box(rx, ry, radius, G):
 
 
 @ti.func
-def desired_velocity(grad_rt, k_rho, grad_floor):
-    """u_d = -k_ρ ∇ρ̃ with k_ρ = k'/max(|∇ρ̃|, floor) (eq:ud, unit-speed density feedback)."""
-    return -(k_rho / ti.max(grad_rt.norm(), grad_floor)) * grad_rt
+def desired_velocity(g, k_rho, grad_floor):
+    """u_d = -k_ρ ∇ρ̃ with k_ρ = k'/max(|∇ρ̃|, floor) (eq:ud, unit-speed density feedback), g = ∇ρ̃."""
+    return -(k_rho / ti.max(g.norm(), grad_floor)) * g
 
 
 _nd = ti.types.ndarray
@@ -62,40 +66,46 @@ PAPER_OWN = ti.types.argpack(
     # the grids below are planar flat rows (B·2·G·G,): component c of cell (i, k) of run b at
     # (b 2 + c) G² + i G + k (a loop over k then reads consecutive numbers)
     ud=_nd(ndim=1), Fd=_nd(ndim=1),  # u_d(t - dt) → u_d(t), F_d(t - dt) → F_d(t)
-    grad_rt=_nd(ndim=1), dt_ud=_nd(ndim=1), ut_flat=_nd(ndim=1), rbf_t=_nd(ndim=1),
-    rbf_v=_nd(ndim=1), g_est=_nd(ndim=1), nav_F=_nd(ndim=1), nav_S=_nd(ndim=1),
-    Ft=_nd(ndim=1), a_row=_nd(ndim=2), b_row=_nd(ndim=2), robot_D=_nd(ndim=2),
+    dt_ud=_nd(ndim=1), ut_flat=_nd(ndim=1), rbf_t=_nd(ndim=1), rbf_v=_nd(ndim=1),
+    g_est=_nd(ndim=1), Ft=_nd(ndim=1), a_row=_nd(ndim=2), b_row=_nd(ndim=2), robot_D=_nd(ndim=2),
     robot_active=_nd(ndim=2), nav_k=_nd(ndim=1),
     grid_in=_nd(ndim=1))  # (B·3·G·G,) ρ, u_x, u_y of the step as planar flat rows
 
 
 @ti.func
+def grad_rho_tilde(gin: ti.template(), grad_rho_star: ti.template(), q, r, GG, a, a_im, a_ip,
+                   inv_i, a_km, a_kp, inv_k, w):
+    """∇ρ̃ = ∇ρ - ∇ρ* at cell a: the grid derivative [S-2] is linear, ∇ρ* is precomputed (run
+    b's). Cell a = i G + k and its neighbours a_* are offsets into run b's planes: ρ, u at q
+    (grid_in), the two-component grids at r; inv_i, inv_k the reciprocals of the derivatives'
+    divisors (row_neighbours or walkable_neighbours). w = 1, or on a plan the cell's walkable
+    mask (0 off the walkable area). Computed where it is used, not stored: a store costs more
+    than the six loads."""
+    return w * vec2((gin[q + a_ip] - gin[q + a_im]) * inv_i - grad_rho_star[r + a],
+                    (gin[q + a_kp] - gin[q + a_km]) * inv_k - grad_rho_star[r + GG + a])
+
+
+@ti.func
 def ud_values(gin: ti.template(), grad_rho_star: ti.template(), ud: ti.template(), k_rho,
               grad_floor, dt, first, q, r, GG, a, a_im, a_ip, inv_i, a_km, a_kp, inv_k, w):
-    """∇ρ̃, ∂t u_d, u_d and ũ at cell a (eq:ud), loads only (offsets as in ud_cell; inv_i, inv_k
-    the reciprocals of the derivatives' divisors of row_neighbours or walkable_neighbours)."""
-    # ∇ρ̃ = ∇ρ - ∇ρ*: the grid derivative [S-2] is linear, ∇ρ* is precomputed (run b's);
-    # w = 1, or on a plan the cell's walkable mask (0 off the walkable area)
-    g = w * vec2((gin[q + a_ip] - gin[q + a_im]) * inv_i - grad_rho_star[r + a],
-                 (gin[q + a_kp] - gin[q + a_km]) * inv_k - grad_rho_star[r + GG + a])
+    """∂t u_d, u_d and ũ at cell a (eq:ud), loads only (offsets as in grad_rho_tilde)."""
+    g = grad_rho_tilde(gin, grad_rho_star, q, r, GG, a, a_im, a_ip, inv_i, a_km, a_kp, inv_k, w)
     d = desired_velocity(g, k_rho, grad_floor)  # eq:ud
     d_old = vec2(ud[r + a], ud[r + GG + a])
     dtd = ti.select(first != 0, vec2(0.0, 0.0), (d - d_old) * (1.0 / dt))  # [S-3]
-    ut = vec2(gin[q + GG + a], gin[q + 2 * GG + a]) - d
-    return g, dtd, d, ut
+    ut = vec2(gin[q + GG + a], gin[q + 2 * GG + a]) - d  # ũ
+    return dtd, d, ut
 
 
 @ti.func
 def ud_cell(gin: ti.template(), grad_rho_star: ti.template(), k_rho, grad_floor, dt, first,
-            grad_rt: ti.template(), ud: ti.template(), dt_ud: ti.template(),
-            ut_flat: ti.template(), q, r, GG, a, a_im, a_ip, inv_i, a_km, a_kp, inv_k, w):
-    """ud_values stored at cell a. Cell a = i G + k and its neighbours a_* are offsets into run
-    b's planes: ρ, u at q (grid_in), the two-component grids at r."""
-    g, dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt, first, q, r, GG, a,
-                              a_im, a_ip, inv_i, a_km, a_kp, inv_k, w)
+            ud: ti.template(), dt_ud: ti.template(), ut_flat: ti.template(), q, r, GG, a, a_im,
+            a_ip, inv_i, a_km, a_kp, inv_k, w):
+    """ud_values stored at cell a."""
+    dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt, first, q, r, GG, a, a_im,
+                       a_ip, inv_i, a_km, a_kp, inv_k, w)
     for c in ti.static(range(2)):
         o = r + c * GG + a
-        grad_rt[o] = g[c]
         dt_ud[o] = dtd[c]
         ud[o] = d[c]
         ut_flat[o] = ut[c]
@@ -139,12 +149,15 @@ def grid_inputs(rho: ti.template(), u: ti.template(), gin: ti.template(), b, G):
 
 @ti.func
 def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti.template(), k_rho,
-                         grad_floor, dt, first, gin: ti.template(), grad_rt: ti.template(),
-                         ud: ti.template(), dt_ud: ti.template(), ut_flat: ti.template(),
-                         masked: ti.template(), cell_mask: ti.template(), b):
-    """ρ, u into grid_in, then ∇ρ̃, u_d, ∂t u_d and ũ of run b (eq:ud). Row by row: the
-    interior of a row is a branch-free loop with affine neighbours, its two edge cells are peeled
-    off. On a plan (masked), cell by cell with walkable_neighbours, and 0 off the walkable cells."""
+                         grad_floor, dt, first, gin: ti.template(), ud: ti.template(),
+                         dt_ud: ti.template(), ut_flat: ti.template(), masked: ti.template(),
+                         cell_mask: ti.template(), b):
+    """ρ, u into grid_in, then u_d and ∂t u_d of run b (eq:ud). Row by row: the interior of a
+    row is a branch-free loop with affine neighbours, its two edge cells are peeled off; a row's
+    cells go to local rows first (a loop that stores only to locals vectorises), then to the
+    grids (scalar stores: each one reloads the arrays' addresses), a row longer than ROW in
+    segments of ROW cells. On a plan (masked), cell by cell with walkable_neighbours, and 0 off
+    the walkable cells."""
     G = rho.shape[1]
     GG = G * G
     dx = 1.0 / G
@@ -154,36 +167,62 @@ def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti
         for i, k in ti.ndrange(G, G):
             im, ip, den_i = walkable_neighbours(cell_mask, i, k, 0, G, dx)
             km, kp, den_k = walkable_neighbours(cell_mask, i, k, 1, G, dx)
-            ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                    ut_flat, q, r, GG, i * G + k, im * G + k, ip * G + k, 1.0 / den_i,
-                    i * G + km, i * G + kp, 1.0 / den_k, cell_mask[i * G + k])
+            ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, ud, dt_ud, ut_flat, q, r,
+                    GG, i * G + k, im * G + k, ip * G + k, 1.0 / den_i, i * G + km, i * G + kp,
+                    1.0 / den_k, cell_mask[i * G + k])
     else:
+        C = ti.static(ROW)
+        # ∂t u_d, u_d and ũ, x then y: a local row each (the rows of one local matrix would
+        # make LLVM check their overlap at run time, and not vectorise)
+        v0 = ti.Vector.zero(float, C)
+        v1 = ti.Vector.zero(float, C)
+        v2 = ti.Vector.zero(float, C)
+        v3 = ti.Vector.zero(float, C)
+        v4 = ti.Vector.zero(float, C)
+        v5 = ti.Vector.zero(float, C)
         for i in range(G):
             im, ip, den_i = row_neighbours(i, G, dx)
             inv_i = 1.0 / den_i  # a division a row, not a cell
-            for k in range(1, G - 1):
-                a = i * G + k
-                ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                        ut_flat, q, r, GG, a, im * G + k, ip * G + k, inv_i, a - 1, a + 1,
-                        0.5 * G, 1.0)
-            for e in range(2):
-                k = e * (G - 1)
-                km, kp, den_k = row_neighbours(k, G, dx)
-                ud_cell(gin, grad_rho_star, k_rho, grad_floor, dt, first, grad_rt, ud, dt_ud,
-                        ut_flat, q, r, GG, i * G + k, im * G + k, ip * G + k, inv_i, i * G + km,
-                        i * G + kp, 1.0 / den_k, 1.0)
+            for sg in range((G + C - 1) // C):
+                k_lo = sg * C
+                k_hi = ti.min(k_lo + C, G)
+                for k in range(ti.max(k_lo, 1), ti.min(k_hi, G - 1)):  # affine neighbours
+                    a = i * G + k
+                    dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt, first, q, r,
+                                       GG, a, im * G + k, ip * G + k, inv_i, a - 1, a + 1,
+                                       0.5 * G, 1.0)
+                    l = k - k_lo
+                    v0[l], v1[l], v2[l], v3[l] = dtd[0], dtd[1], d[0], d[1]
+                    v4[l], v5[l] = ut[0], ut[1]
+                for e in range(2):  # the row's two edge cells, one-sided along k
+                    k = e * (G - 1)
+                    if k >= k_lo and k < k_hi:
+                        km, kp, den_k = row_neighbours(k, G, dx)
+                        dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt, first,
+                                           q, r, GG, i * G + k, im * G + k, ip * G + k, inv_i,
+                                           i * G + km, i * G + kp, 1.0 / den_k, 1.0)
+                        l = k - k_lo
+                        v0[l], v1[l], v2[l], v3[l] = dtd[0], dtd[1], d[0], d[1]
+                        v4[l], v5[l] = ut[0], ut[1]
+                o = r + i * G + k_lo
+                for l in range(k_hi - k_lo):
+                    dt_ud[o + l] = v0[l]
+                    dt_ud[o + GG + l] = v1[l]
+                    ud[o + l] = v2[l]
+                    ud[o + GG + l] = v3[l]
+                    ut_flat[o + l] = v4[l]
+                    ut_flat[o + GG + l] = v5[l]
 
 
 @kernel
 def desired_velocity_kernel(m: PAPER_MODEL, out: PAPER_OUTPUTS, pa: PAPER_OWN, dt: float,
                             first: int, masked: ti.template()):
-    """∇ρ̃, u_d, ∂t u_d, ũ into ``pa`` (desired_velocity_run), with each run's gains."""
+    """u_d, ∂t u_d into ``pa`` (desired_velocity_run), with each run's gains."""
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(out.rho.shape[0]):  # one thread per run (see paper_controller_kernel)
         k_rho, grad_floor = pa.ctrl_gains[b, GAINS.k_rho], pa.ctrl_gains[b, GAINS.grad_floor]
         desired_velocity_run(out.rho, out.u, m.grad_rho_star, k_rho, grad_floor, dt, first,
-                             pa.grid_in, pa.grad_rt, pa.ud, pa.dt_ud, pa.ut_flat, masked,
-                             m.cell_mask, b)
+                             pa.grid_in, pa.ud, pa.dt_ud, pa.ut_flat, masked, m.cell_mask, b)
 
 
 @ti.func
@@ -240,18 +279,18 @@ def update_weights_kernel(st: PAPER_STATE, pa: PAPER_OWN, L: ti.template(), dt: 
     ti.loop_config(serialize=rt.SERIAL, block_dim=rt.RUN_BLOCK)
     for b in range(st.w_hat.shape[0]):
         Gamma, k_w = pa.ctrl_gains[b, GAINS.Gamma], pa.ctrl_gains[b, GAINS.k_w]
-        update_weights_run(pa.ut_flat, pa.rbf_e, L, Gamma, k_w, dt, pa.rbf_t, pa.rbf_v, st.w_hat,
-                           pa.g_est, b)
+        update_weights_run(pa.ut_flat, pa.rbf_e, L, Gamma, k_w, dt, pa.rbf_t, pa.rbf_v,
+                           st.w_hat, pa.g_est, b)
 
 
 @ti.func
-def fd_cell(gin: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
-            dt_ud: ti.template(), g_est: ti.template(), conv: ti.template(), k_u, dt, first,
-            nav_F: ti.template(), nav_S: ti.template(), Fd: ti.template(), Ft: ti.template(), b,
-            i, k, q, r, GG, a, a_im, a_ip, inv_i, a_km, a_kp, inv_k, w):
-    """F_d, F̃ at cell a = i G + k (eq:Fd); returns the integrands of A and B there. w = 1, or on
-    a plan the cell's walkable mask: F_d and the integrands are 0 off the walkable area. Offsets
-    as in ud_cell."""
+def fd_values(gin: ti.template(), grad_rho_star: ti.template(), ut_flat: ti.template(),
+              dt_ud: ti.template(), g_est: ti.template(), conv: ti.template(), k_u, dt, first,
+              F, S, Fd: ti.template(), q, r, GG, a, a_im, a_ip, inv_i, a_km, a_kp, inv_k, w):
+    """F_d, F̃ at cell a = i G + k (eq:Fd) and the integrands of A and B there, loads only; F and S
+    are the navigation force and Σ_k F_ξ^k ṙ_k at the cell (desired_force_run). w = 1, or on a
+    plan the cell's walkable mask: F_d and the integrands are 0 off the walkable area. Offsets
+    as in grad_rho_tilde."""
     qx, qy = q + GG, q + 2 * GG  # u's planes in grid_in
     uu = vec2(gin[qx + a], gin[qy + a])
     # (u·∇)u, component-wise with the grid derivatives [S-2]
@@ -264,18 +303,14 @@ def fd_cell(gin: ti.template(), ut_flat: ti.template(), grad_rt: ti.template(),
     r0, r1 = r + a, r + GG + a
     g_hat = vec2(g_est[r0], g_est[r1])  # φᵀŵ (eq:ANN)
     utv = vec2(ut_flat[r0], ut_flat[r1])
-    grt = vec2(grad_rt[r0], grad_rt[r1])
+    grt = grad_rho_tilde(gin, grad_rho_star, q, r, GG, a, a_im, a_ip, inv_i, a_km, a_kp, inv_k, w)
     # eq:Fd: F_d = -k_u ũ - ρ∇ρ̃ + (u·∇)u + ∇U∗ρ - φᵀŵ + ∂t u_d
     fd = w * (-k_u * utv - gin[q + a] * grt + adv + cv - g_hat + vec2(dt_ud[r0], dt_ud[r1]))
     fd_prev = vec2(Fd[r0], Fd[r1])
     dt_fd = ti.select(first != 0, 0.0, (fd - fd_prev) * (1.0 / dt))  # [S-3]
-    F = vec2(nav_F[r0], nav_F[r1])
-    S = vec2(nav_S[r0], nav_S[r1])
     ft = F - fd
-    Fd[r0], Fd[r1] = fd[0], fd[1]
-    Ft[r0], Ft[r1] = ft[0], ft[1]
     # integrands of A (eq:direction controller) and of B = ‖F̃‖²
-    return w * ft.dot(utv - dt_fd - S), w * ft.dot(ft)
+    return fd, ft, w * ft.dot(utv - dt_fd - S), w * ft.dot(ft)
 
 
 @ti.func
@@ -296,18 +331,23 @@ def kbar_factors(rx, ry, K_width, i0, i1, k0, k1, G, nav_k: ti.template(), base)
 
 
 @ti.func
-def desired_force_run(gin: ti.template(), ut_flat: ti.template(),
-                      grad_rt: ti.template(), dt_ud: ti.template(), g_est: ti.template(),
+def desired_force_run(gin: ti.template(), grad_rho_star: ti.template(),
+                      ut_flat: ti.template(), dt_ud: ti.template(), g_est: ti.template(),
                       conv: ti.template(), robot_pos: ti.template(), robot_vel: ti.template(),
                       robot_theta: ti.template(), k_u, K_amp, K_width, K_radius, dt, first,
-                      robot_e: ti.template(), nav_F: ti.template(), nav_S: ti.template(),
-                      Fd: ti.template(), Ft: ti.template(), a_row: ti.template(),
-                      b_row: ti.template(), nav_k: ti.template(), masked: ti.template(),
-                      cell_mask: ti.template(), b):
+                      robot_e: ti.template(), Fd: ti.template(), Ft: ti.template(),
+                      a_row: ti.template(), b_row: ti.template(), nav_k: ti.template(),
+                      masked: ti.template(), cell_mask: ti.template(), b):
     """F_d and F̃ of run b on the grid (eq:Fd), and the row sums of the integrands of A and B
     (on a plan: cell by cell with walkable_neighbours, the integrals over the walkable cells);
     each robot's K̄ factors into nav_k (kbar_factors). Reads ρ and u from grid_in
-    (desired_velocity_run wrote them)."""
+    (desired_velocity_run wrote them).
+
+    Row by row, in local rows (a loop that stores only to locals vectorises; the grids' stores
+    are scalar, each one reloads the arrays' addresses): first F (eq:navigation force) and
+    Σ_k F_ξ^k ṙ_k on the row, ∇K̄ = -(2ξ/w) K̄, from each robot whose support box holds the
+    row, adding in robot order (every cell gets the same sequence of additions as a gather over
+    all robots: no atomics); then F_d and F̃, stored once the row is done."""
     G = a_row.shape[1]
     GG = G * G
     dx = 1.0 / G
@@ -315,66 +355,98 @@ def desired_force_run(gin: ti.template(), ut_flat: ti.template(),
     n_rob = robot_pos.shape[1]
     for j in range(n_rob):
         robot_arrows(robot_theta, robot_e, b, j)
-    # F (eq:navigation force) and Σ_k F_ξ^k ṙ_k on the grid, ∇K̄ = -(2ξ/w) K̄: each robot's
-    # support box only, adding in robot order, so every cell gets the same sequence of additions
-    # as a gather over all robots would (and no atomics)
-    for o in range(2 * GG):
-        nav_F[r + o] = 0.0
-        nav_S[r + o] = 0.0
-    R2 = K_radius * K_radius
     for j in range(n_rob):
         rx, ry = robot_pos[b, j, 0], robot_pos[b, j, 1]
-        e = vec2(robot_e[b, j, 0], robot_e[b, j, 1])
-        rv = vec2(robot_vel[b, j, 0], robot_vel[b, j, 1])
         i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
-        base = (b * n_rob + j) * 2 * G
-        kbar_factors(rx, ry, K_width, i0, i1, k0, k1, G, nav_k, base)
-        for i in range(i0, i1 + 1):
-            ax = K_amp * nav_k[base + i]
-            for k in range(k0, k1 + 1):
-                xi = vec2((i + 0.5) * dx - rx, (k + 0.5) * dx - ry)
-                kb = ti.select(xi.dot(xi) < R2, ax * nav_k[base + G + k], 0.0)  # kbar
-                if kb != 0.0:
-                    f = kb * e
-                    sv = ((-2.0 / K_width) * kb * xi).dot(rv) * e
-                    o = r + i * G + k
-                    nav_F[o] += f[0]
-                    nav_F[o + GG] += f[1]
-                    nav_S[o] += sv[0]
-                    nav_S[o + GG] += sv[1]
-    # the per-cell terms row by row: the interior is a branch-free loop with affine neighbours,
-    # the two edge cells are peeled off
+        kbar_factors(rx, ry, K_width, i0, i1, k0, k1, G, nav_k, (b * n_rob + j) * 2 * G)
+    R2 = K_radius * K_radius
+    C = ti.static(ROW)
+    F0 = ti.Vector.zero(float, C)  # F and S on the row's segment, x then y
+    F1 = ti.Vector.zero(float, C)
+    S0 = ti.Vector.zero(float, C)
+    S1 = ti.Vector.zero(float, C)
+    ky = ti.Vector.zero(float, C)  # a robot's K̄ factors along the segment
+    f0 = ti.Vector.zero(float, C)  # F_d and F̃ on the segment (unit square)
+    f1 = ti.Vector.zero(float, C)
+    t0 = ti.Vector.zero(float, C)
+    t1 = ti.Vector.zero(float, C)
     for i in range(G):
         sa = 0.0
         sb = 0.0
-        if ti.static(masked):
-            for k in range(G):
-                im, ip, den_i = walkable_neighbours(cell_mask, i, k, 0, G, dx)
-                km, kp, den_k = walkable_neighbours(cell_mask, i, k, 1, G, dx)
-                ca, cb = fd_cell(gin, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
-                                 nav_F, nav_S, Fd, Ft, b, i, k, q, r, GG, i * G + k, im * G + k,
-                                 ip * G + k, 1.0 / den_i, i * G + km, i * G + kp,
-                                 1.0 / den_k, cell_mask[i * G + k])
-                sa += ca
-                sb += cb
-        else:
-            im, ip, den_i = row_neighbours(i, G, dx)
-            inv_i = 1.0 / den_i  # a division a row, not a cell
-            for k in range(1, G - 1):
-                a = i * G + k
-                ca, cb = fd_cell(gin, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
-                                 nav_F, nav_S, Fd, Ft, b, i, k, q, r, GG, a, im * G + k,
-                                 ip * G + k, inv_i, a - 1, a + 1, 0.5 * G, 1.0)
-                sa += ca
-                sb += cb
-            for e in range(2):
-                k = e * (G - 1)
-                km, kp, den_k = row_neighbours(k, G, dx)
-                ca, cb = fd_cell(gin, ut_flat, grad_rt, dt_ud, g_est, conv, k_u, dt, first,
-                                 nav_F, nav_S, Fd, Ft, b, i, k, q, r, GG, i * G + k, im * G + k,
-                                 ip * G + k, inv_i, i * G + km, i * G + kp, 1.0 / den_k, 1.0)
-                sa += ca
-                sb += cb
+        im, ip, den_i = row_neighbours(i, G, dx)
+        inv_i = 1.0 / den_i  # a division a row, not a cell
+        for sg in range((G + C - 1) // C):
+            k_lo = sg * C
+            k_hi = ti.min(k_lo + C, G)
+            for l in range(C):
+                F0[l], F1[l], S0[l], S1[l] = 0.0, 0.0, 0.0, 0.0
+            for j in range(n_rob):
+                rx, ry = robot_pos[b, j, 0], robot_pos[b, j, 1]
+                i0, i1, k0, k1 = support_box(rx, ry, K_radius, G)
+                if i >= i0 and i <= i1 and k0 < k_hi and k1 >= k_lo:
+                    e = vec2(robot_e[b, j, 0], robot_e[b, j, 1])
+                    rv = vec2(robot_vel[b, j, 0], robot_vel[b, j, 1])
+                    base = (b * n_rob + j) * 2 * G
+                    ax = K_amp * nav_k[base + i]
+                    for k in range(ti.max(k0, k_lo), ti.min(k1 + 1, k_hi)):
+                        ky[k - k_lo] = nav_k[base + G + k]
+                    # the whole segment at once (a fixed count: no scalar remainder): a cell
+                    # off Ω_i adds 0, which changes no sum (every cell of Ω_i lies in the box
+                    # whose factors ky holds, with a cell of margin)
+                    for l in range(C):
+                        xi = vec2((i + 0.5) * dx - rx, (k_lo + l + 0.5) * dx - ry)
+                        kb = ti.select(xi.dot(xi) < R2, ax * ky[l], 0.0)  # K̄
+                        f = kb * e
+                        sv = ((-2.0 / K_width) * kb * xi).dot(rv) * e
+                        F0[l] += f[0]
+                        F1[l] += f[1]
+                        S0[l] += sv[0]
+                        S1[l] += sv[1]
+            if ti.static(masked):
+                for k in range(k_lo, k_hi):
+                    jm, jp, den_j = walkable_neighbours(cell_mask, i, k, 0, G, dx)
+                    km, kp, den_k = walkable_neighbours(cell_mask, i, k, 1, G, dx)
+                    a = i * G + k
+                    l = k - k_lo
+                    fd, ft, ca, cb = fd_values(gin, grad_rho_star, ut_flat, dt_ud, g_est, conv, k_u,
+                                               dt, first, vec2(F0[l], F1[l]),
+                                               vec2(S0[l], S1[l]), Fd, q, r, GG, a, jm * G + k,
+                                               jp * G + k, 1.0 / den_j, i * G + km, i * G + kp,
+                                               1.0 / den_k, cell_mask[a])
+                    Fd[r + a], Fd[r + GG + a] = fd[0], fd[1]
+                    Ft[r + a], Ft[r + GG + a] = ft[0], ft[1]
+                    sa += ca
+                    sb += cb
+            else:
+                for k in range(ti.max(k_lo, 1), ti.min(k_hi, G - 1)):  # affine neighbours
+                    a = i * G + k
+                    l = k - k_lo
+                    fd, ft, ca, cb = fd_values(gin, grad_rho_star, ut_flat, dt_ud, g_est, conv, k_u,
+                                               dt, first, vec2(F0[l], F1[l]),
+                                               vec2(S0[l], S1[l]), Fd, q, r, GG, a, im * G + k,
+                                               ip * G + k, inv_i, a - 1, a + 1, 0.5 * G, 1.0)
+                    f0[l], f1[l], t0[l], t1[l] = fd[0], fd[1], ft[0], ft[1]
+                    sa += ca
+                    sb += cb
+                for e in range(2):  # the row's two edge cells, one-sided along k
+                    k = e * (G - 1)
+                    if k >= k_lo and k < k_hi:
+                        km, kp, den_k = row_neighbours(k, G, dx)
+                        l = k - k_lo
+                        fd, ft, ca, cb = fd_values(gin, grad_rho_star, ut_flat, dt_ud, g_est, conv,
+                                                   k_u, dt, first, vec2(F0[l], F1[l]),
+                                                   vec2(S0[l], S1[l]), Fd, q, r, GG, i * G + k,
+                                                   im * G + k, ip * G + k, inv_i, i * G + km,
+                                                   i * G + kp, 1.0 / den_k, 1.0)
+                        f0[l], f1[l], t0[l], t1[l] = fd[0], fd[1], ft[0], ft[1]
+                        sa += ca
+                        sb += cb
+                o = r + i * G + k_lo
+                for l in range(k_hi - k_lo):
+                    Fd[o + l] = f0[l]
+                    Fd[o + GG + l] = f1[l]
+                    Ft[o + l] = t0[l]
+                    Ft[o + GG + l] = t1[l]
         a_row[b, i] = sa
         b_row[b, i] = sb
 
@@ -389,10 +461,10 @@ def desired_force_kernel(m: PAPER_MODEL, st: PAPER_STATE, out: PAPER_OUTPUTS, sc
         k_u = pa.ctrl_gains[b, GAINS.k_u]
         K_amp, K_width = m.nav_par[b, NAV.amplitude], m.nav_par[b, NAV.width]
         K_radius = m.nav_par[b, NAV.radius]
-        desired_force_run(pa.grid_in, pa.ut_flat, pa.grad_rt, pa.dt_ud, pa.g_est, pa.conv,
+        desired_force_run(pa.grid_in, m.grad_rho_star, pa.ut_flat, pa.dt_ud, pa.g_est, pa.conv,
                           st.robot_pos, st.robot_vel, st.robot_theta, k_u, K_amp, K_width,
-                          K_radius, dt, first, sc.robot_e, pa.nav_F, pa.nav_S, pa.Fd, pa.Ft,
-                          pa.a_row, pa.b_row, pa.nav_k, masked, m.cell_mask, b)
+                          K_radius, dt, first, sc.robot_e, pa.Fd, pa.Ft, pa.a_row, pa.b_row,
+                          pa.nav_k, masked, m.cell_mask, b)
 
 
 @ti.func
@@ -505,15 +577,14 @@ def paper_controller_kernel(
         K_amp, K_width = m.nav_par[b, NAV.amplitude], m.nav_par[b, NAV.width]
         K_radius = m.nav_par[b, NAV.radius]
         desired_velocity_run(out.rho, out.u, m.grad_rho_star, k_rho, grad_floor, dt, first,
-                             pa.grid_in, pa.grad_rt, pa.ud, pa.dt_ud, pa.ut_flat, masked,
-                             m.cell_mask, b)
+                             pa.grid_in, pa.ud, pa.dt_ud, pa.ut_flat, masked, m.cell_mask, b)
         if ti.static(adaptive):
-            update_weights_run(pa.ut_flat, pa.rbf_e, L, Gamma, k_w, dt, pa.rbf_t, pa.rbf_v,
-                               st.w_hat, pa.g_est, b)
-        desired_force_run(pa.grid_in, pa.ut_flat, pa.grad_rt, pa.dt_ud, pa.g_est, pa.conv,
+            update_weights_run(pa.ut_flat, pa.rbf_e, L, Gamma, k_w, dt, pa.rbf_t,
+                               pa.rbf_v, st.w_hat, pa.g_est, b)
+        desired_force_run(pa.grid_in, m.grad_rho_star, pa.ut_flat, pa.dt_ud, pa.g_est, pa.conv,
                           st.robot_pos, st.robot_vel, st.robot_theta, k_u, K_amp, K_width,
-                          K_radius, dt, first, sc.robot_e, pa.nav_F, pa.nav_S, pa.Fd, pa.Ft,
-                          pa.a_row, pa.b_row, pa.nav_k, masked, m.cell_mask, b)
+                          K_radius, dt, first, sc.robot_e, pa.Fd, pa.Ft, pa.a_row, pa.b_row,
+                          pa.nav_k, masked, m.cell_mask, b)
         direction_rates_run(pa.Ft, pa.a_row, pa.b_row, st.robot_pos, st.robot_theta, K_amp,
                             K_width, K_radius, k_eta, active_tol, eta_max, pa.robot_D,
                             pa.robot_active, c.robot_eta, out.eta_max_raw, pa.nav_k, masked,

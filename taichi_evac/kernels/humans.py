@@ -77,8 +77,10 @@ def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, Np, cr, 
     The humans go in blocks of PAIR_BLOCK: block J's forces are local vectors, and each earlier
     human i meets the whole block at once (a lane loop that vectorises: the block's
     accumulators are local, the only stores are one per i and block); the pairs inside a block
-    are summed as a gather. Lanes at or past N (padding at FAR) are masked to 0. The order of
-    the additions is fixed by the loop structure: results do not depend on threads or batch."""
+    are summed as a gather. Lanes at or past N are padding humans at FAR, whose pair terms are
+    exact zeros (exp_neg returns 0 that far): no mask (a lane test in the loop cost 5-10%). The
+    order of the additions is fixed by the loop structure: results do not depend on threads or
+    batch."""
     C = ti.static(PAIR_BLOCK)
     vb = b * Np  # the run's flat rows (fields.soa_row)
     for j in range(Np):
@@ -100,8 +102,7 @@ def pair_sums_run(human_x: ti.template(), human_y: ti.template(), b, N, Np, cr, 
             for l in range(C):
                 dx = xJ[l] - xi
                 dy = yJ[l] - yi
-                c = ti.select(j0 + l < N,
-                              social_coef(dx * dx + dy * dy, cr, inv_sr, ca, inv_sa, one_exp), 0.0)
+                c = social_coef(dx * dx + dy * dy, cr, inv_sr, ca, inv_sa, one_exp)
                 fx[l] += c * dx
                 fy[l] += c * dy
                 sx += c * dx
