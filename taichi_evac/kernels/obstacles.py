@@ -123,7 +123,7 @@ def nearest_on_obstacle(q, obs_motion: ti.template(), obs_edges: ti.template(), 
     the nearest point of its edges. Only a point inside the box can be inside the polygon, so
     only then are the edges' crossings counted."""
     lo, hi = box(obs_motion, b, l)
-    in_box = q[0] > lo[0] and q[0] < hi[0] and q[1] > lo[1] and q[1] < hi[1]
+    inside_box = in_box(q, lo, hi)
     best = q
     d2 = 1e30
     inside = False
@@ -134,7 +134,7 @@ def nearest_on_obstacle(q, obs_motion: ti.template(), obs_edges: ti.template(), 
         if (q - s).dot(q - s) < d2:
             d2 = (q - s).dot(q - s)
             best = s
-        if in_box:
+        if inside_box:
             if ray_crosses(q, a, c):
                 inside = not inside
     if inside:
@@ -244,14 +244,23 @@ def arc_steps(r0, r1, da):
 @ti.func
 def slab_far(q0, q1, obs_motion: ti.template(), b, l, h):
     """Whether the move q0 -> q1 (the obstacle's frame) stays on one side of a slab of its box
-    grown by h."""
+    grown by h: both ends at or past one side. As one signed gap and one test (LLVM turns a
+    chain of comparisons into a chain of branches; most moves are far from most obstacles, in
+    a pattern no branch predictor learns): near along axis k means min(q0, q1) < hi + h and
+    max(q0, q1) > lo - h, i.e. max(min - (hi + h), (lo - h) - max) < 0, exactly (a difference of
+    two normal floats is 0 only when they are equal)."""
     lo, hi = box(obs_motion, b, l)
-    far = False
+    gap = -1.0
     for k in ti.static(range(2)):
-        if ((q0[k] >= hi[k] + h and q1[k] >= hi[k] + h)
-                or (q0[k] <= lo[k] - h and q1[k] <= lo[k] - h)):
-            far = True
-    return far
+        gap = ti.max(gap, ti.max(ti.min(q0[k], q1[k]) - (hi[k] + h),
+                                 (lo[k] - h) - ti.max(q0[k], q1[k])))
+    return gap >= 0.0
+
+
+@ti.func
+def in_box(q, lo, hi):
+    """Whether q lies strictly inside the box [lo, hi], as one signed gap (see slab_far)."""
+    return ti.max(ti.max(lo[0] - q[0], q[0] - hi[0]), ti.max(lo[1] - q[1], q[1] - hi[1])) < 0.0
 
 
 @ti.func
@@ -378,13 +387,7 @@ def stop_at_obstacles(p0, p, v, obs_now: ti.template(), obs: ti.template(),
         for l in range(n_obs):
             q0 = p0 - vec2(obs_now[b, l, 0], obs_now[b, l, 1])
             q1 = p - vec2(obs[b, l, 0], obs[b, l, 1])
-            lo, hi = box(obs_motion, b, l)
-            far = False
-            for k in ti.static(range(2)):
-                if ((q0[k] >= hi[k] + h and q1[k] >= hi[k] + h)
-                        or (q0[k] <= lo[k] - h and q1[k] <= lo[k] - h)):
-                    far = True
-            if not far:
+            if not slab_far(q0, q1, obs_motion, b, l, h):
                 s, e = obstacle_crossing(q0, q1 - q0, obs_edges, b, l,
                                          edge_count(obs_motion, b, l))
                 if s < s_min:
@@ -416,19 +419,19 @@ def inside_any_obstacle(p, centers: ti.template(), angles: ti.template(), col, n
         if ti.static(not turning):
             q = p - vec2(centers[b, l, 0], centers[b, l, 1])
             lo, hi = box(obs_motion, b, l)
-            if q[0] > lo[0] and q[0] < hi[0] and q[1] > lo[1] and q[1] < hi[1]:
+            if in_box(q, lo, hi):
                 if inside_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l)):
                     bad = True
         elif not rotates(obs_motion, b, l):
             q = p - vec2(centers[b, l, 0], centers[b, l, 1])
             lo, hi = box(obs_motion, b, l)
-            if q[0] > lo[0] and q[0] < hi[0] and q[1] > lo[1] and q[1] < hi[1]:
+            if in_box(q, lo, hi):
                 if inside_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l)):
                     bad = True
         else:
             q = rotated(p - vec2(centers[b, l, 0], centers[b, l, 1]), -angles[b, l, col])
             lo, hi = box(obs_motion, b, l)
-            if q[0] > lo[0] and q[0] < hi[0] and q[1] > lo[1] and q[1] < hi[1]:
+            if in_box(q, lo, hi):
                 if inside_obstacle(q, obs_edges, b, l, edge_count(obs_motion, b, l)):
                     bad = True
     return bad
