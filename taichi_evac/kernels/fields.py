@@ -50,7 +50,10 @@ def exp_neg(x):
     (f32) or 3.4e-308 (f64).
     """
     f64 = ti.static(_f64())
-    xc = ti.max(x, ti.static(_EXP_MIN[f64]))
+    # one comparison serves the clamp and the underflow (ti.max would add LLVM's NaN handling:
+    # three instructions a vector, not one); a NaN x stays NaN
+    low = x < ti.static(_EXP_MIN[f64])
+    xc = ti.select(low, ti.static(_EXP_MIN[f64]), x)
     n = ti.floor(xc * _LOG2E + 0.5)
     r = xc - n * _LN2_HI - n * _LN2_LO
     q = ti.static(1.0 / math.factorial(_EXP_DEG[f64])) * 1.0
@@ -62,7 +65,7 @@ def exp_neg(x):
         s = ti.bit_cast(ti.cast(ni + 1023, ti.i64) << 52, ti.f64)
     else:
         s = ti.bit_cast((ni + 127) << 23, ti.f32)
-    return ti.select(x < ti.static(_EXP_MIN[f64]), 0.0, q * s)
+    return ti.select(low, 0.0, q * s)
 
 
 @kernel
