@@ -148,7 +148,8 @@ def count_robot_controller(d: dict) -> tuple:
 
 def count_direction_controller(d: dict) -> tuple:
     """controllers/paper.py's update: count_conv, then control.paper_controller_kernel: per cell
-    ud_cell 21 and fd_cell 50; update_weights_run's contractions 8 G² L + 8 G L² and the update
+    ud_values 21 and fd_values 58 (∇ρ̃ again, 8, and 50); update_weights_run's contractions
+    8 G² L + 8 G L² and the update
     12 L²; per robot its support box (box² cells, each at the full cost: K̄ and its gradient in
     desired_force_run 27, D_i and the norms in direction_rates_run 27; an upper bound, cells off
     the disc skip part of it), 15 more a robot. Bytes: ρ, u, ∇ρ*, the RBF rows, ∇U∗ρ, robots,
@@ -156,7 +157,7 @@ def count_direction_controller(d: dict) -> tuple:
     written."""
     B, G, L, n, box, w = d["B"], d["G"], d["L"], d["n"], d["box"], d["w"]
     cf, cb = count_conv(d)
-    flops = (71 * G * G + 8 * G * G * L + 8 * G * L * L + 12 * L * L + n * (54 * box * box + 15)
+    flops = (79 * G * G + 8 * G * G * L + 8 * G * L * L + 12 * L * L + n * (54 * box * box + 15)
              + 2 * G)
     read = 7 * G * G + L * G + 5 * n + 11
     rw = 2 * (4 * G * G + 2 * L * L + 1)
