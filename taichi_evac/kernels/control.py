@@ -37,7 +37,8 @@ def support_box(rx, ry, radius, G):
 
 @ti.func
 def desired_velocity(g, k_rho, grad_floor):
-    """u_d = -k_ρ ∇ρ̃ with k_ρ = k'/max(|∇ρ̃|, floor) (eq:ud, unit-speed density feedback), g = ∇ρ̃."""
+    """u_d = -k_ρ ∇ρ̃ with k_ρ = k'/max(|∇ρ̃|, floor) (eq:ud, unit-speed density feedback), for
+    g = ∇ρ̃."""
     return -(k_rho / ti.max(g.norm(), grad_floor)) * g
 
 
@@ -152,7 +153,7 @@ def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti
                          grad_floor, dt, first, gin: ti.template(), ud: ti.template(),
                          dt_ud: ti.template(), ut_flat: ti.template(), masked: ti.template(),
                          cell_mask: ti.template(), b):
-    """ρ, u into grid_in, then u_d and ∂t u_d of run b (eq:ud). Row by row: the interior of a
+    """ρ, u into grid_in, then u_d, ∂t u_d and ũ of run b (eq:ud). Row by row: the interior of a
     row is a branch-free loop with affine neighbours, its two edge cells are peeled off; a row's
     cells go to local rows first (a loop that stores only to locals vectorises), then to the
     grids (scalar stores: each one reloads the arrays' addresses), a row longer than ROW in
@@ -188,9 +189,9 @@ def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti
                 k_hi = ti.min(k_lo + C, G)
                 for k in range(ti.max(k_lo, 1), ti.min(k_hi, G - 1)):  # affine neighbours
                     a = i * G + k
-                    dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt, first, q, r,
-                                       GG, a, im * G + k, ip * G + k, inv_i, a - 1, a + 1,
-                                       0.5 * G, 1.0)
+                    dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt,
+                                           first, q, r, GG, a, im * G + k, ip * G + k, inv_i,
+                                           a - 1, a + 1, 0.5 * G, 1.0)
                     l = k - k_lo
                     v0[l], v1[l], v2[l], v3[l] = dtd[0], dtd[1], d[0], d[1]
                     v4[l], v5[l] = ut[0], ut[1]
@@ -198,9 +199,10 @@ def desired_velocity_run(rho: ti.template(), u: ti.template(), grad_rho_star: ti
                     k = e * (G - 1)
                     if k >= k_lo and k < k_hi:
                         km, kp, den_k = row_neighbours(k, G, dx)
-                        dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt, first,
-                                           q, r, GG, i * G + k, im * G + k, ip * G + k, inv_i,
-                                           i * G + km, i * G + kp, 1.0 / den_k, 1.0)
+                        dtd, d, ut = ud_values(gin, grad_rho_star, ud, k_rho, grad_floor, dt,
+                                               first, q, r, GG, i * G + k, im * G + k,
+                                               ip * G + k, inv_i, i * G + km, i * G + kp,
+                                               1.0 / den_k, 1.0)
                         l = k - k_lo
                         v0[l], v1[l], v2[l], v3[l] = dtd[0], dtd[1], d[0], d[1]
                         v4[l], v5[l] = ut[0], ut[1]
